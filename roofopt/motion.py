@@ -1,0 +1,226 @@
+"""Artifacts that cross pipeline stages: a human motion and a robot motion.
+
+Conventions used everywhere in roofopt:
+- World frame W is Z-up, metres, right-handed. Roofs rise along +x (uphill).
+- Quaternions are stored scalar-first (w, x, y, z), as Drake and MuJoCo do.
+  The PICO log stores scalar-last; the ingest converts at the edge.
+- Each artifact is saved and loaded in exactly one place (its ``save`` and
+  ``load``), as a single ``.npz`` with a JSON ``meta`` entry. Saving writes to a
+  temporary file and renames, so a failed save never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+# The 24 joints of PICO's body stream, in SMPL order (index = position in the log).
+SMPL24_JOINTS: tuple[str, ...] = (
+    "Pelvis", "Left_Hip", "Right_Hip", "Spine1", "Left_Knee", "Right_Knee",
+    "Spine2", "Left_Ankle", "Right_Ankle", "Spine3", "Left_Foot", "Right_Foot",
+    "Neck", "Left_Collar", "Right_Collar", "Head", "Left_Shoulder",
+    "Right_Shoulder", "Left_Elbow", "Right_Elbow", "Left_Wrist", "Right_Wrist",
+    "Left_Hand", "Right_Hand",
+)
+
+
+def atomic_savez(path: str | os.PathLike, **arrays) -> Path:
+    """np.savez into ``path`` via a temporary file in the same directory + rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _meta_to_array(meta: dict) -> np.ndarray:
+    return np.array(json.dumps(meta, sort_keys=True))
+
+
+def _meta_from_npz(npz) -> dict:
+    return json.loads(str(npz["meta"])) if "meta" in npz.files else {}
+
+
+@dataclass
+class HumanMotion:
+    """Human keypoints from a capture, resampled to a uniform rate, in W (Z-up).
+
+    positions:    (T, J, 3) joint positions, metres.
+    orientations: (T, J, 4) joint world orientations, wxyz (may be NaN when the
+                  source has none, e.g. generic position-only mocap).
+    devices:      optional raw device poses, name -> (T, 7) [x, y, z, qw, qx, qy, qz]
+                  ("head", "left_controller", "right_controller",
+                  "left_ankle_tracker", "right_ankle_tracker").
+    meta:         provenance: source file, native rate, "synthetic": bool, ...
+    """
+
+    fps: float
+    joint_names: tuple[str, ...]
+    positions: np.ndarray
+    orientations: np.ndarray
+    devices: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.positions = np.asarray(self.positions, dtype=float)
+        self.orientations = np.asarray(self.orientations, dtype=float)
+        self.joint_names = tuple(self.joint_names)
+        T, J = self.positions.shape[:2]
+        if self.positions.shape != (T, J, 3):
+            raise ValueError(f"positions must be (T, J, 3), got {self.positions.shape}")
+        if self.orientations.shape != (T, J, 4):
+            raise ValueError(f"orientations must be (T, J, 4), got {self.orientations.shape}")
+        if len(self.joint_names) != J:
+            raise ValueError(f"{len(self.joint_names)} joint names for {J} joints")
+        for name, pose in self.devices.items():
+            if np.shape(pose) != (T, 7):
+                raise ValueError(f"device {name!r} must be (T, 7), got {np.shape(pose)}")
+
+    @property
+    def num_frames(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def duration_s(self) -> float:
+        return (self.num_frames - 1) / self.fps
+
+    def joint(self, name: str) -> np.ndarray:
+        """(T, 3) positions of one named joint."""
+        return self.positions[:, self.joint_names.index(name)]
+
+    def save(self, path) -> Path:
+        dev = {f"device__{k}": np.asarray(v) for k, v in self.devices.items()}
+        return atomic_savez(
+            path, kind=np.array("HumanMotion"), fps=np.array(self.fps),
+            joint_names=np.array(self.joint_names), positions=self.positions,
+            orientations=self.orientations, meta=_meta_to_array(self.meta), **dev)
+
+    @classmethod
+    def load(cls, path) -> "HumanMotion":
+        with np.load(path, allow_pickle=False) as z:
+            if "kind" in z.files and str(z["kind"]) != "HumanMotion":
+                raise ValueError(f"{path}: holds a {z['kind']}, not a HumanMotion")
+            devices = {k[len("device__"):]: z[k] for k in z.files if k.startswith("device__")}
+            return cls(float(z["fps"]), tuple(str(s) for s in z["joint_names"]),
+                       z["positions"], z["orientations"], devices, _meta_from_npz(z))
+
+
+@dataclass
+class RobotMotion:
+    """A G1 reference: floating base + 29 joints at a uniform rate, in W.
+
+    root_pos:  (T, 3) pelvis position, metres.
+    root_quat: (T, 4) pelvis orientation, wxyz.
+    joint_pos: (T, 29) joint angles, rad, in ``joint_names`` order (SDK motor order).
+    meta:      provenance and pairing: "synthetic", "roof" (a Roof spec dict),
+               "task", "source", ...
+    """
+
+    fps: float
+    root_pos: np.ndarray
+    root_quat: np.ndarray
+    joint_pos: np.ndarray
+    joint_names: tuple[str, ...]
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.root_pos = np.asarray(self.root_pos, dtype=float)
+        self.root_quat = np.asarray(self.root_quat, dtype=float)
+        self.joint_pos = np.asarray(self.joint_pos, dtype=float)
+        self.joint_names = tuple(self.joint_names)
+        T = self.root_pos.shape[0]
+        if self.root_pos.shape != (T, 3) or self.root_quat.shape != (T, 4):
+            raise ValueError("root_pos must be (T, 3) and root_quat (T, 4)")
+        if self.joint_pos.shape != (T, len(self.joint_names)):
+            raise ValueError(f"joint_pos must be (T, {len(self.joint_names)}), got {self.joint_pos.shape}")
+        if not np.all(np.isfinite(self.joint_pos)) or not np.all(np.isfinite(self.root_pos)):
+            raise ValueError("robot motion contains NaN or Inf")
+
+    @property
+    def num_frames(self) -> int:
+        return self.root_pos.shape[0]
+
+    @property
+    def duration_s(self) -> float:
+        return (self.num_frames - 1) / self.fps
+
+    def qpos(self) -> np.ndarray:
+        """(T, 7 + 29) MuJoCo generalized positions [p, q_wxyz, joints]."""
+        return np.concatenate([self.root_pos, self.root_quat, self.joint_pos], axis=1)
+
+    def replace(self, **changes) -> "RobotMotion":
+        fields = dict(fps=self.fps, root_pos=self.root_pos, root_quat=self.root_quat,
+                      joint_pos=self.joint_pos, joint_names=self.joint_names, meta=dict(self.meta))
+        fields.update(changes)
+        return RobotMotion(**fields)
+
+    def save(self, path) -> Path:
+        return atomic_savez(
+            path, kind=np.array("RobotMotion"), fps=np.array(self.fps),
+            root_pos=self.root_pos, root_quat=self.root_quat, joint_pos=self.joint_pos,
+            joint_names=np.array(self.joint_names), meta=_meta_to_array(self.meta))
+
+    @classmethod
+    def load(cls, path) -> "RobotMotion":
+        with np.load(path, allow_pickle=False) as z:
+            if "kind" in z.files and str(z["kind"]) != "RobotMotion":
+                raise ValueError(f"{path}: holds a {z['kind']}, not a RobotMotion")
+            return cls(float(z["fps"]), z["root_pos"], z["root_quat"], z["joint_pos"],
+                       tuple(str(s) for s in z["joint_names"]), _meta_from_npz(z))
+
+
+@dataclass
+class TrackingReference:
+    """A robot motion in the layout of the field's trackers (BeyondMimic / Isaac Lab),
+    at the policy rate (50 Hz), with every body's world pose and velocity.
+
+    joint_pos, joint_vel:     (T, 29) rad, rad/s, ``joint_names`` order.
+    body_pos_w, body_quat_w:  (T, B, 3) m and (T, B, 4) wxyz, ``body_names`` order
+                              (MuJoCo's depth-first order; names are stored so a
+                              consumer with another order can map, never guess).
+    body_lin_vel_w, body_ang_vel_w: (T, B, 3) m/s and rad/s in W.
+    """
+
+    fps: float
+    joint_names: tuple[str, ...]
+    body_names: tuple[str, ...]
+    joint_pos: np.ndarray
+    joint_vel: np.ndarray
+    body_pos_w: np.ndarray
+    body_quat_w: np.ndarray
+    body_lin_vel_w: np.ndarray
+    body_ang_vel_w: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    _ARRAYS = ("joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w")
+
+    @property
+    def num_frames(self) -> int:
+        return self.joint_pos.shape[0]
+
+    def save(self, path) -> Path:
+        return atomic_savez(
+            path, kind=np.array("TrackingReference"), fps=np.array(self.fps),
+            joint_names=np.array(self.joint_names), body_names=np.array(self.body_names),
+            meta=_meta_to_array(self.meta), **{k: getattr(self, k) for k in self._ARRAYS})
+
+    @classmethod
+    def load(cls, path) -> "TrackingReference":
+        with np.load(path, allow_pickle=False) as z:
+            if "kind" in z.files and str(z["kind"]) != "TrackingReference":
+                raise ValueError(f"{path}: holds a {z['kind']}, not a TrackingReference")
+            return cls(float(z["fps"]), tuple(str(s) for s in z["joint_names"]),
+                       tuple(str(s) for s in z["body_names"]),
+                       *(z[k] for k in cls._ARRAYS), meta=_meta_from_npz(z))
