@@ -1,0 +1,651 @@
+"""Metric roof models: the surface a motion is grounded on.
+
+One class, :class:`Roof`, covers the parametric lab roofs (the angle-adjustable
+platform, the physical test's wedge mat, the two-module pushing roof) and roofs
+loaded from a mesh file (a hand-drawn or scanned roof). A roof is one artifact:
+its JSON-serializable :attr:`Roof.spec` goes into a motion's ``meta["roof"]``
+and :meth:`Roof.from_spec` rebuilds the same roof.
+
+Frames and conventions (see ``roofopt.motion``):
+
+- W is Z-up, metres. Parametric roofs rise along +x from their lower edge,
+  centred on y = 0.
+- G is the roof-aligned frame of the paper, ``R_WG = [t_u t_v n]``: t_u is the
+  uphill tangent (steepest ascent in the roof plane), t_v = n x t_u the
+  cross-slope tangent (horizontal; +y for a roof rising along +x), n the outward
+  (upward) normal.
+- A flat floor z = 0 (normal +z) surrounds every roof.
+
+The support rule (which surface a point is measured against):
+
+- A point is *over the footprint* when its **vertical** projection (its x, y)
+  falls inside the roof's top patch seen from above. Vertical rather than along
+  the roof normal, so that ``in_footprint``, ``surface_height`` and
+  ``signed_gap`` agree, and so that a point inside the roof solid near the
+  lower edge is never measured against the floor.
+- Over the footprint: ``signed_gap(p) = n^T (p - Pi_G(p))`` with ``Pi_G`` the
+  closest point on the top patch (the paper's d_G). For a planar roof this is
+  exactly the signed distance to the roof plane.
+- Elsewhere: ``signed_gap(p) = p_z`` (height above the floor).
+- Negative = penetration. Off the footprint the gap is *not* the distance to the
+  roof's vertical side faces: a hand just beyond the high edge reports its
+  height above the floor. The gap jumps at the footprint boundary.
+
+All queries take points as ``(..., 3)`` (or ``(..., 2)`` for xy queries) and
+return arrays over the leading dimensions, so ``(T, J, 3)`` works directly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, cKDTree
+
+_Z_W = np.array([0.0, 0.0, 1.0])
+
+# Upward faces of a mesh: normal within 60 deg of +z (the brief's rule). A 25 deg
+# roof is far inside; vertical sides and the underside are far outside.
+_TOP_FACE_MIN_NORMAL_Z = math.cos(math.radians(60.0))
+# A face is "floor level" when it is horizontal (within 5 deg) and all its
+# vertices lie within 1 cm of the floor (z = 0, or the mesh's lowest point).
+_FLOOR_FACE_MIN_NORMAL_Z = math.cos(math.radians(5.0))
+_FLOOR_TOL_M = 0.01
+# Below this pitch the uphill direction is undefined; fall back to +x.
+_FLAT_PITCH_RAD = math.radians(0.05)
+
+_UNITS_TO_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
+_MESH_SUFFIXES = (".obj", ".stl", ".ply")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _points(p, dim: int = 3, name: str = "p_W") -> tuple[np.ndarray, tuple[int, ...]]:
+    """Flatten ``(..., dim)`` (or wider) to ``(N, dim)``; return it and the leading shape."""
+    p = np.asarray(p, dtype=float)
+    if p.ndim == 0 or p.shape[-1] < dim:
+        raise ValueError(f"{name} must have shape (..., {dim}), got {p.shape}")
+    lead = p.shape[:-1]
+    return p.reshape(-1, p.shape[-1])[:, :dim], lead
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def _basis_from_normal(n_W: np.ndarray) -> np.ndarray:
+    """R_WG = [t_u t_v n] for a plane with upward normal n: t_u = steepest ascent."""
+    n_W = _unit(np.asarray(n_W, dtype=float))
+    if n_W[2] <= 0:
+        raise ValueError("roof normal must point up (n_z > 0)")
+    uphill = _Z_W - n_W[2] * n_W  # z projected onto the plane: steepest ascent
+    if math.acos(min(1.0, n_W[2])) < _FLAT_PITCH_RAD:
+        uphill = np.array([1.0, 0.0, 0.0]) - n_W[0] * n_W  # flat: "uphill" = +x by convention
+    t_u = _unit(uphill)
+    t_v = np.cross(n_W, t_u)
+    return np.column_stack([t_u, t_v, n_W])
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp" + path.suffix, dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# ------------------------------------------------------------ planar (parametric) roof
+
+
+class _PlanarRoof:
+    """A rectangular planar top patch rising along +x, over a solid prism to the floor.
+
+    Top patch: x in [x0, x0 + run], |y| <= width / 2, z = h0 + (x - x0) tan(pitch).
+    Every query is closed form (no mesh): a few dot products per point.
+    """
+
+    def __init__(self, pitch_rad: float, run_m: float, width_m: float,
+                 low_edge_height_m: float, edge_x_m: float):
+        self.pitch_rad = float(pitch_rad)
+        self.run_m = float(run_m)
+        self.width_m = float(width_m)
+        self.h0_m = float(low_edge_height_m)
+        self.x0_m = float(edge_x_m)
+        s, c = math.sin(self.pitch_rad), math.cos(self.pitch_rad)
+        self.R_WG = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+        self.p_WO = np.array([self.x0_m, 0.0, self.h0_m])  # lower-edge midpoint
+        self.slope_length_m = self.run_m / c
+        self.high_edge_height_m = self.h0_m + self.run_m * math.tan(self.pitch_rad)
+
+    # -- queries
+    def in_footprint(self, xy: np.ndarray) -> np.ndarray:
+        x, y = xy[:, 0], xy[:, 1]
+        return (x >= self.x0_m) & (x <= self.x0_m + self.run_m) & (np.abs(y) <= 0.5 * self.width_m)
+
+    def plane_coords(self, p_W: np.ndarray) -> np.ndarray:
+        """(N, 3) [u, v, d]: coordinates of p in G, origin at the lower-edge midpoint."""
+        return (p_W - self.p_WO) @ self.R_WG
+
+    def closest_point(self, p_W: np.ndarray) -> np.ndarray:
+        uvd = self.plane_coords(p_W)
+        u = np.clip(uvd[:, 0], 0.0, self.slope_length_m)
+        v = np.clip(uvd[:, 1], -0.5 * self.width_m, 0.5 * self.width_m)
+        return self.p_WO + u[:, None] * self.R_WG[:, 0] + v[:, None] * self.R_WG[:, 1]
+
+    def roof_gap(self, p_W: np.ndarray) -> np.ndarray:
+        # n^T (p - Pi(p)) with Pi(p) in the plane: the clamping does not change it.
+        return (p_W - self.p_WO) @ self.R_WG[:, 2]
+
+    def surface_height(self, xy: np.ndarray) -> np.ndarray:
+        z_roof = self.h0_m + (xy[:, 0] - self.x0_m) * math.tan(self.pitch_rad)
+        return np.where(self.in_footprint(xy), z_roof, 0.0)
+
+    def surface_normal(self, xy: np.ndarray) -> np.ndarray:
+        return np.where(self.in_footprint(xy)[:, None], self.R_WG[:, 2], _Z_W)
+
+    def footprint_polygon(self) -> np.ndarray:
+        x0, x1, w2 = self.x0_m, self.x0_m + self.run_m, 0.5 * self.width_m
+        h0, h1 = self.h0_m, self.high_edge_height_m
+        # Counter-clockwise seen from above (around +n): low-right, high-right, high-left, low-left.
+        return np.array([[x0, -w2, h0], [x1, -w2, h1], [x1, w2, h1], [x0, w2, h0]])
+
+    def to_trimesh(self) -> trimesh.Trimesh:
+        x0, x1, w2 = self.x0_m, self.x0_m + self.run_m, 0.5 * self.width_m
+        h0, h1 = self.h0_m, self.high_edge_height_m
+        pts = [[x0, -w2, h0], [x0, w2, h0], [x1, -w2, h1], [x1, w2, h1],
+               [x1, -w2, 0.0], [x1, w2, 0.0]]
+        if h0 > 0.0:  # else the low edge lies on the floor: a triangular prism
+            pts += [[x0, -w2, 0.0], [x0, w2, 0.0]]
+        # The prism is convex, so its hull is a closed, outward-oriented solid.
+        return trimesh.convex.convex_hull(np.array(pts))
+
+
+# ------------------------------------------------------------------------ mesh roof
+
+
+def _closest_point_on_triangles(p, a, b, c):
+    """Closest point to p on triangle (a, b, c), row-wise over (K, 3) arrays.
+
+    Ericson, Real-Time Collision Detection, 5.1.5: pick the Voronoi region of p
+    (vertex, edge or face) and project. Regions are tested in reverse priority
+    so that the first matching one wins, as in the scalar algorithm.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        q = a + ab * (vb / denom)[:, None] + ac * (vc / denom)[:, None]  # face interior
+        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        q = np.where(m[:, None], b + (c - b) * w_bc[:, None], q)
+        w_ac = d2 / (d2 - d6)
+        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        q = np.where(m[:, None], a + ac * w_ac[:, None], q)
+        m = (d6 >= 0) & (d5 <= d6)
+        q = np.where(m[:, None], c, q)
+        w_ab = d1 / (d1 - d3)
+        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        q = np.where(m[:, None], a + ab * w_ab[:, None], q)
+        m = (d3 >= 0) & (d4 <= d3)
+        q = np.where(m[:, None], b, q)
+        m = (d1 <= 0) & (d2 <= 0)
+        q = np.where(m[:, None], a, q)
+    return q
+
+
+class _MeshRoof:
+    """The top patch of a triangle mesh, with exact closest-point and vertical queries.
+
+    trimesh's own proximity queries need rtree, which this environment lacks, so
+    the two queries are done here with numpy + scipy:
+    - closest point: k nearest triangle centroids (KD-tree), exact point-triangle
+      distance on those, k grown until no unchecked triangle can be closer
+      (centroid distance minus bounding radius is a lower bound);
+    - vertical projection: a uniform xy grid of triangle bounding boxes and a 2D
+      barycentric test; the highest hit supports the point.
+    Cost grows with the face count and with the points' distance from the patch:
+    on a 7,000-face patch, 10^5 points take about 1.4 s within 2 cm of it and
+    3.3 s within 10 cm (a hand-drawn roof of a few faces: about 0.05 s).
+    """
+
+    def __init__(self, mesh_W: trimesh.Trimesh, top_face_ids: np.ndarray):
+        self.mesh_W = mesh_W
+        self.tri = mesh_W.triangles[top_face_ids]            # (F, 3 vertices, 3)
+        self.n_W = mesh_W.face_normals[top_face_ids]          # (F, 3) per-face normals
+        self.centroid = self.tri.mean(axis=1)
+        self.radius = np.linalg.norm(self.tri - self.centroid[:, None], axis=2).max(axis=1)
+        self.radius_max = float(self.radius.max())
+        self.tree = cKDTree(self.centroid)
+
+        # Least-squares plane of the top patch (area-weighted triangle centroids
+        # would favour big faces; vertices treat the scan's samples equally).
+        verts = mesh_W.vertices[np.unique(mesh_W.faces[top_face_ids])]
+        self.p_WC = verts.mean(axis=0)
+        n = np.linalg.svd(verts - self.p_WC, full_matrices=False)[2][-1]
+        self.R_WG = _basis_from_normal(n if n[2] > 0 else -n)
+        uv = (verts - self.p_WC) @ self.R_WG[:, :2]
+        self.uv_min, self.uv_max = uv.min(axis=0), uv.max(axis=0)
+        hull = ConvexHull(uv) if len(verts) >= 3 else None
+        self.footprint_W = verts[hull.vertices] if hull is not None else verts
+        self._build_xy_grid()
+
+    # -- vertical projection
+    def _build_xy_grid(self):
+        xy = self.tri[:, :, :2]
+        lo, hi = xy.min(axis=1), xy.max(axis=1)
+        self.grid_lo, self.grid_hi = lo.min(axis=0), hi.max(axis=0)
+        extent = np.maximum(hi.max(axis=0) - self.grid_lo, 1e-9)
+        # Cells about the size of a typical triangle, capped at 2048 per side.
+        cell = max(float(np.median((hi - lo).max(axis=1))), float(extent.max()) / 2048.0, 1e-9)
+        self.cell_m = cell
+        self.grid_n = np.maximum(np.ceil(extent / cell).astype(int), 1)
+        i0 = np.clip(((lo - self.grid_lo) // cell).astype(int), 0, self.grid_n - 1)
+        i1 = np.clip(((hi - self.grid_lo) // cell).astype(int), 0, self.grid_n - 1)
+        span = i1 - i0 + 1
+        counts = span[:, 0] * span[:, 1]
+        tri_id = np.repeat(np.arange(len(xy)), counts)
+        k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        ix = i0[tri_id, 0] + k % span[tri_id, 0]
+        iy = i0[tri_id, 1] + k // span[tri_id, 0]
+        cell_id = ix * self.grid_n[1] + iy
+        order = np.argsort(cell_id, kind="stable")
+        self.cell_tri = tri_id[order]
+        self.cell_start = np.searchsorted(cell_id[order], np.arange(self.grid_n.prod() + 1))
+
+    def vertical_hit(self, xy: np.ndarray):
+        """For each (x, y): (hit bool, z of the highest top-patch face above/below, face id)."""
+        N = len(xy)
+        hit = np.zeros(N, bool)
+        z = np.zeros(N)
+        face = np.full(N, -1)
+        inside_grid = np.all((xy >= self.grid_lo) & (xy <= self.grid_hi), axis=1)
+        pts = np.flatnonzero(inside_grid)
+        # Clip: a point on the grid's far boundary belongs to the last cell.
+        ij = np.clip(np.floor((xy[pts] - self.grid_lo) / self.cell_m).astype(int), 0, self.grid_n - 1)
+        if len(pts) == 0:
+            return hit, z, face
+        cid = ij[:, 0] * self.grid_n[1] + ij[:, 1]
+        start, stop = self.cell_start[cid], self.cell_start[cid + 1]
+        counts = stop - start
+        pair_pt = np.repeat(pts, counts)
+        k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        pair_tri = self.cell_tri[np.repeat(start, counts) + k]
+
+        a, b, c = (self.tri[pair_tri, i] for i in range(3))
+        q = xy[pair_pt]
+        e1, e2, r = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2], q - a[:, :2]
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # > 0: faces point up
+        lb = (r[:, 0] * e2[:, 1] - r[:, 1] * e2[:, 0]) / det
+        lc = (e1[:, 0] * r[:, 1] - e1[:, 1] * r[:, 0]) / det
+        eps = 1e-12  # points on a shared edge count as inside (no cracks)
+        ok = (lb >= -eps) & (lc >= -eps) & (lb + lc <= 1 + eps)
+        pair_pt, pair_tri = pair_pt[ok], pair_tri[ok]
+        z_hit = (a[:, 2] + lb * (b[:, 2] - a[:, 2]) + lc * (c[:, 2] - a[:, 2]))[ok]
+        # Keep the highest hit per point: sort by (point, z) and take each point's last.
+        order = np.lexsort((z_hit, pair_pt))
+        pair_pt, pair_tri, z_hit = pair_pt[order], pair_tri[order], z_hit[order]
+        last = np.r_[pair_pt[1:] != pair_pt[:-1], True] if len(pair_pt) else np.zeros(0, bool)
+        hit[pair_pt[last]] = True
+        z[pair_pt[last]] = z_hit[last]
+        face[pair_pt[last]] = pair_tri[last]
+        return hit, z, face
+
+    # -- closest point
+    def closest(self, p_W: np.ndarray, chunk_points: int = 20_000):
+        """(closest points (N, 3), face ids (N,)) on the top patch, exact."""
+        N, F = len(p_W), len(self.tri)
+        q_best = np.zeros((N, 3))
+        f_best = np.zeros(N, dtype=int)
+        d_best = np.full(N, np.inf)
+        todo, k = np.arange(N), min(F, 8)
+        while len(todo):
+            undecided = []
+            for s in range(0, len(todo), max(1, chunk_points * 8 // k)):
+                ids = todo[s:s + max(1, chunk_points * 8 // k)]
+                d_c, f_c = self.tree.query(p_W[ids], k=k)
+                d_c, f_c = d_c.reshape(len(ids), k), f_c.reshape(len(ids), k)
+                # Exact distances only where the bound says the triangle could win.
+                # (Candidates from the previous round are not skipped by position:
+                # ties in centroid distance may reorder them.)
+                need = d_c - self.radius[f_c] <= d_best[ids][:, None]
+                row, col = np.nonzero(need)
+                if len(row):
+                    t = self.tri[f_c[row, col]]
+                    p = p_W[ids[row]]
+                    q = _closest_point_on_triangles(p, t[:, 0], t[:, 1], t[:, 2])
+                    dist = np.linalg.norm(q - p, axis=1)
+                    # Best pair per point: sort by (point, distance), keep each point's first.
+                    order = np.lexsort((dist, row))
+                    first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
+                    better = dist[first] < d_best[ids[row[first]]]
+                    win = first[better]
+                    d_best[ids[row[win]]] = dist[win]
+                    q_best[ids[row[win]]] = q[win]
+                    f_best[ids[row[win]]] = f_c[row[win], col[win]]
+                # Every unchecked triangle is at least d_c[:, -1] - radius_max away.
+                if k < F:
+                    undecided.append(ids[d_c[:, -1] - self.radius_max < d_best[ids]])
+            todo = np.concatenate(undecided) if undecided else np.zeros(0, int)
+            k = min(F, 4 * k)
+        return q_best, f_best
+
+
+# ----------------------------------------------------------------------------- Roof
+
+
+class Roof:
+    """A metric roof in W: a top patch (the roof surface) plus the floor z = 0 around it.
+
+    Build with :meth:`platform`, :meth:`wedge_mat`, :meth:`two_module`,
+    :meth:`from_mesh` or :meth:`from_spec`; do not call ``Roof(...)`` directly.
+    """
+
+    def __init__(self, spec: dict, planar: _PlanarRoof | None = None, mesh: _MeshRoof | None = None):
+        assert (planar is None) != (mesh is None)
+        self._spec = spec
+        self._planar = planar
+        self._mesh = mesh
+
+    # ------------------------------------------------------------ constructors
+    @classmethod
+    def platform(cls, pitch_deg: float, run_m: float = 2.44, width_m: float = 1.22,
+                 low_edge_height_m: float = 0.0, thickness_m: float = 0.05,
+                 edge_x_m: float = 0.0) -> "Roof":
+        """The angle-adjustable lab platform (a plywood top; 9, 17 and 25 deg are used).
+
+        pitch_deg:          roof pitch from horizontal, degrees.
+        run_m:              *horizontal* run of the top from the lower edge (x = edge_x_m)
+                            to the high edge, metres (roofing's "run"; the slope length is
+                            run_m / cos(pitch)). For a fixed sheet length L, pass L cos(pitch).
+        width_m:            cross-slope width along y, centred on y = 0, metres.
+        low_edge_height_m:  height of the top surface at the lower edge, metres.
+        thickness_m:        plywood thickness, metres. Recorded in the spec only: the solid
+                            is filled down to the floor (nothing can pass under the roof in
+                            simulation), so the thickness changes no geometry query.
+        edge_x_m:           x of the lower edge in W, metres.
+        """
+        pitch_deg, run_m, width_m = float(pitch_deg), float(run_m), float(width_m)
+        low_edge_height_m, thickness_m, edge_x_m = float(low_edge_height_m), float(thickness_m), float(edge_x_m)
+        if not 0.0 <= pitch_deg < 80.0:
+            raise ValueError(f"pitch_deg must be in [0, 80), got {pitch_deg}")
+        if run_m <= 0 or width_m <= 0 or thickness_m <= 0:
+            raise ValueError("run_m, width_m and thickness_m must be positive")
+        if low_edge_height_m < 0:
+            raise ValueError("low_edge_height_m must be >= 0 (the roof stands on the floor)")
+        if pitch_deg == 0.0 and low_edge_height_m == 0.0:
+            raise ValueError("a 0 deg platform with its edge on the floor is the floor itself")
+        spec = dict(kind="platform", pitch_deg=pitch_deg, run_m=run_m, width_m=width_m,
+                    low_edge_height_m=low_edge_height_m, thickness_m=thickness_m, edge_x_m=edge_x_m)
+        return cls(spec, planar=_PlanarRoof(math.radians(pitch_deg), run_m, width_m,
+                                            low_edge_height_m, edge_x_m))
+
+    @classmethod
+    def wedge_mat(cls, width_m: float = 0.6096, run_m: float = 1.2192,
+                  low_edge_height_m: float = 0.1016, high_edge_height_m: float = 0.3556,
+                  edge_x_m: float = 0.0) -> "Roof":
+        """The physical test's wedge mat (Matladin gymnastics wedge), a closed solid on the floor.
+
+        Nominal 24 in wide, 48 in horizontal run, 4 in low edge, 14 in high edge:
+        pitch = atan(0.254 / 1.2192) = 11.768 deg. Rises along +x from x = edge_x_m.
+        """
+        width_m, run_m = float(width_m), float(run_m)
+        low_edge_height_m, high_edge_height_m, edge_x_m = (
+            float(low_edge_height_m), float(high_edge_height_m), float(edge_x_m))
+        if width_m <= 0 or run_m <= 0 or low_edge_height_m < 0 or high_edge_height_m <= low_edge_height_m:
+            raise ValueError("wedge needs width, run > 0 and high edge above a non-negative low edge")
+        spec = dict(kind="wedge_mat", width_m=width_m, run_m=run_m, low_edge_height_m=low_edge_height_m,
+                    high_edge_height_m=high_edge_height_m, edge_x_m=edge_x_m)
+        pitch_rad = math.atan2(high_edge_height_m - low_edge_height_m, run_m)
+        return cls(spec, planar=_PlanarRoof(pitch_rad, run_m, width_m, low_edge_height_m, edge_x_m))
+
+    @classmethod
+    def two_module(cls, pitch_deg: float, run_m: float = 2.44, module_width_m: float = 1.22,
+                   low_edge_height_m: float = 0.0, thickness_m: float = 0.05,
+                   edge_x_m: float = 0.0) -> "Roof":
+        """Two platform modules side by side (cross-slope width 2 * module_width_m), for pushing.
+
+        Same parameters as :meth:`platform`; the modules meet at y = 0 flush and
+        coplanar, so the top is one plane of width 2 * module_width_m centred on y = 0.
+        """
+        one = cls.platform(pitch_deg, run_m, 2.0 * float(module_width_m), low_edge_height_m,
+                           thickness_m, edge_x_m)
+        spec = dict(one.spec, kind="two_module", module_width_m=float(module_width_m))
+        del spec["width_m"]
+        return cls(spec, planar=one._planar)
+
+    @classmethod
+    def from_mesh(cls, path_or_trimesh, up_axis: str = "z", units: str = "m") -> "Roof":
+        """A roof from an OBJ / PLY / STL file (or a trimesh.Trimesh), e.g. a scanned roof.
+
+        up_axis: 'z' (already Z-up) or 'y' (Y-up, converted by a +90 deg rotation about x:
+                 (x, y, z) -> (x, -z, y)).
+        units:   the file's length unit: 'm', 'cm', 'mm', 'in' or 'ft'.
+        The mesh must be in W after this conversion, with the floor at z = 0.
+        Top patch: faces with normal_z > cos(60 deg), except horizontal faces at floor
+        level (within 1 cm of z = 0 or of the mesh's lowest point). The basis comes from
+        the least-squares plane through the top patch's vertices.
+        """
+        if up_axis not in ("z", "y"):
+            raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
+        if units not in _UNITS_TO_M:
+            raise ValueError(f"units must be one of {sorted(_UNITS_TO_M)}, got {units!r}")
+
+        if isinstance(path_or_trimesh, trimesh.Trimesh):
+            mesh = path_or_trimesh.copy()
+            source = dict(vertices=mesh.vertices.tolist(), faces=mesh.faces.tolist())
+        else:
+            path = Path(path_or_trimesh)
+            if not path.is_file():
+                raise FileNotFoundError(f"roof mesh not found: {path}")
+            if path.suffix.lower() not in _MESH_SUFFIXES:
+                raise ValueError(f"{path}: not a mesh file (expected one of {_MESH_SUFFIXES})")
+            try:
+                mesh = trimesh.load(path, force="mesh", process=True)
+            except Exception as err:
+                raise ValueError(f"{path}: could not be read as a mesh ({err})") from err
+            source = dict(path=str(path.resolve()), sha256=_sha256(path))
+        if not isinstance(mesh, trimesh.Trimesh):
+            raise ValueError(f"{path_or_trimesh}: not a triangle mesh (got {type(mesh).__name__})")
+        if len(mesh.faces) == 0:
+            raise ValueError(f"{path_or_trimesh}: the mesh is empty (no faces)")
+
+        spec = dict(kind="mesh", up_axis=up_axis, units=units, **source)
+        return cls._from_mesh_W(mesh, spec)
+
+    @classmethod
+    def _from_mesh_W(cls, mesh: trimesh.Trimesh, spec: dict) -> "Roof":
+        mesh = mesh.copy()
+        if spec["up_axis"] == "y":
+            mesh.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))
+        mesh.apply_scale(_UNITS_TO_M[spec["units"]])
+        extent_m = float(mesh.extents.max())
+        if extent_m > 50.0:
+            raise ValueError(
+                f"the mesh is {extent_m:.0f} m across with units={spec['units']!r}: a lab roof is a few "
+                f"metres, so the file is probably in millimetres; pass units='mm'")
+        if extent_m < 0.05:
+            raise ValueError(
+                f"the mesh is {extent_m * 1000:.1f} mm across with units={spec['units']!r}: a lab roof is a "
+                f"few metres, so the units are probably wrong (the file may be in metres: units='m')")
+
+        n_z = mesh.face_normals[:, 2]
+        z_faces = mesh.triangles[:, :, 2]
+        z_min = float(mesh.vertices[:, 2].min())
+        at_floor = np.zeros(len(n_z), bool)
+        for z_floor in {0.0, z_min}:
+            at_floor |= np.all(np.abs(z_faces - z_floor) <= _FLOOR_TOL_M, axis=1)
+        floor_face = (n_z > _FLOOR_FACE_MIN_NORMAL_Z) & at_floor
+        top = np.flatnonzero((n_z > _TOP_FACE_MIN_NORMAL_Z) & ~floor_face & (mesh.area_faces > 0))
+        if len(top) == 0:
+            raise ValueError("the mesh has no upward-facing faces above floor level "
+                             "(is it Y-up? pass up_axis='y')")
+        return cls(spec, mesh=_MeshRoof(mesh, top))
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "Roof":
+        """Rebuild a roof from :attr:`spec` (e.g. ``RobotMotion.meta["roof"]``)."""
+        spec = dict(spec)
+        kind = spec.pop("kind", None)
+        if kind == "mesh":
+            if "vertices" in spec:
+                mesh = trimesh.Trimesh(np.asarray(spec["vertices"], float), np.asarray(spec["faces"], int),
+                                       process=False)
+                return cls._from_mesh_W(mesh, dict(spec, kind="mesh"))
+            path = Path(spec["path"])
+            if path.is_file() and _sha256(path) != spec["sha256"]:
+                raise ValueError(f"{path}: the roof mesh changed since this spec was written")
+            return cls.from_mesh(path, up_axis=spec["up_axis"], units=spec["units"])
+        builders = {"platform": cls.platform, "wedge_mat": cls.wedge_mat, "two_module": cls.two_module}
+        if kind not in builders:
+            raise ValueError(f"unknown roof kind {kind!r} (expected one of {sorted(builders) + ['mesh']})")
+        try:
+            return builders[kind](**spec)
+        except TypeError as err:
+            raise ValueError(f"bad {kind} roof spec {spec}: {err}") from err
+
+    # ------------------------------------------------------------ the artifact
+    @property
+    def spec(self) -> dict:
+        """JSON-serializable description; :meth:`from_spec` rebuilds this roof from it."""
+        return dict(self._spec)
+
+    @property
+    def kind(self) -> str:
+        return self._spec["kind"]
+
+    @property
+    def pitch_deg(self) -> float:
+        """Angle between the roof normal and +z, degrees (fitted plane for a mesh roof)."""
+        return math.degrees(math.acos(min(1.0, float(self.basis()[2, 2]))))
+
+    def __repr__(self) -> str:
+        shown = {k: v for k, v in self._spec.items() if k not in ("vertices", "faces")}
+        return f"Roof({shown})"
+
+    def to_trimesh(self) -> trimesh.Trimesh:
+        """The roof solid in W (for collision and visualization); the floor is not included.
+
+        Parametric roofs: a closed prism from the top patch down to the floor.
+        Mesh roofs: the loaded mesh, converted to W (closed only if the file was).
+        """
+        return self._planar.to_trimesh() if self._planar else self._mesh.mesh_W.copy()
+
+    def export(self, path) -> Path:
+        """Write :meth:`to_trimesh` to an .obj, .stl or .ply file (atomically), metres, Z-up."""
+        path = Path(path)
+        file_type = path.suffix.lower().lstrip(".")
+        if "." + file_type not in _MESH_SUFFIXES:
+            raise ValueError(f"{path}: export supports {_MESH_SUFFIXES}")
+        data = self.to_trimesh().export(file_type=file_type)
+        return _atomic_write_bytes(path, data.encode() if isinstance(data, str) else data)
+
+    # ------------------------------------------------------------ frames
+    def basis(self) -> np.ndarray:
+        """R_WG (3x3): columns t_u (uphill), t_v (cross-slope, = n x t_u), n (outward normal)."""
+        return (self._planar or self._mesh).R_WG.copy()
+
+    def lower_edge(self) -> np.ndarray:
+        """(2, 3) endpoints of the lower edge in W, ordered along +t_v.
+
+        Mesh roofs: the u = min edge of the top patch's bounding rectangle in the
+        fitted plane's (t_u, t_v) coordinates.
+        """
+        if self._planar:
+            fp = self._planar.footprint_polygon()
+            return np.array([fp[0], fp[3]])
+        m = self._mesh
+        u0, (v0, v1) = m.uv_min[0], (m.uv_min[1], m.uv_max[1])
+        return np.array([m.p_WC + u0 * m.R_WG[:, 0] + v * m.R_WG[:, 1] for v in (v0, v1)])
+
+    def centerline(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_W, t_u): the lower edge's midpoint and the uphill direction of the centerline."""
+        return self.lower_edge().mean(axis=0), self.basis()[:, 0]
+
+    def footprint_polygon(self) -> np.ndarray:
+        """(K, 3) corners of the top patch in W, counter-clockwise seen from above.
+
+        Parametric roofs: the 4 rectangle corners, starting at the lower edge's -y end.
+        Mesh roofs: the top-patch vertices on the convex hull in the fitted plane.
+        """
+        return self._planar.footprint_polygon() if self._planar else self._mesh.footprint_W.copy()
+
+    # ------------------------------------------------------------ queries
+    def in_footprint(self, p_W) -> np.ndarray:
+        """(...,) bool: does the vertical line through p (x, y) cross the top patch?"""
+        xy, lead = _points(p_W, 2)
+        if self._planar:
+            return self._planar.in_footprint(xy).reshape(lead)
+        return self._mesh.vertical_hit(xy)[0].reshape(lead)
+
+    def closest_point(self, p_W) -> np.ndarray:
+        """(..., 3) Pi_G(p): the closest point on the roof top patch (never the floor)."""
+        p, lead = _points(p_W)
+        q = self._planar.closest_point(p) if self._planar else self._mesh.closest(p)[0]
+        return q.reshape(lead + (3,))
+
+    def signed_gap(self, p_W) -> np.ndarray:
+        """(...,) signed gap, metres; negative = penetration.
+
+        Over the footprint (vertically): n^T (p - Pi_G(p)), with the roof normal n
+        (mesh: the normal of the face holding Pi_G(p)). Elsewhere: p_z, the height
+        above the floor. See the module docstring for the rule's consequences.
+        """
+        p, lead = _points(p_W)
+        over = self.in_footprint(p)
+        gap = p[:, 2].copy()
+        if self._planar:
+            gap[over] = self._planar.roof_gap(p[over])
+        elif over.any():
+            q, f = self._mesh.closest(p[over])
+            gap[over] = np.einsum("ij,ij->i", self._mesh.n_W[f], p[over] - q)
+        return gap.reshape(lead)
+
+    def surface_height(self, xy) -> np.ndarray:
+        """(...,) z of the supporting surface under each (x, y): the roof top over the footprint, else 0."""
+        xy, lead = _points(xy, 2, "xy")
+        if self._planar:
+            return self._planar.surface_height(xy).reshape(lead)
+        return self._mesh.vertical_hit(xy)[1].reshape(lead)
+
+    def surface_normal(self, xy) -> np.ndarray:
+        """(..., 3) upward unit normal of the supporting surface under each (x, y) (floor: +z)."""
+        xy, lead = _points(xy, 2, "xy")
+        if self._planar:
+            n = self._planar.surface_normal(xy)
+        else:
+            hit, _, face = self._mesh.vertical_hit(xy)
+            n = np.where(hit[:, None], self._mesh.n_W[np.maximum(face, 0)], _Z_W)
+        return n.reshape(lead + (3,))
+
+    # ------------------------------------------------------------ dimensions
+    @property
+    def dimensions(self) -> dict:
+        """Parametric roofs: run, width, slope length and edge heights, metres; {} for mesh roofs."""
+        if not self._planar:
+            return {}
+        r = self._planar
+        return dict(run_m=r.run_m, width_m=r.width_m, slope_length_m=r.slope_length_m,
+                    low_edge_height_m=r.h0_m, high_edge_height_m=r.high_edge_height_m,
+                    edge_x_m=r.x0_m)
