@@ -1,0 +1,154 @@
+"""Stage composition: capture log -> human motion -> G1 motion -> motion registered to its roof.
+
+Each function takes and returns the artifacts of :mod:`roofopt.motion`; files are
+read and written only by :func:`run_clip` (and the CLI above it).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import g1
+from .capture import load_capture
+from .geometry import Roof
+from .kinematics import shared_kinematics, to_tracking_reference
+from .motion import HumanMotion, RobotMotion
+from .registration import apply_registration, register
+from .retargeting import RetargetConfig, retarget
+
+
+def annotation_path_for(log_path: Path) -> Path:
+    """``clip.txt.gz`` / ``clip.txt`` / ``clip.jsonl`` -> ``clip.annotation.json`` beside it."""
+    name = log_path.name
+    for suffix in (".txt.gz", ".jsonl.gz", ".txt", ".jsonl", ".npz", ".npy"):
+        if name.endswith(suffix):
+            return log_path.with_name(name[: -len(suffix)] + ".annotation.json")
+    return log_path.with_name(name + ".annotation.json")
+
+
+def load_annotation(path: Path) -> dict:
+    try:
+        ann = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: annotation file not found (it holds the roof and the "
+                                "measured registration of the clip)") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    for key in ("roof", "registration"):
+        if key not in ann:
+            raise ValueError(f"{path}: annotation lacks '{key}'")
+    for key in ("toe_to_edge_m", "lateral_offset_m"):
+        if key not in ann["registration"]:
+            raise ValueError(f"{path}: annotation registration lacks '{key}'")
+    return ann
+
+
+def initial_foot_points(motion: RobotMotion, frames: int = 5) -> dict[str, np.ndarray]:
+    """Sole and toe points of both feet over the first frames, in W (robot on the floor)."""
+    pts = g1.robot_points()
+    kin = shared_kinematics()
+    n = min(frames, motion.num_frames)
+    sole = kin.points_W(motion.qpos()[:n], pts.sole_points)
+    toe = kin.points_W(motion.qpos()[:n], {b: p[None] for b, p in pts.toe_points.items()})
+    return {"sole": np.concatenate(list(sole.values()), axis=1),  # (n, 10, 3)
+            "toe": np.concatenate(list(toe.values()), axis=1)}    # (n, 2, 3)
+
+
+def register_motion(motion: RobotMotion, roof: Roof, toe_to_edge_m: float,
+                    lateral_offset_m: float) -> RobotMotion:
+    """Place the motion relative to the roof from the hand-measured quantities.
+
+    Heading: the initial facing direction of the pelvis (its +x axis, horizontal).
+    Toe: the front-most toe point (along that heading) of the first frames.
+    Vertical: the lowest sole point of the first frames lands on the floor, since the
+    demonstrator starts standing on it; every later error (drift, sinking feet) is
+    kept for the refinement to fix.
+    """
+    from .kinematics import quat_wxyz_to_rot
+
+    feet = initial_foot_points(motion)
+    heading = quat_wxyz_to_rot(motion.root_quat[0]).apply([1.0, 0.0, 0.0])
+    heading[2] = 0.0
+    heading /= np.linalg.norm(heading)
+    toes = feet["toe"].mean(axis=0)                      # (2, 3) averaged over frames
+    p_toe = toes[np.argmax(toes @ heading)]
+    p_mid = feet["sole"].mean(axis=(0, 1))
+    sole_min_z = float(feet["sole"][..., 2].min())
+    reg = register(p_toe, p_mid, heading, toe_to_edge_m, lateral_offset_m, roof, sole_min_z_m=sole_min_z)
+    out = apply_registration(motion, reg)
+    out.meta["stage"] = "registered"
+    return out
+
+
+@dataclass
+class ClipOutputs:
+    human: Path
+    retargeted: Path
+    registered: Path
+    tracking_50hz: Path
+    report: Path
+
+
+def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progress=None) -> tuple[ClipOutputs, dict]:
+    """Ingest -> retarget -> register one clip; write every artifact under ``out_dir``.
+
+    ``progress``: optional callable(stage: str, done: int, total: int).
+    """
+    log_path, out_dir = Path(log_path), Path(out_dir)
+    ann_path = Path(annotation_path) if annotation_path else annotation_path_for(log_path)
+    ann = load_annotation(ann_path)
+    say = progress or (lambda *a: None)
+    timings = {}
+
+    t = time.perf_counter()
+    say("ingest", 0, 1)
+    human: HumanMotion = load_capture(log_path, fps=fps)
+    timings["ingest_s"] = time.perf_counter() - t
+    say("ingest", 1, 1)
+
+    res = retarget(human, RetargetConfig(), progress=lambda d, n: say("retarget", d, n))
+    timings["retarget_s"] = res.seconds
+
+    t = time.perf_counter()
+    roof = Roof.from_spec(ann["roof"])
+    reg = register_motion(res.motion, roof, float(ann["registration"]["toe_to_edge_m"]),
+                          float(ann["registration"]["lateral_offset_m"]))
+    reg.meta["task"] = ann.get("task")
+    reg.meta["annotation"] = str(ann_path)
+    ref50 = to_tracking_reference(reg, fps=50.0)
+    timings["register_and_resample_s"] = time.perf_counter() - t
+    say("register", 1, 1)
+
+    stem = ann_path.name[: -len(".annotation.json")]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    outs = ClipOutputs(
+        human=human.save(out_dir / f"{stem}.human.npz"),
+        retargeted=res.motion.save(out_dir / f"{stem}.retargeted.npz"),
+        registered=reg.save(out_dir / f"{stem}.registered.npz"),
+        tracking_50hz=ref50.save(out_dir / f"{stem}.tracking50.npz"),
+        report=out_dir / f"{stem}.report.json",
+    )
+    feet = initial_foot_points(reg, frames=reg.num_frames)
+    sole_gap = roof.signed_gap(feet["sole"].reshape(-1, 3)).reshape(feet["sole"].shape[:2])
+    report = {
+        "clip": str(log_path),
+        "synthetic": bool(human.meta.get("synthetic", False) or ann.get("synthetic", False)),
+        "frames_30hz": reg.num_frames,
+        "duration_s": reg.duration_s,
+        "native_rate_hz": human.meta.get("native_rate_hz"),
+        "retarget": res.summary(),
+        "registered_min_sole_gap_first_frame_m": float(sole_gap[0].min()),
+        "registered_lowest_sole_gap_m": {"min": float(sole_gap.min(axis=1).min()),
+                                         "max": float(sole_gap.min(axis=1).max())},
+        "timings_s": timings,
+        "warnings": human.meta.get("warnings", []),
+    }
+    tmp = outs.report.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(outs.report)
+    return outs, report
