@@ -132,6 +132,26 @@ class RobotPoints:
         return {"left": "left_ankle_roll_link", "right": "right_ankle_roll_link"}
 
 
+def fibonacci_directions(n: int) -> np.ndarray:
+    """(n, 3) nearly uniform unit vectors (deterministic)."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    phi = np.pi * (3 - np.sqrt(5)) * i
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def support_vertices(vertices: np.ndarray, n_directions: int = 400) -> np.ndarray:
+    """The hull vertices that are lowest along some of ``n_directions`` directions.
+
+    The lowest point of a convex body along a surface normal is one of these, up to
+    the angular spacing of the directions (a few mm for a hand): a small set that the
+    refinement can search every iteration instead of thousands of hull vertices.
+    """
+    idx = np.unique(np.argmax(vertices @ fibonacci_directions(n_directions).T, axis=0))
+    return vertices[idx]
+
+
 def _hull(mesh_path: Path, offset=(0.0, 0.0, 0.0)):
     import trimesh
 

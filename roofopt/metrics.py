@@ -1,0 +1,118 @@
+"""Kinematic metrics of the paper, one implementation for references and rollouts.
+
+E_foot      mean |signed distance| of the active support points to their surface
+E_work      mean |d_hand - d_w| over the work phase (d_hand: palm-centre clearance)
+hand gap    mean d_hand over the work phase
+d_handmesh  minimum signed distance over hand-hull vertices in the work phase
+success     E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0, whole work phase covered
+MPJPE_b/w   mean per-link position error of the 14 tracked links, base frame (root
+            translation and yaw removed) and world frame
+
+Distances are computed in metres; :func:`task_metrics` reports them in cm under the
+keys of ``roofopt metrics --json``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import g1
+from .kinematics import quat_wxyz_to_rot, shared_kinematics
+from .motion import RobotMotion
+from .semantics import TaskSpec
+
+SUCCESS = {"e_foot_max_cm": 2.0, "e_work_max_cm": 3.0, "d_handmesh_min_cm": 0.0}
+
+
+def support_gaps(motion: RobotMotion, roof, spec: TaskSpec) -> np.ndarray:
+    """Signed distances (N,) of every active support sole point to its assigned surface."""
+    pts = g1.robot_points()
+    kin = shared_kinematics()
+    out = []
+    q = motion.qpos()
+    for seg in spec.support:
+        body = pts.foot_bodies[seg.foot]
+        end = min(seg.end, motion.num_frames)
+        if end <= seg.start:
+            continue
+        p = kin.points_W(q[seg.start:end], {body: pts.sole_points[body]})[body]
+        out.append(roof.signed_gap(p).ravel() if seg.surface == "roof" else p[..., 2].ravel())
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def hand_clearance(motion: RobotMotion, roof, side: str, frames: np.ndarray) -> np.ndarray:
+    """(F,) palm-centre signed gap d_hand at the given frames."""
+    pts = g1.robot_points()
+    body = pts.hand_bodies[side]
+    p = shared_kinematics().points_W(motion.qpos()[frames], {body: pts.palm_centers[side][None]})[body][:, 0]
+    return roof.signed_gap(p)
+
+
+def hand_mesh_min_gap(motion: RobotMotion, roof, side: str, frames: np.ndarray) -> float:
+    pts = g1.robot_points()
+    body = pts.hand_bodies[side]
+    p = shared_kinematics().points_W(motion.qpos()[frames], {body: pts.hand_hull_vertices[side]})[body]
+    return float(roof.signed_gap(p).min())
+
+
+def task_metrics(motion: RobotMotion, roof, spec: TaskSpec, completed_frames: int | None = None) -> dict:
+    """The paper's work-task metrics (cm). ``completed_frames``: frames a rollout reached
+    (default: the whole motion); the work phase counts as covered only if reached."""
+    T = spec.num_frames
+    done = motion.num_frames if completed_frames is None else completed_frames
+    gaps = support_gaps(motion, roof, spec)
+    e_foot = float(np.mean(np.abs(gaps))) if len(gaps) else float("nan")
+    work = np.flatnonzero(spec.work_mask[:min(T, motion.num_frames)])
+    covered = bool(spec.work_mask.any()) and (not spec.work_mask[done:].any())
+    out = {"e_foot_cm": 100 * e_foot}
+    if spec.work_mask.any() and spec.d_w_m is not None and len(work):
+        d = np.stack([hand_clearance(motion, roof, h, work) for h in spec.task_hands])  # (H, F)
+        out["e_work_cm"] = 100 * float(np.mean(np.abs(d - spec.d_w_m)))
+        out["mean_hand_gap_cm"] = 100 * float(np.mean(d))
+        out["d_handmesh_cm"] = 100 * min(hand_mesh_min_gap(motion, roof, h, work) for h in spec.task_hands)
+        out["target_clearance_cm"] = 100 * spec.d_w_m
+    else:
+        safe = np.flatnonzero(spec.safety_mask[:motion.num_frames])
+        out["e_work_cm"] = None
+        out["mean_hand_gap_cm"] = None
+        out["d_handmesh_cm"] = (100 * min(hand_mesh_min_gap(motion, roof, h, safe) for h in spec.safe_hands)
+                                if len(safe) else None)
+        covered = done >= T
+    ok = (out["e_foot_cm"] <= SUCCESS["e_foot_max_cm"]
+          and (out["e_work_cm"] is None or out["e_work_cm"] <= SUCCESS["e_work_max_cm"])
+          and (out["d_handmesh_cm"] is None or out["d_handmesh_cm"] >= SUCCESS["d_handmesh_min_cm"])
+          and covered)
+    out["work_phase_covered"] = covered
+    out["success"] = bool(ok)
+    return out
+
+
+def tracked_link_positions(motion: RobotMotion, links=None) -> np.ndarray:
+    """(T, L, 3) world positions of the tracked links."""
+    kin = shared_kinematics()
+    links = links or g1.robot_points().tracked_links
+    idx = [kin.body_names.index(b) for b in links]
+    pos, _ = kin.body_poses(motion.qpos())
+    return pos[:, idx]
+
+
+def to_base_frame(p_W: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
+    """Express (T, L, 3) points in the root's heading frame (translation and yaw removed)."""
+    R = quat_wxyz_to_rot(root_quat).as_matrix()                    # (T, 3, 3)
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    c, s = np.cos(-yaw), np.sin(-yaw)
+    Rz = np.zeros((len(yaw), 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    return np.einsum("tij,tlj->tli", Rz, p_W - root_pos[:, None])
+
+
+def mpjpe(a: RobotMotion, b: RobotMotion, links=None, frames=None) -> dict:
+    """MPJPE_b and MPJPE_w (mm) between two motions over ``frames`` (default: all common)."""
+    T = min(a.num_frames, b.num_frames)
+    frames = np.arange(T) if frames is None else np.asarray(frames)
+    pa, pb = tracked_link_positions(a, links)[frames], tracked_link_positions(b, links)[frames]
+    w = np.linalg.norm(pa - pb, axis=-1).mean()
+    ba = to_base_frame(pa, a.root_pos[frames], a.root_quat[frames])
+    bb = to_base_frame(pb, b.root_pos[frames], b.root_quat[frames])
+    base = np.linalg.norm(ba - bb, axis=-1).mean()
+    return {"mpjpe_b_mm": 1000 * float(base), "mpjpe_w_mm": 1000 * float(w)}

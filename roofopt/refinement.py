@@ -1,0 +1,811 @@
+"""Task-semantic scene-grounded reference refinement (the paper's Eq. 1).
+
+    M* = argmin  l_sup L_sup + l_work L_work + l_mesh L_mesh + l_prior L_prior + l_smooth L_smooth
+
+Variables per frame t: delta_t = [dr_n, dq_S]: the root moved along the roof normal n
+and a selected subset S of leg, waist and task-arm joints,
+
+    p*_t = p_t + dr_n n,        q*_t = q_t + E dq_S,        q_lo <= q*_t <= q_hi.
+
+Every term is its own object (as mink's tasks are):
+
+- a *frame term* returns, for one frame, its weighted residuals r (m,) and their
+  Jacobian dr/d delta_t (m, nx) from Drake's kinematics (the plant of roofopt.g1);
+- a *trajectory term* is linear in the stacked deltas: r = A x with a constant
+  sparse A (prior, smoothness, first-frame).
+
+The program is a nonlinear least squares in x = [delta_0, ..., delta_{T-1}]. Each
+frame couples only to its neighbours (smoothness), so the Gauss-Newton normal
+matrix is banded (half-bandwidth 3 nx - 1); :func:`solve` exploits that:
+
+- ``"banded"`` (default): Levenberg-Marquardt steps, each a box-constrained QP
+  solved by an active-set loop on a banded Cholesky factorization (LAPACK pbtrf).
+- ``"osqp"`` / ``"clarabel"``: the same steps, each posed as a sparse
+  MathematicalProgram (block quadratic costs + bounding boxes) and solved by OSQP
+  or Clarabel through Drake.
+- ``"snopt"`` / ``"ipopt"``: the whole nonlinear program handed to a general NLP
+  solver through MathematicalProgram with analytic gradients (the reference solve
+  used to check the fast path on small clips).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from . import g1
+from .geometry import Roof
+from .motion import RobotMotion
+from .semantics import TaskSpec, project_to_surface
+
+LEGS = tuple(f"{s}_{j}_joint" for s in ("left", "right")
+             for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll"))
+WAIST = ("waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint")
+ARM = ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_roll", "wrist_pitch", "wrist_yaw")
+
+
+def arm_joints(side: str) -> tuple[str, ...]:
+    return tuple(f"{side}_{j}_joint" for j in ARM)
+
+
+class RefinementInfeasible(ValueError):
+    """A request the refinement cannot satisfy; the message names the term and frames."""
+
+
+def _frames_text(frames) -> str:
+    frames = np.asarray(frames)
+    if len(frames) == 0:
+        return "no frames"
+    runs, start = [], frames[0]
+    for a, b in zip(frames, frames[1:]):
+        if b != a + 1:
+            runs.append((start, a))
+            start = b
+    runs.append((start, frames[-1]))
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:8]) + (" ..." if len(runs) > 8 else "")
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+class ClipKinematics:
+    """Drake kinematics of a clip under the refinement's parameterization.
+
+    ``at(t, delta_t)`` sets frame t's refined configuration; then ``points(body, p_B)``
+    returns world positions (K, 3) and d p / d delta_t (K, 3, nx).
+    """
+
+    def __init__(self, motion: RobotMotion, n_W: np.ndarray, joints: tuple[str, ...]):
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        self._wrt = JacobianWrtVariable.kV
+        self.motion = motion
+        self.n_W = np.asarray(n_W, float)
+        self.drake = g1.DrakeG1()
+        self.plant, self.context = self.drake.plant, self.drake.context
+        names = motion.joint_names
+        self.joint_index = np.array([names.index(j) for j in joints])   # into the 29
+        self.v_index = np.array([self.plant.GetJointByName(j).velocity_start() for j in joints])
+        self.nx = 1 + len(joints)
+        self._frames = {}
+
+    def frame(self, body: str):
+        f = self._frames.get(body)
+        if f is None:
+            f = self._frames[body] = self.drake.frame(body)
+        return f
+
+    def configuration(self, t: int, delta_t: np.ndarray):
+        m = self.motion
+        q = m.joint_pos[t].copy()
+        q[self.joint_index] += delta_t[1:]
+        return m.root_pos[t] + delta_t[0] * self.n_W, m.root_quat[t], q
+
+    def at(self, t: int, delta_t: np.ndarray):
+        self.drake.set_configuration(*self.configuration(t, delta_t))
+
+    def points(self, body: str, p_B: np.ndarray, jacobian: bool = True):
+        f = self.frame(body)
+        P = np.atleast_2d(p_B).T
+        W = self.plant.world_frame()
+        p_W = self.plant.CalcPointsPositions(self.context, f, P, W).T
+        if not jacobian:
+            return p_W, None
+        Jv = self.plant.CalcJacobianTranslationalVelocity(self.context, self._wrt, f, P, W, W)
+        K = P.shape[1]
+        J = np.empty((K, 3, self.nx))
+        J[:, :, 0] = self.n_W
+        J[:, :, 1:] = Jv[:, self.v_index].reshape(K, 3, -1)
+        return p_W, J
+
+
+# ----------------------------------------------------------------------------- frame terms
+
+class FrameTerm:
+    """Residuals of one frame. Subclasses set ``name``, ``weight`` and ``active`` (T,) bool."""
+
+    name = "term"
+    weight = 1.0
+    active: np.ndarray
+
+    def residual(self, t: int, kin: ClipKinematics, jacobian: bool = True):
+        """Weighted residuals (m,) and their Jacobian (m, nx) (None if not asked)."""
+        raise NotImplementedError
+
+
+class FootAnchorTerm(FrameTerm):
+    """L_foot: five sole points per foot on their segment's fixed anchors."""
+
+    name = "foot"
+
+    def __init__(self, weight: float, anchors: dict[str, np.ndarray], active: dict[str, np.ndarray]):
+        # anchors[foot]: (T, 5, 3) anchor of each sole point (its segment's), active[foot]: (T,)
+        self.weight, self.anchors, self.active_by_foot = weight, anchors, active
+        self.active = np.any(np.stack(list(active.values())), axis=0)
+        self.points = g1.robot_points().sole_points
+        self.bodies = g1.robot_points().foot_bodies
+
+    def residual(self, t, kin, jacobian=True):
+        rs, Js = [], []
+        w = np.sqrt(self.weight)
+        for foot, on in self.active_by_foot.items():
+            if not on[t]:
+                continue
+            body = self.bodies[foot]
+            p, J = kin.points(body, self.points[body], jacobian)
+            rs.append(w * (p - self.anchors[foot][t]).ravel())
+            if jacobian:
+                Js.append(w * J.reshape(-1, kin.nx))
+        return np.concatenate(rs), (np.concatenate(Js) if jacobian else None)
+
+
+class PointTargetTerm(FrameTerm):
+    """A body point on a per-frame target: the work hand (L_work) or a knee patch (L_knee)."""
+
+    def __init__(self, name: str, weight: float, body: str, p_B: np.ndarray, targets_W: np.ndarray,
+                 active: np.ndarray):
+        self.name, self.weight, self.body, self.p_B = name, weight, body, np.asarray(p_B, float)
+        self.targets_W, self.active = targets_W, active
+
+    def residual(self, t, kin, jacobian=True):
+        p, J = kin.points(self.body, self.p_B[None], jacobian)
+        w = np.sqrt(self.weight)
+        return w * (p[0] - self.targets_W[t]), (w * J[0] if jacobian else None)
+
+
+class MeshClearanceTerm(FrameTerm):
+    """L_mesh: [m_b - min_v d_G(p_v)]_+ over a body's collision-hull vertices.
+
+    The lowest vertex is re-found at every evaluation (the body rotates as the
+    solve proceeds), in :meth:`prepare`, batched over all frames: bodies far from
+    every surface are skipped; for the others the K hull vertices lowest along the
+    local surface normal are measured exactly with the roof's signed gap and the
+    lowest one becomes that frame's residual vertex. The hinge is squared by the
+    least-squares form.
+    """
+
+    def __init__(self, name: str, weight: float, body: str, hull_B: np.ndarray, roof: Roof,
+                 margin_m: float, active: np.ndarray, candidates: int = 8):
+        self.name, self.weight, self.body = name, weight, body
+        self.hull_B = g1.support_vertices(np.asarray(hull_B, float))
+        self.roof, self.margin, self.active, self.k = roof, margin_m, active, candidates
+        # No vertex is further than this from the body origin: a body whose origin is
+        # higher than it above every surface cannot violate the margin.
+        self.radius = float(np.linalg.norm(self.hull_B, axis=1).max())
+        self.T = len(active)
+        self.v_B = np.zeros((self.T, 3))
+        self.gap = np.full(self.T, np.inf)
+
+    def prepare(self, R_WB: np.ndarray, p_WB: np.ndarray, frames: np.ndarray):
+        """Find each frame's lowest vertex from the body poses (F, 3, 3), (F, 3)."""
+        self.gap[:] = np.inf
+        origin_gap = np.minimum(p_WB[:, 2], self.roof.signed_gap(p_WB))
+        near = origin_gap < self.radius + self.margin
+        if not near.any():
+            return
+        f, R, p = frames[near], R_WB[near], p_WB[near]
+        n_W = self.roof.surface_normal(p[:, :2])                       # (F, 3)
+        heights = np.einsum("vi,fji,fj->fv", self.hull_B, R, n_W)      # hull_B @ R^T n
+        k = min(self.k, len(self.hull_B) - 1)
+        cand = np.argpartition(heights, k, axis=1)[:, :k]              # (F, K)
+        v = self.hull_B[cand]                                          # (F, K, 3)
+        gaps = self.roof.signed_gap(np.einsum("fij,fkj->fki", R, v) + p[:, None])
+        i = np.argmin(gaps, axis=1)
+        self.v_B[f] = v[np.arange(len(f)), i]
+        self.gap[f] = gaps[np.arange(len(f)), i]
+
+    def violated(self) -> np.ndarray:
+        return self.active & (self.gap < self.margin)
+
+    def residual(self, t, kin, jacobian=True):
+        w = np.sqrt(self.weight)
+        viol = self.margin - self.gap[t]
+        if viol <= 0:
+            return np.zeros(1), (np.zeros((1, kin.nx)) if jacobian else None)
+        if not jacobian:
+            return np.array([w * viol]), None
+        p, J = kin.points(self.body, self.v_B[t][None], True)
+        n = self.roof.surface_normal(p[0, :2])
+        return np.array([w * viol]), -w * (n @ J[0])[None]
+
+
+# ----------------------------------------------------------------------------- trajectory terms
+
+class TrajectoryTerm:
+    """Residuals linear in the stacked deltas: r = A x (A constant, sparse)."""
+
+    name = "trajectory"
+
+    def matrix(self, T: int, nx: int) -> sp.csr_matrix:
+        raise NotImplementedError
+
+
+class PriorTerm(TrajectoryTerm):
+    """L_prior = sum_t ||delta_t||_W^2 with a diagonal W (one weight per variable)."""
+
+    name = "prior"
+
+    def __init__(self, w_diag: np.ndarray, first_frame_extra: float = 0.0):
+        self.w, self.first = np.asarray(w_diag, float), first_frame_extra
+
+    def matrix(self, T, nx):
+        d = np.tile(self.w, T)
+        d[:nx] += self.first  # the first frame starts from the deployment pose: keep it close
+        return sp.diags(np.sqrt(d)).tocsr()
+
+
+class SmoothnessTerm(TrajectoryTerm):
+    """L_smooth = l_vel sum ||delta_t - delta_{t-1}||^2 + l_acc sum ||delta_{t+1} - 2 delta_t + delta_{t-1}||^2."""
+
+    name = "smooth"
+
+    def __init__(self, w_vel: float, w_acc: float):
+        self.w_vel, self.w_acc = w_vel, w_acc
+
+    def matrix(self, T, nx):
+        I = sp.identity(nx, format="csr")
+        blocks = []
+        if T >= 2 and self.w_vel > 0:
+            D1 = sp.diags([-np.ones(T - 1), np.ones(T - 1)], [0, 1], shape=(T - 1, T))
+            blocks.append(np.sqrt(self.w_vel) * sp.kron(D1, I))
+        if T >= 3 and self.w_acc > 0:
+            D2 = sp.diags([np.ones(T - 2), -2 * np.ones(T - 2), np.ones(T - 2)], [0, 1, 2], shape=(T - 2, T))
+            blocks.append(np.sqrt(self.w_acc) * sp.kron(D2, I))
+        return sp.vstack(blocks).tocsr() if blocks else sp.csr_matrix((0, T * nx))
+
+
+# ----------------------------------------------------------------------------- the problem
+
+@dataclass
+class RefineWeights:
+    """The lambdas of Eq. 1 (residuals in m and rad)."""
+
+    foot: float = 1e4
+    knee: float = 1e3
+    work: float = 1e4
+    mesh: float = 1e5
+    prior_root: float = 1.0        # per m^2 of dr_n
+    prior_leg: float = 0.01        # per rad^2
+    prior_waist: float = 1.0       # the waist moves the whole upper body: keep it
+    prior_arm: float = 0.01
+    first_frame: float = 10.0
+    vel: float = 1.0
+    acc: float = 10.0
+
+
+@dataclass
+class RefineConfig:
+    variant: str = "C"                      # "B" (support only) or "C" (support + work + mesh + knee)
+    weights: RefineWeights = field(default_factory=RefineWeights)
+    solver: str = "banded"                  # banded | osqp | clarabel | snopt | ipopt
+    max_iterations: int = 30
+    tolerance: float = 1e-4                 # relative cost decrease that ends the solve
+    infeasible_tol_m: float = 0.01          # work / support residual that counts as unmet
+    mesh_candidates: int = 8
+
+
+@dataclass
+class RefineResult:
+    motion: RobotMotion
+    x: np.ndarray                  # (T, nx) deltas
+    cost_history: list[float]
+    term_costs: dict[str, float]
+    seconds: float
+    iterations: int
+    solver: str
+
+
+class RefinementProblem:
+    """The stacked program of one clip: frame terms, trajectory terms, bounds."""
+
+    def __init__(self, motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig):
+        if spec.num_frames != motion.num_frames:
+            raise ValueError(f"task spec has {spec.num_frames} frames, motion {motion.num_frames}")
+        self.motion, self.roof, self.spec, self.cfg = motion, roof, spec, cfg
+        w = cfg.weights
+        arms = tuple(j for h in (spec.task_hands if cfg.variant == "C" else ()) for j in arm_joints(h))
+        self.joints = LEGS + WAIST + arms
+        self.n_W = roof.basis()[:, 2]
+        self.kin = ClipKinematics(motion, self.n_W, self.joints)
+        self.T, self.nx = motion.num_frames, self.kin.nx
+        pts = g1.robot_points()
+
+        self.frame_terms: list[FrameTerm] = [self._foot_term(w.foot)]
+        if cfg.variant in ("B", "C"):
+            for side in ("left", "right"):
+                if spec.knee_mask(side).any():
+                    self.frame_terms.append(self._knee_term(side, w.knee))
+        if cfg.variant == "C":
+            for h in spec.task_hands:
+                if spec.work_mask.any():
+                    self.frame_terms.append(self._work_term(h, w.work))
+            for h in spec.safe_hands:
+                self.frame_terms.append(MeshClearanceTerm(
+                    f"mesh_{h}_hand", w.mesh, pts.hand_bodies[h], pts.hand_hull_vertices[h], roof,
+                    spec.config.mesh_margin_m, spec.safety_mask.copy(), cfg.mesh_candidates))
+            for side in ("left", "right"):
+                outside_contact = ~spec.knee_mask(side)
+                self.frame_terms.append(MeshClearanceTerm(
+                    f"mesh_{side}_knee", w.mesh, pts.knee_bodies[side], pts.knee_hull_vertices[side], roof,
+                    spec.config.mesh_margin_m, outside_contact, cfg.mesh_candidates))
+        self.frame_terms = [ft for ft in self.frame_terms if ft.active.any()]
+
+        prior = np.array([w.prior_root] + [w.prior_leg if j in LEGS else w.prior_waist if j in WAIST else w.prior_arm
+                                           for j in self.joints])
+        self.traj_terms: list[TrajectoryTerm] = [PriorTerm(prior, w.first_frame), SmoothnessTerm(w.vel, w.acc)]
+        self.A = sp.vstack([tt.matrix(self.T, self.nx) for tt in self.traj_terms]).tocsr()
+        self.H_traj = (self.A.T @ self.A).tocsr()
+
+        lo, hi = g1.joint_limits()
+        q = motion.joint_pos[:, self.kin.joint_index]
+        self.x_lo = np.concatenate([np.full((self.T, 1), -np.inf), lo[self.kin.joint_index] - q], axis=1)
+        self.x_hi = np.concatenate([np.full((self.T, 1), np.inf), hi[self.kin.joint_index] - q], axis=1)
+        # a raw motion slightly outside a limit: allow its own value, never further out
+        self.x_lo = np.minimum(self.x_lo, 0.0)
+        self.x_hi = np.maximum(self.x_hi, 0.0)
+
+    # -- terms built from the task spec
+    def _foot_term(self, weight: float) -> FootAnchorTerm:
+        pts = g1.robot_points()
+        T = self.T
+        sole = {}
+        for foot, body in pts.foot_bodies.items():
+            sole[foot] = np.stack([self._raw_points(t, body, pts.sole_points[body]) for t in range(T)])
+        anchors = {f: np.zeros((T, 5, 3)) for f in sole}
+        active = {f: np.zeros(T, bool) for f in sole}
+        for seg in self.spec.support:
+            med = np.median(sole[seg.foot][seg.start:seg.end], axis=0)     # (5, 3)
+            if seg.surface == "roof":
+                over = self.roof.in_footprint(med)
+                if not over.all():
+                    raise RefinementInfeasible(
+                        f"support term: foot {seg.foot} anchored on the roof in frames "
+                        f"{seg.start}-{seg.end - 1}, but sole points {np.flatnonzero(~over).tolist()} "
+                        "lie outside the roof footprint")
+            anchors[seg.foot][seg.start:seg.end] = project_to_surface(med, seg.surface, self.roof)
+            active[seg.foot][seg.start:seg.end] = True
+        self.sole_raw = sole
+        return FootAnchorTerm(weight, anchors, active)
+
+    def _raw_points(self, t, body, p_B):
+        self.kin.at(t, np.zeros(self.kin.nx))
+        return self.kin.points(body, p_B, jacobian=False)[0]
+
+    def _work_term(self, hand: str, weight: float) -> PointTargetTerm:
+        pts = g1.robot_points()
+        body, palm = pts.hand_bodies[hand], pts.palm_centers[hand]
+        work = self.spec.work_mask
+        targets = np.zeros((self.T, 3))
+        frames = np.flatnonzero(work)
+        p_h = np.stack([self._raw_points(t, body, palm[None])[0] for t in frames])
+        proj = self.roof.closest_point(p_h)
+        over = self.roof.in_footprint(p_h)
+        if not over.all():
+            raise RefinementInfeasible(f"work term: the {hand} hand is not over the roof in work frames "
+                                       f"{_frames_text(frames[~over])}")
+        targets[frames] = proj + self.spec.d_w_m * self.n_W
+        return PointTargetTerm(f"work_{hand}_hand", weight, body, palm, targets, work.copy())
+
+    def _knee_term(self, side: str, weight: float) -> PointTargetTerm:
+        pts = g1.robot_points()
+        body, c = pts.knee_bodies[side], pts.knee_patch_centers[side]
+        mask = self.spec.knee_mask(side)
+        targets = np.zeros((self.T, 3))
+        frames = np.flatnonzero(mask)
+        p_k = np.stack([self._raw_points(t, body, c[None])[0] for t in frames])
+        targets[frames] = self.roof.closest_point(p_k) + self.spec.config.knee_contact_margin_m * self.n_W
+        return PointTargetTerm(f"knee_{side}", weight, body, c, targets, mask)
+
+    # -- evaluation
+    def frame_residuals(self, x: np.ndarray, jacobian: bool = True):
+        """Per frame: list of (term name, r, J).
+
+        One pass over the frames evaluates the kinematic terms and records the poses
+        of the mesh terms' bodies; the mesh terms then find their lowest vertices in a
+        batch, and a second pass visits only the frames where a mesh term bites.
+        """
+        out = [[] for _ in range(self.T)]
+        mesh = [ft for ft in self.frame_terms if isinstance(ft, MeshClearanceTerm)]
+        other = [ft for ft in self.frame_terms if not isinstance(ft, MeshClearanceTerm)]
+        other_on = np.stack([ft.active for ft in other]) if other else np.zeros((0, self.T), bool)
+        mesh_on = np.stack([ft.active for ft in mesh]) if mesh else np.zeros((0, self.T), bool)
+        bodies = sorted({ft.body for ft in mesh})
+        handles = {b: self.kin.plant.GetBodyByName(b) for b in bodies}
+        pose_frames = np.flatnonzero(mesh_on.any(axis=0))
+        slot = np.full(self.T, -1)
+        slot[pose_frames] = np.arange(len(pose_frames))
+        R = {b: np.empty((len(pose_frames), 3, 3)) for b in bodies}
+        p = {b: np.empty((len(pose_frames), 3)) for b in bodies}
+        for t in np.flatnonzero(other_on.any(axis=0) | mesh_on.any(axis=0)):
+            self.kin.at(t, x[t])
+            for k, ft in enumerate(other):
+                if other_on[k, t]:
+                    r, J = ft.residual(t, self.kin, jacobian)
+                    out[t].append((ft.name, r, J))
+            if slot[t] >= 0:
+                for b in bodies:
+                    X = self.kin.plant.EvalBodyPoseInWorld(self.kin.context, handles[b])
+                    R[b][slot[t]], p[b][slot[t]] = X.rotation().matrix(), X.translation()
+        if not mesh:
+            return out
+        for ft in mesh:
+            sel = ft.active[pose_frames]
+            ft.prepare(R[ft.body][sel], p[ft.body][sel], pose_frames[sel])
+        bite = np.stack([ft.violated() for ft in mesh])
+        for t in np.flatnonzero(bite.any(axis=0)):
+            self.kin.at(t, x[t])
+            for k, ft in enumerate(mesh):
+                if bite[k, t]:
+                    r, J = ft.residual(t, self.kin, jacobian)
+                    out[t].append((ft.name, r, J))
+        return out
+
+    def cost(self, x: np.ndarray, per_term: bool = False):
+        fr = self.frame_residuals(x, jacobian=False)
+        terms = {}
+        for items in fr:
+            for name, r, _ in items:
+                terms[name] = terms.get(name, 0.0) + float(r @ r)
+        xf = x.ravel()
+        for tt in self.traj_terms:
+            r = tt.matrix(self.T, self.nx) @ xf
+            terms[tt.name] = float(r @ r)
+        total = sum(terms.values())
+        return (total, terms) if per_term else total
+
+    def hessian_vector(self, blocks: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """H d for the Gauss-Newton H = blockdiag(blocks) + H_traj."""
+        T, nx = self.T, self.nx
+        return np.einsum("tij,tj->ti", blocks, d.reshape(T, nx)).ravel() + self.H_traj @ d
+
+    def normal_equations(self, x: np.ndarray):
+        """Gauss-Newton H (as per-frame blocks + constant trajectory part), gradient g, cost."""
+        fr = self.frame_residuals(x, jacobian=True)
+        nx, T = self.nx, self.T
+        blocks = np.zeros((T, nx, nx))
+        g = np.zeros(T * nx)
+        cost = 0.0
+        for t, items in enumerate(fr):
+            if not items:
+                continue
+            r = np.concatenate([it[1] for it in items])
+            J = np.concatenate([it[2] for it in items])
+            blocks[t] = J.T @ J
+            g[t * nx:(t + 1) * nx] = J.T @ r
+            cost += float(r @ r)
+        xf = x.ravel()
+        Hx = self.H_traj @ xf
+        g += Hx
+        cost += float(xf @ Hx)
+        return blocks, g, cost
+
+    def apply(self, x: np.ndarray) -> RobotMotion:
+        m = self.motion
+        joint_pos = m.joint_pos.copy()
+        joint_pos[:, self.kin.joint_index] += x[:, 1:]
+        lo, hi = g1.joint_limits()
+        joint_pos = np.clip(joint_pos, np.minimum(lo, m.joint_pos), np.maximum(hi, m.joint_pos))
+        return m.replace(root_pos=m.root_pos + x[:, :1] * self.n_W, joint_pos=joint_pos)
+
+
+# ----------------------------------------------------------------------------- banded step
+
+class BandedSystem:
+    """Symmetric banded normal matrix (LAPACK lower storage) of the stacked program."""
+
+    def __init__(self, H_traj: sp.csr_matrix, T: int, nx: int):
+        self.T, self.nx, self.n = T, nx, T * nx
+        # Frame terms fill nx x nx diagonal blocks; trajectory terms couple a variable
+        # with itself one and two frames away. So the half-bandwidth is 2 nx, not 3 nx - 1.
+        self.bw = 2 * nx
+        coo = sp.tril(H_traj).tocoo()
+        if len(coo.row) and (coo.row - coo.col).max() > self.bw:
+            raise ValueError("trajectory terms couple variables further than two frames apart")
+        self.base = np.zeros((self.bw + 1, self.n))
+        np.add.at(self.base, (coo.row - coo.col, coo.col), coo.data)
+        ii, jj = np.tril_indices(nx)
+        self._blk = (ii, jj)
+        self._rows = (ii - jj)[None, :]
+        self._cols = (np.arange(T)[:, None] * nx + jj[None, :])
+
+    def assemble(self, blocks: np.ndarray, mu: float) -> np.ndarray:
+        ab = self.base.copy()
+        ii, jj = self._blk
+        ab[self._rows.repeat(self.T, 0), self._cols] += blocks[:, ii, jj]
+        ab[0] += mu
+        return ab
+
+    def solve_box(self, ab: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  fixed0: np.ndarray | None = None, max_rounds: int = 12):
+        """min 0.5 d'Hd + g'd  s.t. lo <= d <= hi (H from ``ab``), by an active-set loop.
+
+        ``fixed0``: the variables held at a bound by the previous step (a warm start:
+        successive Gauss-Newton steps share almost all of their active bounds).
+        Returns the step and the final active set.
+        """
+        n = self.n
+        fixed = np.zeros(n, bool) if fixed0 is None else fixed0.copy()
+        at_lo = np.zeros(n, bool)
+        if fixed.any():
+            grad0 = g  # at d = 0
+            at_lo = fixed & (grad0 > 0)
+            fixed &= (at_lo & (lo > -np.inf)) | (~at_lo & (hi < np.inf))
+        d_fixed = np.where(at_lo, lo, hi)
+        d = np.zeros(n)
+        for _ in range(max_rounds):
+            abf, rhs = ab, -g
+            if fixed.any():
+                idx = np.flatnonzero(fixed)
+                rhs = rhs - self.matvec(ab, np.where(fixed, d_fixed, 0.0))
+                abf = ab.copy()
+                abf[:, idx] = 0.0                       # the fixed columns (lower storage)
+                for k in range(1, self.bw + 1):         # and the fixed rows
+                    cols = idx - k
+                    abf[k, cols[cols >= 0]] = 0.0
+                abf[0, idx] = 1.0
+                rhs[idx] = d_fixed[idx]
+            d = scipy.linalg.solveh_banded(abf, rhs, lower=True, check_finite=False)
+            below, above = (d < lo - 1e-12) & ~fixed, (d > hi + 1e-12) & ~fixed
+            if not (below | above).any():
+                if not fixed.any():
+                    return d, fixed
+                # release bounds whose multiplier has the wrong sign
+                grad = self.matvec(ab, d) + g
+                release = fixed & (((d_fixed <= lo) & (grad < 0)) | ((d_fixed >= hi) & (grad > 0)))
+                if not release.any():
+                    return d, fixed
+                fixed &= ~release
+                continue
+            fixed |= below | above
+            d_fixed = np.where(below, lo, np.where(above, hi, d_fixed))
+        return np.clip(d, lo, hi), fixed
+
+    def matvec(self, ab: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """H v from the lower band storage."""
+        n = self.n
+        y = ab[0] * v
+        for k in range(1, self.bw + 1):
+            y[k:] += ab[k, : n - k] * v[: n - k]
+            y[: n - k] += ab[k, : n - k] * v[k:]
+        return y
+
+    def _to_sparse(self, ab: np.ndarray) -> sp.csr_matrix:
+        diags = [ab[k, : self.n - k] for k in range(self.bw + 1)]
+        L = sp.diags(diags, [-k for k in range(self.bw + 1)], shape=(self.n, self.n))
+        return (L + sp.triu(L.T, 1)).tocsr()
+
+
+# ----------------------------------------------------------------------------- solvers
+
+def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
+    """Levenberg-Marquardt outer loop (Nielsen's damping update from the gain ratio).
+
+    ``step_fn(blocks, g, mu, lo, hi)`` returns the box-constrained Gauss-Newton step.
+    A trial point is evaluated with its Jacobians at once: when it is accepted (the
+    usual case) that evaluation is the next linearization.
+    """
+    T, nx = problem.T, problem.nx
+    x = np.zeros((T, nx))
+    blocks, g, cost = problem.normal_equations(x)
+    history = [cost]
+    diag_max = max(float(np.einsum("tii->", blocks) / max(1, T * nx)), 1.0)
+    mu, nu = 1e-4 * diag_max, 2.0
+    it = 0
+    for it in range(1, cfg.max_iterations + 1):
+        lo = (problem.x_lo - x).ravel()
+        hi = (problem.x_hi - x).ravel()
+        d = step_fn(blocks, g, mu, lo, hi)
+        predicted = -(2 * g @ d + d @ problem.hessian_vector(blocks, d))
+        x_new = x + d.reshape(T, nx)
+        trial = problem.normal_equations(x_new)
+        rho = (cost - trial[2]) / predicted if predicted > 0 else -1.0
+        if rho > 0:
+            decrease = cost - trial[2]
+            x, (blocks, g, cost) = x_new, trial
+            history.append(cost)
+            mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
+            nu = 2.0
+            if decrease < cfg.tolerance * cost:
+                break
+        else:
+            mu *= nu
+            nu *= 2
+            if mu > 1e8 * diag_max:
+                break
+    return x, history, it
+
+
+def _solve_banded(problem: RefinementProblem, cfg: RefineConfig):
+    system = BandedSystem(problem.H_traj, problem.T, problem.nx)
+    active = {"set": None}
+
+    def step(blocks, g, mu, lo, hi):
+        d, active["set"] = system.solve_box(system.assemble(blocks, mu), g, lo, hi, active["set"])
+        return d
+
+    return _lm_solve(problem, step, cfg)
+
+
+def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
+    """Each LM step as a sparse MathematicalProgram: block quadratic costs + bounds."""
+    from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
+
+    T, nx = problem.T, problem.nx
+    prog = MathematicalProgram()
+    d = prog.NewContinuousVariables(T, nx, "d")
+    dflat = d.ravel()
+    H_traj = problem.H_traj.tocoo()
+    # constant trajectory Hessian as one sparse-structured cost per coupled frame pair
+    frame_costs = [prog.AddQuadraticCost(np.zeros((nx, nx)), np.zeros(nx), d[t], is_convex=True) for t in range(T)]
+    Ht = problem.H_traj.tocsr()
+    pair_costs = []
+    for t in range(T):
+        for s in range(t, min(T, t + 3)):
+            blk = Ht[t * nx:(t + 1) * nx, s * nx:(s + 1) * nx].toarray()
+            if not np.any(blk):
+                continue
+            if s == t:
+                Q = blk
+                vars_ = d[t]
+            else:
+                Q = np.block([[np.zeros((nx, nx)), blk], [blk.T, np.zeros((nx, nx))]])
+                vars_ = np.concatenate([d[t], d[s]])
+            pair_costs.append(prog.AddQuadraticCost(Q, np.zeros(len(vars_)), vars_, is_convex=None))
+    del H_traj
+    bbox = prog.AddBoundingBoxConstraint(np.full(T * nx, -1e20), np.full(T * nx, 1e20), dflat)
+    solver = OsqpSolver() if cfg.solver == "osqp" else ClarabelSolver()
+    opts = SolverOptions()
+    if cfg.solver == "osqp":
+        for k, v in (("eps_abs", 1e-9), ("eps_rel", 1e-9), ("max_iter", 20000), ("polish", 1)):
+            opts.SetOption(solver.solver_id(), k, v)
+
+    def step(blocks, g, mu, lo, hi):
+        for t in range(T):
+            frame_costs[t].evaluator().UpdateCoefficients(blocks[t] + mu * np.eye(nx), g[t * nx:(t + 1) * nx])
+        bbox.evaluator().UpdateLowerBound(np.maximum(lo, -1e20))
+        bbox.evaluator().UpdateUpperBound(np.minimum(hi, 1e20))
+        res = solver.Solve(prog, None, opts)
+        if not res.is_success():
+            raise RuntimeError(f"{cfg.solver} failed on a refinement step: {res.get_solution_result()}")
+        return res.GetSolution(dflat)
+
+    return _lm_solve(problem, step, cfg)
+
+
+def _solve_nlp(problem: RefinementProblem, cfg: RefineConfig):
+    """The whole program to SNOPT / IPOPT, cost and analytic gradient from the terms."""
+    from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+    from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
+
+    T, nx = problem.T, problem.nx
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(T * nx, "x")
+    history = []
+
+    def f(z):
+        if z.dtype == object:  # AutoDiffXd: value and gradient from the residuals
+            zv = ExtractValue(z).ravel()
+            _, g, c = problem.normal_equations(zv.reshape(T, nx))
+            dz = ExtractGradient(z)
+            history.append(c)
+            return AutoDiffXd(c, (2 * g) @ dz)
+        return problem.cost(np.asarray(z).reshape(T, nx))
+
+    prog.AddCost(f, x)
+    lo, hi = problem.x_lo.ravel(), problem.x_hi.ravel()
+    prog.AddBoundingBoxConstraint(np.where(np.isfinite(lo), lo, -1e20), np.where(np.isfinite(hi), hi, 1e20), x)
+    solver = SnoptSolver() if cfg.solver == "snopt" else IpoptSolver()
+    opts = SolverOptions()
+    if cfg.solver == "snopt":
+        opts.SetOption(solver.solver_id(), "Major optimality tolerance", 1e-8)
+        opts.SetOption(solver.solver_id(), "Major iterations limit", 5000)
+    else:
+        opts.SetOption(solver.solver_id(), "tol", 1e-10)
+        opts.SetOption(solver.solver_id(), "max_iter", 3000)
+        opts.SetOption(solver.solver_id(), "hessian_approximation", "limited-memory")
+    res = solver.Solve(prog, np.zeros(T * nx), opts)
+    xs = res.GetSolution(x).reshape(T, nx)
+    return xs, history, len(history)
+
+
+SOLVERS = {"banded": _solve_banded, "osqp": _solve_qp_steps, "clarabel": _solve_qp_steps,
+           "snopt": _solve_nlp, "ipopt": _solve_nlp}
+
+
+def check_feasibility(problem: RefinementProblem, x: np.ndarray):
+    """Raise RefinementInfeasible naming the term and frames whose request stays unmet."""
+    tol = problem.cfg.infeasible_tol_m
+    bad = {}
+    fr = problem.frame_residuals(x, jacobian=False)
+    for ft in problem.frame_terms:
+        if isinstance(ft, MeshClearanceTerm):
+            continue
+        frames = []
+        for t in np.flatnonzero(ft.active):
+            for name, r, _ in fr[t]:
+                if name == ft.name:
+                    per_point = np.linalg.norm(r.reshape(-1, 3), axis=1) / np.sqrt(ft.weight)
+                    if per_point.max() > tol:
+                        frames.append(t)
+        if frames:
+            bad[ft.name] = frames
+    if bad:
+        lines = [f"{name}: residual above {100 * tol:.1f} cm in frames {_frames_text(f)}" for name, f in bad.items()]
+        raise RefinementInfeasible("refinement cannot meet the request (joint limits or reach):\n  " + "\n  ".join(lines))
+
+
+def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | None = None,
+           check: bool = True) -> RefineResult:
+    """Refine a registered motion (variant B or C of the paper)."""
+    cfg = cfg or RefineConfig()
+    if cfg.variant not in ("B", "C"):
+        raise ValueError(f"refine() builds variants B and C; got {cfg.variant!r} (A and M: see variants())")
+    if cfg.solver not in SOLVERS:
+        raise ValueError(f"unknown solver {cfg.solver!r}; one of {sorted(SOLVERS)}")
+    t0 = time.perf_counter()
+    problem = RefinementProblem(motion, roof, spec, cfg)
+    x, history, iters = SOLVERS[cfg.solver](problem, cfg)
+    seconds = time.perf_counter() - t0
+    if check:
+        check_feasibility(problem, x)
+    _, terms = problem.cost(x, per_term=True)
+    out = problem.apply(x)
+    out.meta["stage"] = f"refined_{cfg.variant}"
+    out.meta["refinement"] = {"variant": cfg.variant, "solver": cfg.solver, "iterations": iters,
+                              "seconds": seconds, "cost_history": history, "term_costs": terms,
+                              "joints": list(problem.joints)}
+    return RefineResult(out, x, history, terms, seconds, iters, cfg.solver)
+
+
+def uniform_offset(motion: RobotMotion, roof: Roof, spec: TaskSpec) -> RobotMotion:
+    """Variant M: one vertical offset, as a user would choose it: the one that puts the
+    support sole points on their surfaces on average."""
+    from .kinematics import shared_kinematics
+
+    pts = g1.robot_points()
+    kin = shared_kinematics()
+    gaps = []
+    for foot, body in pts.foot_bodies.items():
+        mask = spec.support_mask(foot)
+        if not mask.any():
+            continue
+        p = kin.points_W(motion.qpos()[mask], {body: pts.sole_points[body]})[body]
+        gaps.append(roof.signed_gap(p).ravel())
+    dz = -float(np.mean(np.concatenate(gaps))) if gaps else 0.0
+    out = motion.replace(root_pos=motion.root_pos + np.array([0.0, 0.0, dz]))
+    out.meta["stage"] = "refined_M"
+    out.meta["refinement"] = {"variant": "M", "uniform_offset_z_m": dz}
+    return out
+
+
+def variants(motion: RobotMotion, roof: Roof, spec: TaskSpec, solver: str = "banded",
+             check: bool = True) -> dict[str, RobotMotion]:
+    """The reference-level ablation: A (registered raw), M, B, C."""
+    a = motion.replace()
+    a.meta["stage"] = "refined_A"
+    return {"A": a, "M": uniform_offset(motion, roof, spec),
+            "B": refine(motion, roof, spec, RefineConfig(variant="B", solver=solver), check=check).motion,
+            "C": refine(motion, roof, spec, RefineConfig(variant="C", solver=solver), check=check).motion}
