@@ -38,6 +38,12 @@ _LEG = {"Left_Hip", "Right_Hip", "Left_Knee", "Right_Knee", "Left_Ankle", "Right
 _ARM = {"Left_Elbow", "Right_Elbow", "Left_Wrist", "Right_Wrist", "Left_Hand", "Right_Hand"}
 
 
+# SMPL's pelvis joint sits ~4 cm above the hip centres; the G1's pelvis origin sits
+# 13 cm above its hip_roll joints. The human pelvis therefore maps to this point of
+# the G1 pelvis (hip centre + a scaled 3 cm), and the spine scale is measured from it.
+PELVIS_KEYPOINT_B = (0.0, 0.0, -0.10)
+
+
 @dataclass(frozen=True)
 class Keypoint:
     """A human joint matched to a point on a robot body (p_B in the body frame, m)."""
@@ -51,12 +57,13 @@ class Keypoint:
 def default_keypoints() -> tuple[Keypoint, ...]:
     pts = g1.robot_points()
     palm = {s: tuple(float(v) for v in pts.palm_centers[s]) for s in ("left", "right")}
-    kps = [Keypoint("Pelvis", "pelvis", (0.0, 0.0, 0.0), 10.0),
-           Keypoint("Spine3", "torso_link", (0.0, 0.0, 0.15), 5.0),
-           Keypoint("Neck", "torso_link", (0.0, 0.0, 0.30), 3.0)]
+    # The torso's orientation is fixed by the two shoulder keypoints over the pelvis;
+    # spine joints are not matched (their heights differ too much between SMPL and G1).
+    kps = [Keypoint("Pelvis", "pelvis", PELVIS_KEYPOINT_B, 10.0)]
     for side, S in (("left", "Left"), ("right", "Right")):
         kps += [
-            Keypoint(f"{S}_Hip", f"{side}_hip_roll_link", (0.0, 0.0, 0.0), 10.0),
+            # the G1's hips are 3-6 cm wider than a scaled human's: a light weight
+            Keypoint(f"{S}_Hip", f"{side}_hip_roll_link", (0.0, 0.0, 0.0), 2.0),
             Keypoint(f"{S}_Knee", f"{side}_knee_link", (0.0, 0.0, 0.0), 10.0),
             Keypoint(f"{S}_Ankle", f"{side}_ankle_roll_link", (0.0, 0.0, 0.0), 100.0),
             Keypoint(f"{S}_Foot", f"{side}_ankle_roll_link", (0.10, 0.0, -0.02), 100.0),
@@ -71,11 +78,12 @@ def default_keypoints() -> tuple[Keypoint, ...]:
 @dataclass
 class RetargetConfig:
     keypoints: tuple[Keypoint, ...] = field(default_factory=default_keypoints)
-    iterations_first: int = 40      # Gauss-Newton steps on the first frame (cold start)
+    iterations_first: int = 60      # Gauss-Newton steps on the first frame (cold start)
     iterations: int = 4             # steps per later frame (warm-started)
     damping: float = 1e-3           # Levenberg damping, added to the normal matrix
     temporal_weight: float = 0.3    # pull toward the previous frame's solution (per DoF)
     posture_weight: float = 0.02    # pull of under-determined joints (ankle roll, wrist roll, waist) to 0
+    max_step: float = 0.25          # rad (and m) per Gauss-Newton step, trust region
     robot_height_scale: dict | None = None  # override the measured scales {"leg","spine","arm"}
 
 
@@ -110,7 +118,7 @@ def _median_length(p: np.ndarray, names, a: str, b: str) -> float:
 @dataclass(frozen=True)
 class RobotProportions:
     leg_m: float    # hip -> knee -> ankle
-    spine_m: float  # pelvis -> shoulder-centre
+    spine_m: float  # pelvis keypoint -> shoulder-centre
     arm_m: float    # shoulder -> elbow -> wrist
 
 
@@ -128,7 +136,7 @@ def robot_proportions() -> RobotProportions:
     arm = 0.5 * sum(d(f"{s}_shoulder_roll_link", f"{s}_elbow_link") + d(f"{s}_elbow_link", f"{s}_wrist_yaw_link")
                     for s in ("left", "right"))
     shoulder_mid = 0.5 * (P["left_shoulder_roll_link"] + P["right_shoulder_roll_link"])
-    spine = float(np.linalg.norm(shoulder_mid - P["pelvis"]))
+    spine = float(np.linalg.norm(shoulder_mid - (P["pelvis"] + np.asarray(PELVIS_KEYPOINT_B))))
     return RobotProportions(leg, spine, arm)
 
 
@@ -177,8 +185,10 @@ class _FrameIK:
     def __init__(self, keypoints, cfg: RetargetConfig):
         import mujoco
 
+        from .kinematics import shared_kinematics
+
         self.mj = mujoco
-        self.model = g1.load_mujoco_model()
+        self.model = shared_kinematics().model   # read only here; loading the XML costs ~0.5 s
         self.data = mujoco.MjData(self.model)
         self.nv = self.model.nv
         self.kp = keypoints
@@ -188,6 +198,7 @@ class _FrameIK:
         self.p_B = np.array([k.p_B for k in keypoints])
         self.sqrt_w = np.sqrt(np.array([k.weight for k in keypoints]))
         self.cfg = cfg
+        self.max_step = cfg.max_step
         lo, hi = g1.joint_limits()
         self.q_lo, self.q_hi = np.asarray(lo), np.asarray(hi)
         self.jacp = np.zeros((3, self.nv))
@@ -229,6 +240,11 @@ class _FrameIK:
             g += np.r_[np.zeros(6), np.full(self.nv - 6, W_t)] * dq_prev
             g[6:] -= self.posture[6:] * qpos[7:]
             dx = np.linalg.solve(H, g)
+            # A trust region on the step: undamped Gauss-Newton overshoots on large
+            # rotations (fast turns, deep stoops) and can fold a limb the wrong way.
+            step = np.abs(dx).max()
+            if step > self.max_step:
+                dx *= self.max_step / step
             mj.mj_integratePos(m, qpos, dx, 1.0)
             np.clip(qpos[7:], self.q_lo, self.q_hi, out=qpos[7:])
         return qpos
@@ -238,8 +254,7 @@ def retarget(human: HumanMotion, cfg: RetargetConfig | None = None, progress=Non
     """Retarget a whole clip. ``progress``: optional callable(frames_done, total)."""
     cfg = cfg or RetargetConfig()
     t0 = time.perf_counter()
-    missing = [k.human for k in cfg.keypoints if k.human not in human.joint_names and not k.human.endswith("_Hand")
-               and k.human != "Neck"]
+    missing = [k.human for k in cfg.keypoints if k.human not in human.joint_names and not k.human.endswith("_Hand")]
     if missing:
         raise ValueError(f"retargeting needs human joints {sorted(set(missing))}")
     scales = cfg.robot_height_scale or measure_scales(human)
@@ -257,7 +272,7 @@ def retarget(human: HumanMotion, cfg: RetargetConfig | None = None, progress=Non
     qpos = np.zeros(nq)
     # Cold start: pelvis at its target, heading from the hips, legs slightly bent.
     pel = targets[0, [k.human for k in kps].index("Pelvis")]
-    qpos[:3] = pel
+    qpos[:3] = pel - np.asarray(PELVIS_KEYPOINT_B)
     hips = [human.joint_names.index(n) for n in ("Left_Hip", "Right_Hip")]
     lateral = human.positions[0, hips[0]] - human.positions[0, hips[1]]
     yaw = np.arctan2(lateral[1], lateral[0]) - np.pi / 2  # robot +y is its left
