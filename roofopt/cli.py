@@ -1,4 +1,4 @@
-"""Command line: ``roofopt demo | ingest | retarget | generate`` (``python -m roofopt.cli``)."""
+"""Command line: ``roofopt demo | ingest | retarget | refine | metrics | inspect | generate``."""
 
 from __future__ import annotations
 
@@ -36,8 +36,58 @@ class _Progress:
             b.close()
 
 
+def _write_text_atomic(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path
+
+
+METRIC_KEYS = ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success")
+
+
+def ablation_markdown(table: dict, header: str) -> str:
+    cols = ["variant", "E_foot (cm)", "E_work (cm)", "mean hand gap (cm)", "d_handmesh (cm)", "success",
+            "MPJPE_b vs raw (mm)", "non-task upper body MPJPE_b (mm)"]
+    fmt = lambda v: "-" if v is None else (("yes" if v else "no") if isinstance(v, bool) else f"{v:.3f}")
+    lines = [header, "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for name, r in table.items():
+        vals = [r.get(k) for k in METRIC_KEYS] + [r.get("mpjpe_b_mm"), r.get("upper_body_non_task_mpjpe_b_mm")]
+        lines.append("| " + " | ".join([name] + [fmt(v) for v in vals]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver: str, html: bool, prog) -> dict:
+    """Variants A/M/B/C, task spec, metrics table, plots and (optionally) the HTML view."""
+    from . import inspection
+    from .pipeline import ground_clip, roof_of
+
+    prog("refine", 0, 1)
+    refs, spec, table = ground_clip(motion, annotation, solver=solver)
+    prog("refine", 1, 1)
+    roof = roof_of(motion)
+    paths = {"task_spec": str(spec.save(outs_dir / f"{stem}.taskspec.npz"))}
+    for name, m in refs.items():
+        paths[f"reference_{name}"] = str(m.save(outs_dir / f"{stem}.ref_{name}.npz"))
+    synthetic = bool(motion.meta.get("synthetic"))
+    header = (f"# Reference-level ablation, {stem} ({'SYNTHETIC data' if synthetic else 'recorded data'}; "
+              f"task {spec.task}, target clearance {'-' if spec.d_w_m is None else f'{100 * spec.d_w_m:.1f} cm'})\n\n"
+              "Metrics of the references themselves (no policy), measured by roofopt.metrics.")
+    paths["table_md"] = str(_write_text_atomic(outs_dir / f"{stem}.ablation.md", ablation_markdown(table, header)))
+    paths["table_json"] = str(_write_text_atomic(outs_dir / f"{stem}.ablation.json", json.dumps(table, indent=2)))
+    paths["plot"] = str(inspection.plot_gaps(refs, roof, spec, outs_dir / f"{stem}.gaps.png",
+                                             title=f"{stem}: gaps per variant ({'synthetic' if synthetic else 'recorded'})"))
+    if html:
+        prog("inspect", 0, 1)
+        mc = inspection.record_meshcat(refs["C"], roof, raw=refs["A"], spec=spec)
+        paths["html"] = str(inspection.save_html(mc, outs_dir / f"{stem}.inspect.html"))
+        prog("inspect", 1, 1)
+    return {"outputs": paths, "table": table, "solve_seconds": refs["C"].meta["refinement"]["seconds"]}
+
+
 def _cmd_demo(args) -> int:
-    from .pipeline import run_clip
+    from .pipeline import load_annotation, run_clip, annotation_path_for
 
     clip = Path(args.clip)
     if not clip.exists():
@@ -45,8 +95,14 @@ def _cmd_demo(args) -> int:
         return 2
     prog = _Progress(not args.json)
     outs, report = run_clip(clip, args.out, progress=prog)
+    from .motion import RobotMotion
+
+    stem = outs.report.name[: -len(".report.json")]
+    grounding = _write_grounding(Path(args.out), stem, RobotMotion.load(outs.registered),
+                                 load_annotation(annotation_path_for(clip)), args.solver, not args.no_html, prog)
     prog.close()
-    summary = {"outputs": {k: str(v) for k, v in vars(outs).items()}, **report}
+    summary = {"outputs": {**{k: str(v) for k, v in vars(outs).items()}, **grounding["outputs"]}, **report,
+               "ablation": grounding["table"], "refine_seconds": grounding["solve_seconds"]}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -57,9 +113,85 @@ def _cmd_demo(args) -> int:
         g = report["registered_lowest_sole_gap_m"]
         print(f"registered: lowest sole gap per frame ranges {100 * g['min']:+.1f} .. {100 * g['max']:+.1f} cm"
               " (raw capture errors, left for the refinement)")
+        print(f"refinement C: {summary['refine_seconds']:.2f} s")
+        print(Path(summary["outputs"]["table_md"]).read_text())
         for k, v in summary["outputs"].items():
-            print(f"  {k:14s} {v}")
+            print(f"  {k:16s} {v}")
     return 0
+
+
+def _load_annotation_for(motion_path: Path, annotation: str | None, motion) -> tuple[dict, str]:
+    from .pipeline import load_annotation
+
+    if annotation:
+        return load_annotation(Path(annotation)), annotation
+    ann = motion.meta.get("annotation")
+    if not ann:
+        raise ValueError(f"{motion_path}: no --annotation given and the motion names none")
+    return load_annotation(Path(ann)), ann
+
+
+def _cmd_refine(args) -> int:
+    from .motion import RobotMotion
+
+    path = Path(args.motion)
+    motion = RobotMotion.load(path)
+    ann, _ = _load_annotation_for(path, args.annotation, motion)
+    stem = path.name.split(".")[0]
+    prog = _Progress(not args.json)
+    res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog)
+    prog.close()
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(Path(res["outputs"]["table_md"]).read_text())
+        for k, v in res["outputs"].items():
+            print(f"  {k:16s} {v}")
+    return 0
+
+
+def _cmd_metrics(args) -> int:
+    from .metrics import task_metrics
+    from .motion import RobotMotion
+    from .pipeline import roof_of, task_spec_for
+    from .semantics import TaskSpec
+
+    path = Path(args.motion)
+    motion = RobotMotion.load(path)
+    roof = roof_of(motion)
+    if args.spec:
+        spec = TaskSpec.load(args.spec)
+    else:
+        ann, src = _load_annotation_for(path, args.annotation, motion)
+        spec = task_spec_for(motion, roof, ann, source=src)
+    m = task_metrics(motion, roof, spec)
+    out = {k: m[k] for k in METRIC_KEYS}
+    out["synthetic"] = bool(motion.meta.get("synthetic"))
+    print(json.dumps(out) if args.json else "\n".join(f"{k}: {v}" for k, v in out.items()))
+    return 0
+
+
+def _cmd_inspect(args) -> int:
+    from . import inspection
+    from .motion import RobotMotion
+    from .pipeline import roof_of
+    from .semantics import TaskSpec
+
+    motion = RobotMotion.load(args.motion)
+    raw = RobotMotion.load(args.raw) if args.raw else None
+    spec = TaskSpec.load(args.spec) if args.spec else None
+    mc = inspection.record_meshcat(motion, roof_of(motion), raw=raw, spec=spec)
+    if args.html:
+        print(inspection.save_html(mc, args.html))
+        return 0
+    print(f"Meshcat at {mc.web_url()} (Ctrl-C to quit)")
+    try:
+        import time
+
+        while True:
+            time.sleep(1)
+    except KeyboardInterrupt:
+        return 0
 
 
 def _cmd_ingest(args) -> int:
@@ -104,7 +236,32 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--clip", default=str(DEFAULT_CLIP))
     d.add_argument("--out", default="runs/demo")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    d.add_argument("--solver", default="banded", help="refinement solver: banded | osqp | clarabel | snopt | ipopt")
+    d.add_argument("--no-html", action="store_true", help="skip the Meshcat HTML file")
     d.set_defaults(func=_cmd_demo)
+
+    rf = sub.add_parser("refine", help="variants A/M/B/C of a registered motion, with metrics and plots")
+    rf.add_argument("motion", help="a registered RobotMotion .npz (roofopt retarget writes one)")
+    rf.add_argument("--annotation", default=None, help="default: the annotation the motion names")
+    rf.add_argument("--out", required=True)
+    rf.add_argument("--solver", default="banded")
+    rf.add_argument("--html", action="store_true", help="also write the Meshcat HTML view of C against A")
+    rf.add_argument("--json", action="store_true")
+    rf.set_defaults(func=_cmd_refine)
+
+    me = sub.add_parser("metrics", help="E_foot, E_work, hand gap, d_handmesh, success of a motion")
+    me.add_argument("motion")
+    me.add_argument("--annotation", default=None)
+    me.add_argument("--spec", default=None, help="a saved TaskSpec .npz instead of the annotation")
+    me.add_argument("--json", action="store_true")
+    me.set_defaults(func=_cmd_metrics)
+
+    ins = sub.add_parser("inspect", help="animate a motion on its roof in Drake's Meshcat")
+    ins.add_argument("motion")
+    ins.add_argument("--raw", default=None, help="a second motion drawn translucent (e.g. the raw reference)")
+    ins.add_argument("--spec", default=None, help="TaskSpec .npz: show support and work phases")
+    ins.add_argument("--html", default=None, help="write a self-contained HTML file instead of serving")
+    ins.set_defaults(func=_cmd_inspect)
 
     i = sub.add_parser("ingest", help="parse a capture log and resample it (HumanMotion .npz)")
     i.add_argument("log")

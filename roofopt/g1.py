@@ -66,6 +66,30 @@ def _urdf_mesh_files(urdf_text: str) -> list[str]:
     return sorted(set(re.findall(r'filename="(?:package://[^/]+/)?meshes/([^"]+)"', urdf_text)))
 
 
+# Unitree's meshes total ~47 MB as OBJ text; a Meshcat page would embed them all.
+# The Drake copy is only drawn (kinematics and the named points never read it), so
+# its meshes are vertex-clustered on this grid: ~1 MB, visually the same robot.
+VISUAL_VOXEL_M = 0.004
+
+
+def decimate(mesh, voxel_m: float):
+    """Vertex clustering: merge vertices on a voxel grid, drop collapsed triangles."""
+    import trimesh
+
+    key = np.floor(np.asarray(mesh.vertices) / voxel_m).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    counts = np.bincount(inverse)
+    centers = np.zeros((len(first), 3))
+    np.add.at(centers, inverse, np.asarray(mesh.vertices))
+    centers /= counts[:, None]
+    faces = inverse[np.asarray(mesh.faces)]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    # drop duplicate triangles, keeping each survivor's original winding
+    _, first_of = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    return trimesh.Trimesh(centers, faces[np.sort(first_of)], process=False)
+
+
 @functools.lru_cache(maxsize=None)
 def drake_urdf_path() -> Path:
     """A copy of Unitree's URDF whose meshes are OBJ (Drake refuses STL), in the cache.
@@ -77,7 +101,7 @@ def drake_urdf_path() -> Path:
     src_dir = description_dir()
     urdf_text = (src_dir / URDF_NAME).read_text()
     meshes = _urdf_mesh_files(urdf_text)
-    h = hashlib.sha256(urdf_text.encode())
+    h = hashlib.sha256(urdf_text.encode() + f"voxel={VISUAL_VOXEL_M}".encode())
     for m in meshes:
         h.update((src_dir / "meshes" / m).read_bytes())
     out_dir = cache_root() / f"g1_drake_{h.hexdigest()[:16]}"
@@ -92,8 +116,8 @@ def drake_urdf_path() -> Path:
     try:
         (tmp / "meshes").mkdir()
         for m in meshes:
-            mesh = trimesh.load(src_dir / "meshes" / m, force="mesh", process=False)
-            obj = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False)
+            mesh = decimate(trimesh.load(src_dir / "meshes" / m, force="mesh", process=False), VISUAL_VOXEL_M)
+            obj = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False, digits=5)
             (tmp / "meshes" / (Path(m).stem + ".obj")).write_text(obj)
         text = re.sub(r"<collision>.*?</collision>", "", urdf_text, flags=re.S)
         text = re.sub(r'filename="(?:package://[^/]+/)?meshes/([^"]+)\.(?:STL|stl)"',

@@ -152,3 +152,50 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     tmp.write_text(json.dumps(report, indent=2))
     tmp.replace(outs.report)
     return outs, report
+
+
+# ----------------------------------------------------------------------------- scene grounding
+
+def task_spec_for(motion: RobotMotion, roof: Roof, annotation: dict, cfg=None, source: str = "annotation"):
+    """Psi of a registered motion: support and knee contact inferred from its own sole
+    centres and knee patches, work and safety phases from the annotation."""
+    from .semantics import SemanticsConfig, build_task_spec
+
+    pts = g1.robot_points()
+    kin = shared_kinematics()
+    q = motion.qpos()
+    sole = {f: kin.points_W(q, {b: pts.sole_points[b][4:5]})[b][:, 0] for f, b in pts.foot_bodies.items()}
+    knee = {s: kin.points_W(q, {b: pts.knee_patch_centers[s][None]})[b][:, 0] for s, b in pts.knee_bodies.items()}
+    return build_task_spec(sole, knee, motion.fps, roof, annotation, cfg or SemanticsConfig(), source=source)
+
+
+def roof_of(motion: RobotMotion) -> Roof:
+    if "roof" not in motion.meta:
+        raise ValueError("the motion names no roof in its metadata: register it first (roofopt retarget)")
+    return Roof.from_spec(motion.meta["roof"])
+
+
+def ground_clip(motion: RobotMotion, annotation: dict, solver: str = "banded", source: str = "annotation"):
+    """Variants A/M/B/C of a registered motion, its task spec, and each variant's metrics."""
+    from .metrics import mpjpe, task_metrics
+    from .refinement import variants as make_variants
+
+    roof = roof_of(motion)
+    spec = task_spec_for(motion, roof, annotation, source=source)
+    refs = make_variants(motion, roof, spec, solver=solver)
+    table = {}
+    for name, m in refs.items():
+        row = task_metrics(m, roof, spec)
+        row.update(mpjpe(motion, m))
+        row["upper_body_non_task_mpjpe_b_mm"] = non_task_upper_body_mpjpe(motion, m, spec)
+        table[name] = row
+    return refs, spec, table
+
+
+def non_task_upper_body_mpjpe(raw: RobotMotion, refined: RobotMotion, spec) -> float:
+    """Base-frame MPJPE (mm) of the upper-body tracked links that belong to no task arm."""
+    from .metrics import mpjpe
+
+    links = ["torso_link"] + [f"{s}_{l}" for s in ("left", "right") if s not in spec.task_hands
+                              for l in ("shoulder_roll_link", "elbow_link", "wrist_yaw_link")]
+    return mpjpe(raw, refined, links=links)["mpjpe_b_mm"]

@@ -75,7 +75,9 @@ class ClipKinematics:
     """Drake kinematics of a clip under the refinement's parameterization.
 
     ``at(t, delta_t)`` sets frame t's refined configuration; then ``points(body, p_B)``
-    returns world positions (K, 3) and d p / d delta_t (K, 3, nx).
+    returns world positions (K, 3) and d p / d delta_t (K, 3, nx). The raw
+    configurations are laid out in Drake's q order once, so setting a frame is one
+    copy, two indexed adds and ``SetPositions`` (this runs ~10^4 times per solve).
     """
 
     def __init__(self, motion: RobotMotion, n_W: np.ndarray, joints: tuple[str, ...]):
@@ -86,10 +88,16 @@ class ClipKinematics:
         self.n_W = np.asarray(n_W, float)
         self.drake = g1.DrakeG1()
         self.plant, self.context = self.drake.plant, self.drake.context
+        self.world = self.plant.world_frame()
         names = motion.joint_names
         self.joint_index = np.array([names.index(j) for j in joints])   # into the 29
         self.v_index = np.array([self.plant.GetJointByName(j).velocity_start() for j in joints])
+        self.q_index = np.array([self.plant.GetJointByName(j).position_start() for j in joints])
         self.nx = 1 + len(joints)
+        self.q_raw = np.empty((motion.num_frames, self.plant.num_positions()))
+        for t in range(motion.num_frames):
+            self.drake.set_configuration(motion.root_pos[t], motion.root_quat[t], motion.joint_pos[t])
+            self.q_raw[t] = self.plant.GetPositions(self.context)
         self._frames = {}
 
     def frame(self, body: str):
@@ -98,23 +106,19 @@ class ClipKinematics:
             f = self._frames[body] = self.drake.frame(body)
         return f
 
-    def configuration(self, t: int, delta_t: np.ndarray):
-        m = self.motion
-        q = m.joint_pos[t].copy()
-        q[self.joint_index] += delta_t[1:]
-        return m.root_pos[t] + delta_t[0] * self.n_W, m.root_quat[t], q
-
     def at(self, t: int, delta_t: np.ndarray):
-        self.drake.set_configuration(*self.configuration(t, delta_t))
+        q = self.q_raw[t].copy()
+        q[4:7] += delta_t[0] * self.n_W          # Drake's floating base: [quat, xyz, joints]
+        q[self.q_index] += delta_t[1:]
+        self.plant.SetPositions(self.context, q)
 
     def points(self, body: str, p_B: np.ndarray, jacobian: bool = True):
         f = self.frame(body)
-        P = np.atleast_2d(p_B).T
-        W = self.plant.world_frame()
-        p_W = self.plant.CalcPointsPositions(self.context, f, P, W).T
+        P = p_B.reshape(-1, 3).T
+        p_W = self.plant.CalcPointsPositions(self.context, f, P, self.world).T
         if not jacobian:
             return p_W, None
-        Jv = self.plant.CalcJacobianTranslationalVelocity(self.context, self._wrt, f, P, W, W)
+        Jv = self.plant.CalcJacobianTranslationalVelocity(self.context, self._wrt, f, P, self.world, self.world)
         K = P.shape[1]
         J = np.empty((K, 3, self.nx))
         J[:, :, 0] = self.n_W
@@ -232,6 +236,33 @@ class MeshClearanceTerm(FrameTerm):
         return np.array([w * viol]), -w * (n @ J[0])[None]
 
 
+def sole_anchor(median_W: np.ndarray, sole_B: np.ndarray, projected_W: np.ndarray, n_W: np.ndarray) -> np.ndarray:
+    """Support anchors of one foot segment: the sole layout placed flat on the surface.
+
+    The paper projects each sole point's median onto the surface. Projected one by
+    one, the points of a foot that was tilted against the surface come out closer
+    together than the rigid sole allows, so no configuration reaches all five and
+    the solve ends with a residual. Here the rigid sole layout (coplanar points in
+    the foot frame) is laid flat on the surface at the in-plane pose that best fits
+    the projected medians (2-D Procrustes in the surface tangent plane): every anchor
+    still lies on the surface, and all five are reachable at once.
+    """
+    n = n_W / np.linalg.norm(n_W)
+    t1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(n, t1)
+    c_W = projected_W.mean(axis=0)
+    target = np.stack([(projected_W - c_W) @ t1, (projected_W - c_W) @ t2], axis=1)   # (5, 2)
+    local = sole_B[:, :2] - sole_B[:, :2].mean(axis=0)                               # (5, 2)
+    U, _, Vt = np.linalg.svd(local.T @ target)
+    R2 = (U @ Vt).T
+    if np.linalg.det(R2) < 0:   # a reflection would mirror the foot
+        U[:, -1] *= -1
+        R2 = (U @ Vt).T
+    placed = local @ R2.T                                                            # (5, 2)
+    return c_W + placed[:, :1] * t1 + placed[:, 1:] * t2
+
+
 # ----------------------------------------------------------------------------- trajectory terms
 
 class TrajectoryTerm:
@@ -288,9 +319,9 @@ class RefineWeights:
     work: float = 1e4
     mesh: float = 1e5
     prior_root: float = 1.0        # per m^2 of dr_n
-    prior_leg: float = 0.01        # per rad^2
+    prior_leg: float = 0.1         # per rad^2
     prior_waist: float = 1.0       # the waist moves the whole upper body: keep it
-    prior_arm: float = 0.01
+    prior_arm: float = 0.1
     first_frame: float = 10.0
     vel: float = 1.0
     acc: float = 10.0
@@ -302,8 +333,9 @@ class RefineConfig:
     weights: RefineWeights = field(default_factory=RefineWeights)
     solver: str = "banded"                  # banded | osqp | clarabel | snopt | ipopt
     max_iterations: int = 30
-    tolerance: float = 1e-4                 # relative cost decrease that ends the solve
-    infeasible_tol_m: float = 0.01          # work / support residual that counts as unmet
+    tolerance: float = 1e-3                 # relative cost decrease that ends the solve
+    infeasible_tol_m: float = 0.01          # work / support gap error that counts as unmet
+    max_anchor_shift_m: float = 0.08        # slide of a support anchor that straddles the roof edge
     mesh_candidates: int = 8
 
 
@@ -378,17 +410,37 @@ class RefinementProblem:
         active = {f: np.zeros(T, bool) for f in sole}
         for seg in self.spec.support:
             med = np.median(sole[seg.foot][seg.start:seg.end], axis=0)     # (5, 3)
-            if seg.surface == "roof":
-                over = self.roof.in_footprint(med)
-                if not over.all():
-                    raise RefinementInfeasible(
-                        f"support term: foot {seg.foot} anchored on the roof in frames "
-                        f"{seg.start}-{seg.end - 1}, but sole points {np.flatnonzero(~over).tolist()} "
-                        "lie outside the roof footprint")
-            anchors[seg.foot][seg.start:seg.end] = project_to_surface(med, seg.surface, self.roof)
+            body = pts.foot_bodies[seg.foot]
+            anchors[seg.foot][seg.start:seg.end] = self._segment_anchor(seg, med, pts.sole_points[body])
             active[seg.foot][seg.start:seg.end] = True
         self.sole_raw = sole
         return FootAnchorTerm(weight, anchors, active)
+
+    def _segment_anchor(self, seg, median_W: np.ndarray, sole_B: np.ndarray) -> np.ndarray:
+        """The five anchors of a support segment, wholly on its assigned surface.
+
+        A foot planted across the roof's edge (part of the sole over the roof, part
+        over the floor) cannot lie flat on either; the anchor set is slid, in steps of
+        5 mm along the surface, to the nearest placement that lies wholly on the
+        assigned surface. Beyond ``max_anchor_shift_m`` the request is infeasible.
+        """
+        roof, cfg = self.roof, self.cfg
+        on_roof = seg.surface == "roof"
+        centre = roof.footprint_polygon().mean(axis=0)
+        n = roof.surface_normal(median_W.mean(axis=0)[:2]) if on_roof else np.array([0.0, 0.0, 1.0])
+        direction = (centre - median_W.mean(axis=0)) * (1 if on_roof else -1)
+        direction -= (direction @ n) * n
+        direction /= max(np.linalg.norm(direction), 1e-9)
+        for shift in np.arange(0.0, cfg.max_anchor_shift_m + 1e-9, 0.005):
+            med = median_W + shift * direction
+            anchor = sole_anchor(med, sole_B, project_to_surface(med, seg.surface, roof), n)
+            inside = roof.in_footprint(anchor)
+            if (inside.all() if on_roof else not inside.any()):
+                return anchor
+        raise RefinementInfeasible(
+            f"support term: foot {seg.foot} in frames {seg.start}-{seg.end - 1} is assigned to the {seg.surface} "
+            f"but its sole straddles the roof edge by more than {100 * cfg.max_anchor_shift_m:.0f} cm "
+            f"(sole points outside the {seg.surface}: {np.flatnonzero(inside != on_roof).tolist()})")
 
     def _raw_points(self, t, body, p_B):
         self.kin.at(t, np.zeros(self.kin.nx))
@@ -679,7 +731,7 @@ def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
     solver = OsqpSolver() if cfg.solver == "osqp" else ClarabelSolver()
     opts = SolverOptions()
     if cfg.solver == "osqp":
-        for k, v in (("eps_abs", 1e-9), ("eps_rel", 1e-9), ("max_iter", 20000), ("polish", 1)):
+        for k, v in (("eps_abs", 1e-9), ("eps_rel", 1e-9), ("max_iter", 20000)):
             opts.SetOption(solver.solver_id(), k, v)
 
     def step(blocks, g, mu, lo, hi):
@@ -735,25 +787,42 @@ SOLVERS = {"banded": _solve_banded, "osqp": _solve_qp_steps, "clarabel": _solve_
            "snopt": _solve_nlp, "ipopt": _solve_nlp}
 
 
-def check_feasibility(problem: RefinementProblem, x: np.ndarray):
-    """Raise RefinementInfeasible naming the term and frames whose request stays unmet."""
-    tol = problem.cfg.infeasible_tol_m
+def check_feasibility(problem: RefinementProblem, refined: RobotMotion):
+    """Raise RefinementInfeasible naming the term and frames whose request stays unmet.
+
+    Judged as the metrics judge the result: support sole points off their surface,
+    the work hand off its clearance, a knee patch off its contact target, or a
+    protected body inside the roof, each by more than ``infeasible_tol_m``.
+    """
+    from .kinematics import shared_kinematics
+
+    tol, spec, roof = problem.cfg.infeasible_tol_m, problem.spec, problem.roof
+    pts = g1.robot_points()
+    kin = shared_kinematics()
+    q = refined.qpos()
     bad = {}
-    fr = problem.frame_residuals(x, jacobian=False)
+    for foot, body in pts.foot_bodies.items():
+        frames = np.flatnonzero(spec.support_mask(foot))
+        if len(frames):
+            p = kin.points_W(q[frames], {body: pts.sole_points[body]})[body]
+            surface_is_roof = np.zeros(len(frames), bool)
+            for seg in spec.support:
+                if seg.foot == foot and seg.surface == "roof":
+                    surface_is_roof |= (frames >= seg.start) & (frames < seg.end)
+            gap = np.where(surface_is_roof[:, None], roof.signed_gap(p), p[..., 2])
+            bad[f"support ({foot} sole on its surface)"] = frames[np.abs(gap).max(axis=1) > tol]
     for ft in problem.frame_terms:
-        if isinstance(ft, MeshClearanceTerm):
-            continue
-        frames = []
-        for t in np.flatnonzero(ft.active):
-            for name, r, _ in fr[t]:
-                if name == ft.name:
-                    per_point = np.linalg.norm(r.reshape(-1, 3), axis=1) / np.sqrt(ft.weight)
-                    if per_point.max() > tol:
-                        frames.append(t)
-        if frames:
-            bad[ft.name] = frames
-    if bad:
-        lines = [f"{name}: residual above {100 * tol:.1f} cm in frames {_frames_text(f)}" for name, f in bad.items()]
+        frames = np.flatnonzero(ft.active)
+        if isinstance(ft, PointTargetTerm):
+            p = kin.points_W(q[frames], {ft.body: ft.p_B[None]})[ft.body][:, 0]
+            err = np.linalg.norm(p - ft.targets_W[frames], axis=1)
+            bad[f"{ft.name} (target {'clearance' if ft.name.startswith('work') else 'contact'})"] = frames[err > tol]
+        elif isinstance(ft, MeshClearanceTerm):
+            p = kin.points_W(q[frames], {ft.body: ft.hull_B})[ft.body]
+            bad[f"{ft.name} (nonpenetration)"] = frames[roof.signed_gap(p).min(axis=1) < -tol]
+    lines = [f"{name}: off by more than {100 * tol:.1f} cm in frames {_frames_text(f)}"
+             for name, f in bad.items() if len(f)]
+    if lines:
         raise RefinementInfeasible("refinement cannot meet the request (joint limits or reach):\n  " + "\n  ".join(lines))
 
 
@@ -769,10 +838,10 @@ def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | 
     problem = RefinementProblem(motion, roof, spec, cfg)
     x, history, iters = SOLVERS[cfg.solver](problem, cfg)
     seconds = time.perf_counter() - t0
-    if check:
-        check_feasibility(problem, x)
-    _, terms = problem.cost(x, per_term=True)
     out = problem.apply(x)
+    if check:
+        check_feasibility(problem, out)
+    _, terms = problem.cost(x, per_term=True)
     out.meta["stage"] = f"refined_{cfg.variant}"
     out.meta["refinement"] = {"variant": cfg.variant, "solver": cfg.solver, "iterations": iters,
                               "seconds": seconds, "cost_history": history, "term_costs": terms,
