@@ -21,7 +21,9 @@ Everything here is a pure function of its inputs except ``load_capture`` /
 
 from __future__ import annotations
 
+import contextlib
 import gzip
+import io
 import json
 import math
 import os
@@ -789,9 +791,14 @@ def _atomic_write_text(path: Path, lines: Iterable[str]) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        opener = (lambda p: gzip.open(p, "wt", encoding="utf-8")) if path.suffix == ".gz" \
-            else (lambda p: open(p, "w", encoding="utf-8"))
-        with opener(tmp) as f:
+        with contextlib.ExitStack() as stack:
+            if path.suffix == ".gz":
+                raw = stack.enter_context(open(tmp, "wb"))
+                # no file name and mtime 0 in the gzip header: the same data, the same bytes
+                gz = stack.enter_context(gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0))
+                f = stack.enter_context(io.TextIOWrapper(gz, encoding="utf-8"))
+            else:
+                f = stack.enter_context(open(tmp, "w", encoding="utf-8"))
             for line in lines:
                 f.write(line)
                 f.write("\n")

@@ -167,6 +167,13 @@ def test_round_trip_native_rate(tmp_path, name):
     assert m.fps == pytest.approx(90.0, rel=1e-6)
 
 
+def test_gzip_output_is_byte_identical_for_equal_data(tmp_path):
+    a, b = tmp_path / "a" / "clip.txt.gz", tmp_path / "b" / "clip.txt.gz"
+    _write(a, n=10, rate=90.0)
+    _write(b, n=10, rate=90.0)
+    assert a.read_bytes() == b.read_bytes()   # no mtime or temp name in the header
+
+
 def test_round_trip_resampled_at_native_rate(tmp_path):
     path = tmp_path / "clip.txt"
     _, _, pos, quat = _write(path, n=60, rate=90.0)
