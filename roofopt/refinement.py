@@ -749,7 +749,7 @@ def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
 
 def _solve_nlp(problem: RefinementProblem, cfg: RefineConfig):
     """The whole program to SNOPT / IPOPT, cost and analytic gradient from the terms."""
-    from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+    from pydrake.autodiffutils import AutoDiffXd
     from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
     T, nx = problem.T, problem.nx
@@ -759,11 +759,12 @@ def _solve_nlp(problem: RefinementProblem, cfg: RefineConfig):
 
     def f(z):
         if z.dtype == object:  # AutoDiffXd: value and gradient from the residuals
-            zv = ExtractValue(z).ravel()
+            zv = np.array([zi.value() for zi in z])
             _, g, c = problem.normal_equations(zv.reshape(T, nx))
-            dz = ExtractGradient(z)
             history.append(c)
-            return AutoDiffXd(c, (2 * g) @ dz)
+            # The cost is bound to all decision variables in order, so dz/dx = I and
+            # the chain rule is the identity (extracting dz costs O(n^2) per call).
+            return AutoDiffXd(c, 2 * g)
         return problem.cost(np.asarray(z).reshape(T, nx))
 
     prog.AddCost(f, x)
