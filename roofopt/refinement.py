@@ -315,7 +315,7 @@ class RefineWeights:
     """The lambdas of Eq. 1 (residuals in m and rad)."""
 
     foot: float = 1e4
-    knee: float = 1e3
+    knee: float = 1e4
     work: float = 1e4
     mesh: float = 1e5
     prior_root: float = 1.0        # per m^2 of dr_n

@@ -201,6 +201,17 @@ class TaskSpec:
                        tuple(m["safe_hands"]), SemanticsConfig(**m["config"]))
 
 
+def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: float) -> list[SupportSegment]:
+    out = []
+    min_len = max(1, int(round(cfg.support_min_duration_s * fps)))
+    for seg in support:
+        kneel = intervals_to_mask(knees.get(seg.foot, []), T)
+        keep = intervals_to_mask([(seg.start, seg.end)], T) & ~kneel
+        for a, b in mask_to_intervals(remove_short(keep, min_len)):
+            out.append(SupportSegment(seg.foot, int(a), int(b), seg.surface))
+    return out
+
+
 def _seconds_to_mask(intervals_s, fps: float, T: int, what: str, source: str) -> np.ndarray:
     iv = []
     for item in intervals_s:
@@ -223,6 +234,9 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     support = [s for f in FEET for s in infer_support(sole_center_W[f], fps, roof, cfg, foot=f)]
     wants_knee = task == "kneeling" or bool(annotation.get("planned_knee_contact"))
     knees = {k: infer_knee_contact(knee_patch_W[k], fps, roof, cfg) for k in FEET} if wants_knee else {k: [] for k in FEET}
+    # While a knee is down, that leg is supported by the knee: its foot rests on the
+    # toes with the sole tilted, so a flat-sole anchor would fight the knee target.
+    support = _without_kneeling_feet(support, knees, T, cfg, fps)
     work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source)
     if annotation.get("safety_interval_s"):
         safety = _seconds_to_mask([annotation["safety_interval_s"]] if np.ndim(annotation["safety_interval_s"]) == 1

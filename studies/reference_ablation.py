@@ -1,0 +1,111 @@
+"""Reference-level ablation A/M/B/C on the synthetic task-semantic collection.
+
+For each task (nailgun, hammering, pushing, bending, kneeling; 17 deg platform,
+pushing on the two-module roof) a seeded synthetic demonstration is generated,
+ingested, retargeted, registered and refined; the table reports the metrics of
+the *references* (no policy): E_foot, E_work, mean hand gap, d_handmesh, success,
+and how much each variant changed the motion. Writes Markdown and CSV into
+paper_tables/ with the provenance in the header.
+
+Usage: python studies/reference_ablation.py [--seed 0] [--tasks ...] [--out paper_tables] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import pandas as pd  # noqa: E402
+
+from roofopt import demonstrations  # noqa: E402
+from roofopt.motion import RobotMotion  # noqa: E402
+from roofopt.pipeline import ground_clip, load_annotation, run_clip  # noqa: E402
+
+COLUMNS = {"e_foot_cm": "E_foot (cm)", "e_work_cm": "E_work (cm)", "mean_hand_gap_cm": "mean hand gap (cm)",
+           "d_handmesh_cm": "d_handmesh (cm)", "success": "success", "mpjpe_b_mm": "MPJPE_b vs A (mm)",
+           "upper_body_non_task_mpjpe_b_mm": "non-task upper body MPJPE_b vs A (mm)"}
+
+
+def run(tasks, seed: int, solver: str = "banded", progress=print) -> pd.DataFrame:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for task in tasks:
+            t0 = time.perf_counter()
+            demo = demonstrations.generate_task_clip(task, seed=seed)
+            log, ann_path = demo.write(tmp)
+            outs, _ = run_clip(log, tmp)
+            _, spec, table = ground_clip(RobotMotion.load(outs.registered), load_annotation(ann_path), solver=solver)
+            for variant, m in table.items():
+                rows.append({"task": task, "variant": variant,
+                             "target_clearance_cm": None if spec.d_w_m is None else 100 * spec.d_w_m,
+                             **{k: m.get(k) for k in COLUMNS}})
+            progress(f"{task}: {time.perf_counter() - t0:.1f} s")
+    return pd.DataFrame(rows)
+
+
+def to_markdown(df: pd.DataFrame, header: list[str]) -> str:
+    shown = df.rename(columns={**COLUMNS, "target_clearance_cm": "d_w (cm)"})
+    fmt = lambda v: "-" if v is None or (isinstance(v, float) and pd.isna(v)) else (
+        ("yes" if v else "no") if isinstance(v, bool) else (f"{v:.3f}" if isinstance(v, float) else str(v)))
+    cols = list(shown.columns)
+    lines = header + ["", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in shown.iterrows():
+        lines.append("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tasks", nargs="+", default=list(demonstrations.TASKS))
+    ap.add_argument("--solver", default="banded")
+    ap.add_argument("--out", default=str(ROOT / "paper_tables"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    df = run(args.tasks, args.seed, args.solver, progress=(lambda *a: None) if args.json else print)
+    wall = time.perf_counter() - t0
+    paper = json.loads((ROOT.parent / "shared" / "paper" / "paper_numbers.json").read_text()) \
+        if (ROOT.parent / "shared" / "paper" / "paper_numbers.json").exists() else None
+    header = [
+        "# Reference-level ablation A/M/B/C (SYNTHETIC data)",
+        "",
+        f"- Data: synthetic task-semantic collection from `roofopt.demonstrations` v{demonstrations.GENERATOR_VERSION}, "
+        f"seed {args.seed}, tasks {', '.join(args.tasks)}; not the paper's recordings.",
+        "- What is measured: the references themselves (no policy, no simulation): A registered raw, "
+        "M one uniform vertical offset, B support terms, C support + work + mesh + knee terms.",
+        f"- Solver: {args.solver}; machine: {platform.machine()}, {platform.python_implementation()} "
+        f"{platform.python_version()}; wall-clock {wall:.1f} s for the whole table.",
+        "- Bending and kneeling have no work relation (E_work and hand gap '-'); their d_handmesh is over the "
+        "safety interval.",
+    ]
+    if paper:
+        rows = {r[0]: r for r in paper["nailgun_ablation"]["rows"]}
+        header.append("- The paper reports no reference-level table; for context its *policy-level* nailgun E_work "
+                      "(cm) is A " + f"{rows['A-Raw'][3]}, M {rows['M-Manual'][3]}, B {rows['B-Support'][3]}, "
+                      f"C {rows['C-Reference'][3]}, D {rows['D-Complete'][3]} (executed by trained policies, "
+                      "not comparable one to one).")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = to_markdown(df, header)
+    for path, text in ((out / "reference_ablation.md", md), (out / "reference_ablation.csv", df.to_csv(index=False))):
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    if args.json:
+        print(json.dumps({"wall_s": wall, "rows": df.to_dict(orient="records")}))
+    else:
+        print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
