@@ -25,6 +25,7 @@ test: setup
 
 bench: setup
 	$(PY) benchmarks/bench_retarget.py
+	$(PY) benchmarks/bench_refine.py
 
 clean-cache:
 	rm -rf .cache
