@@ -1,0 +1,152 @@
+"""Command line of the learning stage.
+
+    python -m roofopt_rl.cli train (--config CONFIG.json | --motion M.npz [--spec S.taskspec.npz] --condition C|D)
+                                   --budget smoke|cpu|paper --seed 42 --out DIR [--no-resume] [--json]
+                                   [--iterations N] [--time-limit S] [--env-factory MODULE:FUNC]
+    python -m roofopt_rl.cli export --run DIR --out actor.onnx [--metadata META.json]
+    python -m roofopt_rl.cli evaluate ...   (hook: forwards to roofopt_rl.evaluation.main)
+
+``--motion/--spec/--condition`` build the env config of ``roofopt_rl.env.make_vec_env``:
+``{"motions": [{"motion": <path>, "spec": <path>}], "condition": "C"|"D"}`` (C: reference-level
+correction only; D: plus the phase-gated execution-time semantic rewards); without
+``--spec`` the task spec is the motion's sibling ``<stem>.taskspec.npz`` (``roofopt``'s
+name for it). ``--config`` passes a JSON file's dict unchanged to the env factory.
+Exit codes: 0 done, 2 usage / missing piece, 1 other errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import sys
+from pathlib import Path
+
+
+def _resolve_factory(spec: str | None):
+    if not spec:
+        return None
+    module, _, name = spec.partition(":")
+    if not name:
+        raise SystemExit(f"--env-factory wants MODULE:FUNCTION, got {spec!r}")
+    return getattr(importlib.import_module(module), name)
+
+
+def _cmd_train(args) -> int:
+    from roofopt_rl import learning
+
+    if args.config:
+        config = json.loads(Path(args.config).read_text())
+        if not isinstance(config, dict):
+            raise SystemExit(f"{args.config}: the config must be a JSON object")
+    else:
+        if not args.condition:
+            raise SystemExit("--motion needs --condition C|D")
+        motion = Path(args.motion).resolve()
+        spec = Path(args.spec).resolve() if args.spec else motion.with_name(motion.name.split(".")[0] + ".taskspec.npz")
+        if not args.spec and not spec.exists():
+            raise SystemExit(f"no task spec given and {spec} does not exist: pass --spec")
+        config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": args.condition}
+    budget = learning.get_budget(args.budget)
+    overrides = {}
+    if args.iterations is not None:
+        overrides["iterations"] = args.iterations
+    if args.time_limit is not None:
+        overrides["time_limit_s"] = args.time_limit if args.time_limit > 0 else None
+    if overrides:
+        budget = dataclasses.replace(budget, **overrides)
+    result = learning.train(config, budget, seed=args.seed, out_dir=args.out, resume=not args.no_resume,
+                            progress=not args.json, env_factory=_resolve_factory(args.env_factory))
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+    else:
+        print(f"{result.iterations} iterations, {result.num_timesteps} steps, {result.wall_clock_s:.0f} s "
+              f"(stopped by {result.stopped_by}), lr {result.learning_rate:.2e}; checkpoint {result.checkpoint}")
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from roofopt_rl.export import export_run, read_metadata
+
+    metadata = json.loads(Path(args.metadata).read_text()) if args.metadata else None
+    path = export_run(args.run, args.out, metadata)
+    meta = read_metadata(path, parse=False)
+    if args.json:
+        print(json.dumps({"onnx": str(path), "metadata": meta}, indent=2))
+    else:
+        print(f"wrote {path} (actor_obs_dim {meta['actor_obs_dim']}, {meta['policy_rate_hz']} Hz)")
+    return 0
+
+
+# ---- EVALUATION HOOK ---------------------------------------------------------------
+# `evaluate` belongs to the env engineer: it forwards its arguments to
+# `roofopt_rl.evaluation.main(argv: list[str]) -> int` once that module exists.
+def _cmd_evaluate(args) -> int:
+    return _evaluate(list(args.rest))
+
+
+def _evaluate(argv: list[str]) -> int:
+    try:
+        evaluation = importlib.import_module("roofopt_rl.evaluation")
+    except ModuleNotFoundError as e:
+        if e.name != "roofopt_rl.evaluation":
+            raise
+        print("evaluate: roofopt_rl.evaluation is not written yet (the env engineer's part); "
+              "nothing was evaluated", file=sys.stderr)
+        return 2
+    if not hasattr(evaluation, "main"):
+        print("evaluate: roofopt_rl.evaluation has no main(argv)", file=sys.stderr)
+        return 2
+    return int(evaluation.main(argv) or 0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m roofopt_rl.cli", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train or resume a tracking policy")
+    src = t.add_mutually_exclusive_group(required=True)
+    src.add_argument("--config", help="env config JSON (passed to roofopt_rl.env.make_vec_env)")
+    src.add_argument("--motion", help="reference motion .npz")
+    t.add_argument("--spec", help="with --motion: its TaskSpec .npz (default <stem>.taskspec.npz beside it)")
+    t.add_argument("--condition", choices=("C", "D"), help="with --motion: C or D")
+    t.add_argument("--budget", default="smoke", choices=("smoke", "cpu", "paper"))
+    t.add_argument("--seed", type=int, default=42)
+    t.add_argument("--out", required=True, help="run directory (checkpoints, logs)")
+    t.add_argument("--no-resume", action="store_true", help="start over (an earlier run in --out is moved aside)")
+    t.add_argument("--json", action="store_true", help="print the result as JSON, no progress bar")
+    t.add_argument("--iterations", type=int, help="override the budget's total iterations")
+    t.add_argument("--time-limit", type=float, help="override the budget's wall-clock cap, s (0: none)")
+    t.add_argument("--env-factory", help="MODULE:FUNCTION(config, num_envs, seed) -> VecEnv "
+                                         "(default roofopt_rl.env:make_vec_env)")
+    t.set_defaults(func=_cmd_train)
+
+    e = sub.add_parser("export", help="export a run's actor to ONNX (normalizer folded, metadata attached)")
+    e.add_argument("--run", required=True, help="run directory of `train`")
+    e.add_argument("--out", required=True, help="output .onnx")
+    e.add_argument("--metadata", help="JSON with joint_names, action_scale, default_joint_pos, kp, kd, "
+                                      "observation_layout (default: the run's deploy_metadata.json)")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_cmd_export)
+
+    v = sub.add_parser("evaluate", help="evaluate a policy (hook: roofopt_rl.evaluation.main)", add_help=False)
+    v.add_argument("rest", nargs=argparse.REMAINDER)
+    v.set_defaults(func=_cmd_evaluate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "evaluate":  # forwarded verbatim (argparse would claim its options)
+        return _evaluate(argv[1:])
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2 if isinstance(e, FileNotFoundError) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
