@@ -1,0 +1,123 @@
+"""Tracking-environment throughput against raw physics of the same scene.
+
+Measures, in one run: policy steps/s of TrackingVecEnv at 1, 16 and 64 environments
+(random actions), raw MuJoCo throughput of the same compiled scene (mujoco.rollout,
+same threads, same N, no Python terms) as substeps/s, the ratio (policy steps x
+decimation) / raw substeps, and SB3 PPO end to end at 64 environments.
+
+Usage: python benchmarks/bench_env.py [--seconds 5] [--no-ppo] [--json]
+Goal (issue 4): >= 0.8 of raw physics at 64 envs; PPO >= half of the env's rate.
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def demo_reference():
+    """The shipped synthetic nailgun clip, refined (variant C), at 50 Hz."""
+    from roofopt.motion import RobotMotion
+    from roofopt.pipeline import ground_clip, load_annotation, run_clip
+    from roofopt_rl.reference import build_reference
+
+    clip = ROOT / "data" / "synthetic" / "nailgun_17deg.txt.gz"
+    with tempfile.TemporaryDirectory() as tmp:
+        outs, _ = run_clip(clip, tmp)
+        refs, spec, _ = ground_clip(RobotMotion.load(outs.registered),
+                                    load_annotation(ROOT / "data" / "synthetic" / "nailgun_17deg.annotation.json"))
+    return build_reference(refs["C"], spec, name="nailgun_17deg_C")
+
+
+def env_rate(ref, n, seconds, nthread):
+    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+
+    env = TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    act = rng.normal(scale=0.3, size=(n, 29)).astype(np.float32)
+    env.step(act)
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        env.step(act)
+        steps += 1
+    dt = time.perf_counter() - t0
+    return steps * n / dt, env
+
+
+def raw_rate(env, n, seconds, nthread, decimation=4):
+    """The same scene, models and states through mujoco.rollout alone."""
+    import mujoco
+    from mujoco import rollout
+
+    core = env.core
+    runner = rollout.Rollout(nthread=nthread)
+    datas = [mujoco.MjData(core.model) for _ in range(max(1, nthread))]
+    state = core.state.copy()
+    ctrl = np.tile(core.info.default_joint_pos, (n, decimation, 1))
+    out = np.zeros((n, decimation, state.shape[1]))
+    sens = np.zeros((n, decimation, core.model.nsensordata))
+    run = lambda: runner.rollout(core.models, datas, state, ctrl, nstep=decimation, skip_checks=True,
+                                 state=out, sensordata=sens)
+    run()
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        run()
+        state = out[:, -1].copy()
+        steps += 1
+    dt = time.perf_counter() - t0
+    return steps * n * decimation / dt
+
+
+def ppo_rate(ref, n, seconds, nthread):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+
+    env = VecNormalize(TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0), norm_reward=False)
+    model = PPO("MlpPolicy", env, n_steps=24, batch_size=n * 24 // 4, n_epochs=5, verbose=0, device="cpu",
+                policy_kwargs=dict(net_arch=[512, 256, 128]))
+    model.learn(n * 24)  # warm-up
+    t0, done = time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        model.learn(n * 24, reset_num_timesteps=False)
+        done += n * 24
+    return done / (time.perf_counter() - t0)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--nthread", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--no-ppo", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    say = (lambda *a: None) if args.json else print
+    ref = demo_reference()
+    result = {"benchmark": "env", "synthetic": True, "nthread": args.nthread, "decimation": 4, "envs": {}}
+    for n in (1, 16, 64):
+        rate, env = env_rate(ref, n, args.seconds, args.nthread)
+        raw = raw_rate(env, n, args.seconds, args.nthread)
+        ratio = rate * 4 / raw
+        result["envs"][str(n)] = {"policy_steps_per_s": rate, "raw_substeps_per_s": raw, "ratio_to_raw": ratio}
+        say(f"{n:3d} envs: {rate:8.0f} policy steps/s, raw physics {raw:8.0f} substeps/s, ratio {ratio:.2f}")
+    if not args.no_ppo:
+        ppo = ppo_rate(ref, 64, max(args.seconds, 10.0), args.nthread)
+        env64 = result["envs"]["64"]["policy_steps_per_s"]
+        result["ppo_64"] = {"steps_per_s": ppo, "ratio_to_env": ppo / env64}
+        say(f"PPO end to end at 64 envs: {ppo:.0f} steps/s = {ppo / env64:.2f} of the env's rate")
+    result["goal_ratio_to_raw_at_64"] = 0.8
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

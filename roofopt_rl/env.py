@@ -1,0 +1,623 @@
+"""The tracking environment: N G1s on the clip's roof, stepped in MuJoCo's native threads.
+
+``TrackingVecEnv`` is an SB3 ``VecEnv``: one ``mujoco.rollout`` call advances all N
+environments by the 4 physics substeps of a policy step (200 Hz physics, 50 Hz
+policy) without a Python loop per substep; rewards, observations and terminations
+are the vectorized numpy terms of :mod:`roofopt_rl.rewards`,
+:mod:`roofopt_rl.observations` and :mod:`roofopt_rl.terminations`, read from one
+:class:`~roofopt_rl.batch.StepBatch` per step. ``TrackingEnv`` is the same thing
+as a single Gymnasium env for users.
+
+Actions are joint-position offsets: target = default pose + action_scale * a,
+tracked by the G1's position actuators (kp, kd, effort limits, armature from the
+motor table). Resets start near the reference state at a sampled phase.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field, replace
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from mujoco import rollout
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from roofopt.geometry import Roof
+
+from . import observations as obs_terms
+from . import rewards as reward_terms
+from . import scene as scene_mod
+from . import terminations as term_mod
+from .batch import TRACKED_LINKS, StepBatch
+from .reference import PolicyReference
+from .rotations import quat_mul
+
+DECIMATION = 4
+POLICY_DT = 0.02
+
+
+@dataclass
+class DomainRandomization:
+    enabled: bool = True
+    friction: tuple[float, float] = (0.3, 1.6)          # static; MuJoCo has one sliding coefficient
+    dynamic_friction: tuple[float, float] = (0.3, 1.2)
+    gain_scale: tuple[float, float] = (0.9, 1.1)
+    mass_scale: tuple[float, float] = (0.9, 1.1)
+    torso_com_m: tuple[float, float, float] = (0.025, 0.05, 0.05)
+    push_interval_s: tuple[float, float] = (1.0, 3.0)
+    push_lin_mps: tuple[float, float, float] = (0.5, 0.5, 0.2)
+    push_ang_rps: tuple[float, float, float] = (0.52, 0.52, 0.78)
+    action_delay_steps: tuple[int, int] = (0, 1)
+    resample_models_every: int = 0                      # 0: models drawn once at construction
+
+
+@dataclass
+class ResetNoise:
+    pos_xy_m: float = 0.05
+    pos_z_m: float = 0.01
+    roll_pitch_rad: float = 0.1
+    yaw_rad: float = 0.2
+    joint_rad: float = 0.1
+
+
+@dataclass
+class EnvConfig:
+    condition: str = "C"                       # A/M/B/C: tracking only; D: + clearance and penetration
+    episode_s: float = 10.0
+    obs: object = None                         # observations.ObservationConfig (default if None)
+    dr: DomainRandomization = field(default_factory=DomainRandomization)
+    reset_noise: ResetNoise = field(default_factory=ResetNoise)
+    nthread: int = 2
+    action_clip: float = 10.0
+    height_scan_shape: tuple[int, int] = (7, 5)  # points along heading x lateral
+    height_scan_spacing_m: float = 0.1
+    terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
+    adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
+    evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
+
+
+@dataclass
+class EnvIndex:
+    """Addresses into the compiled scene, looked up by name (SDK joint order)."""
+
+    joint_qpos_adr: np.ndarray
+    joint_dof_adr: np.ndarray
+    free_qpos_adr: int
+    free_dof_adr: int
+    tracked_body_ids: np.ndarray
+    sole_site_ids: np.ndarray      # (2, 5)
+    palm_site_ids: np.ndarray      # (2,)
+    knee_site_ids: np.ndarray      # (2,)
+    hand_body_ids: np.ndarray      # (2,)
+    hand_hull_B: np.ndarray        # (2, V, 3) hull vertices in the hand body frame
+    default_joint_pos: np.ndarray
+    action_scale: np.ndarray
+    joint_lo: np.ndarray
+    joint_hi: np.ndarray
+    undesired_link_index: np.ndarray  # into TRACKED_LINKS: links that should not touch the terrain
+    undesired_link_radius: np.ndarray
+    terrain_xy_min: np.ndarray
+    terrain_xy_max: np.ndarray
+
+    @classmethod
+    def build(cls, model, scene_info, roof: Roof) -> "EnvIndex":
+        from roofopt import g1
+
+        def oid(kind, name):
+            i = mujoco.mj_name2id(model, kind, name)
+            if i < 0:
+                raise KeyError(f"the scene has no {kind.name[6:].lower()} named {name!r}")
+            return i
+
+        J, B, S = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE
+        pts = g1.robot_points()
+        joints = [oid(J, n) for n in pts.joint_names]
+        free = next(j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE)
+        sides = ("left", "right")
+        undesired = [TRACKED_LINKS.index(n) for n in TRACKED_LINKS
+                     if not n.endswith(("ankle_roll_link", "wrist_yaw_link", "knee_link"))]
+        hull = np.stack([g1.support_vertices(pts.hand_hull_vertices[s], 100)[:90] for s in sides])
+        fp = roof.footprint_polygon()
+        return cls(
+            joint_qpos_adr=model.jnt_qposadr[joints].copy(), joint_dof_adr=model.jnt_dofadr[joints].copy(),
+            free_qpos_adr=int(model.jnt_qposadr[free]), free_dof_adr=int(model.jnt_dofadr[free]),
+            tracked_body_ids=np.array([oid(B, n) for n in TRACKED_LINKS]),
+            sole_site_ids=np.array([[oid(S, f"{s}_sole_{k}") for k in range(5)] for s in sides]),
+            palm_site_ids=np.array([oid(S, f"{s}_palm") for s in sides]),
+            knee_site_ids=np.array([oid(S, f"{s}_knee_patch") for s in sides]),
+            hand_body_ids=np.array([oid(B, pts.hand_bodies[s]) for s in sides]),
+            hand_hull_B=hull,
+            default_joint_pos=np.asarray(scene_info.default_joint_pos, float),
+            action_scale=np.asarray(scene_info.action_scale, float),
+            joint_lo=model.jnt_range[joints, 0].copy(), joint_hi=model.jnt_range[joints, 1].copy(),
+            undesired_link_index=np.array(undesired),
+            # a link origin this close to the terrain means its collision primitive touches it
+            undesired_link_radius=np.array([0.12 if n == "pelvis" else 0.08 for n in
+                                            (TRACKED_LINKS[i] for i in undesired)]),
+            terrain_xy_min=np.minimum(fp[:, :2].min(axis=0), -1.0) - 1.0,
+            terrain_xy_max=np.maximum(fp[:, :2].max(axis=0), 1.0) + 1.0,
+        )
+
+
+class TrackingCore:
+    """The batched simulation and its bookkeeping, independent of any RL API."""
+
+    def __init__(self, references: list[PolicyReference], num_envs: int, cfg: EnvConfig | None = None,
+                 seed: int = 0):
+        if not references:
+            raise ValueError("at least one reference clip is needed")
+        specs = {repr(r.roof_spec) for r in references}
+        if len(specs) > 1:
+            raise ValueError("all clips of one environment must share a roof (one scene per env)")
+        self.cfg = cfg or EnvConfig()
+        self.refs = references
+        self._stack_references()
+        self.N = num_envs
+        self.rng = np.random.default_rng(seed)
+        self.roof: Roof = references[0].roof()
+        # no visual meshes: each randomized copy then costs ~0.6 MB instead of ~74 MB
+        self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False)
+        self.info = EnvIndex.build(self.model, scene_info, self.roof)
+        self.obs_cfg = self.cfg.obs or obs_terms.ObservationConfig()
+        self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
+        self._set_models()
+        self.runner = rollout.Rollout(nthread=self.cfg.nthread)
+        self.scratch = [mujoco.MjData(self.model) for _ in range(max(1, self.cfg.nthread))]
+        self.kin_data = mujoco.MjData(self.model)
+        self.spec_state = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.nstate = mujoco.mj_stateSize(self.model, self.spec_state)
+        self.state = np.zeros((self.N, self.nstate))
+        # preallocated outputs: with skip_checks the rollout allocates nothing itself
+        self._state_out = np.zeros((self.N, DECIMATION, self.nstate))
+        self._sens_out = np.zeros((self.N, DECIMATION, self.model.nsensordata))
+        nq = self.model.nq
+        self._qpos = slice(1, 1 + nq)
+        self._qvel = slice(1 + nq, 1 + nq + self.model.nv)
+        self.J = len(self.info.joint_qpos_adr)
+        self.action = np.zeros((self.N, self.J))
+        self.prev_action = np.zeros((self.N, self.J))
+        self.applied_target = np.zeros((self.N, self.J))
+        self.clip_id = np.zeros(self.N, int)
+        self.frame = np.zeros(self.N, int)
+        self.steps = np.zeros(self.N, int)
+        self.delay = np.zeros(self.N, int)
+        self.next_push = np.zeros(self.N)
+        self.prev_body = None
+        self.history = obs_terms.History(self.N, self.obs_cfg.history, obs_terms.proprio_dim(self.J))
+        self.bins = [np.ones(max(1, int(np.ceil(r.duration_s)))) for r in references]
+        self.max_steps = int(round(self.cfg.episode_s / POLICY_DT))
+        self.reset(np.arange(self.N))
+
+    # ------------------------------------------------------------------ models
+    def _set_models(self):
+        dr = self.cfg.dr
+        if self.cfg.evaluation or not dr.enabled:
+            self.models = [self.model] * self.N
+        else:
+            rc = scene_mod.RandomizationConfig(
+                friction_range=dr.friction, kp_scale_range=dr.gain_scale, kd_scale_range=dr.gain_scale,
+                mass_scale_range=dr.mass_scale, torso_com_offset_m=dr.torso_com_m)
+            self.models = scene_mod.randomized_models(self.model, self.N, self.rng, rc)
+
+    def set_evaluation(self, on: bool):
+        self.cfg = replace(self.cfg, evaluation=bool(on))
+        self._set_models()
+
+    # ------------------------------------------------------------------ reset
+    def _sample_start(self, env_ids):
+        clip = self.rng.integers(len(self.refs), size=len(env_ids))
+        frames = np.empty(len(env_ids), int)
+        for k, c in enumerate(clip):
+            ref = self.refs[c]
+            if self.cfg.evaluation:
+                frames[k] = 0
+            elif self.cfg.adaptive_sampling:
+                p = self.bins[c] / self.bins[c].sum()
+                b = self.rng.choice(len(p), p=p)
+                lo, hi = int(b * ref.fps), min(ref.num_frames - 2, int((b + 1) * ref.fps))
+                frames[k] = self.rng.integers(lo, max(lo + 1, hi))
+            else:
+                frames[k] = self.rng.integers(0, max(1, ref.num_frames - 2))
+        return clip, frames
+
+    def reset(self, env_ids):
+        env_ids = np.asarray(env_ids, int)
+        if len(env_ids) == 0:
+            return
+        clip, frames = self._sample_start(env_ids)
+        noise = self.cfg.reset_noise
+        ev = self.cfg.evaluation
+        info = self.info
+        for k, i in enumerate(env_ids):
+            ref, f = self.refs[clip[k]], frames[k]
+            qpos = np.zeros(self.model.nq)
+            qvel = np.zeros(self.model.nv)
+            p = ref.root_pos[f].copy()
+            q = ref.root_quat[f].copy()
+            joints = ref.joint_pos[f].copy()
+            if not ev:
+                p[:2] += self.rng.uniform(-noise.pos_xy_m, noise.pos_xy_m, 2)
+                p[2] += self.rng.uniform(0.0, noise.pos_z_m)   # never start inside the roof
+                rpy = self.rng.uniform(-1, 1, 3) * [noise.roll_pitch_rad, noise.roll_pitch_rad, noise.yaw_rad]
+                q = quat_mul(_rpy_quat(rpy), q)
+                joints = np.clip(joints + self.rng.uniform(-noise.joint_rad, noise.joint_rad, self.J),
+                                 info.joint_lo, info.joint_hi)
+            qpos[info.free_qpos_adr:info.free_qpos_adr + 3] = p
+            qpos[info.free_qpos_adr + 3:info.free_qpos_adr + 7] = q / np.linalg.norm(q)
+            qpos[info.joint_qpos_adr] = joints
+            qvel[info.free_dof_adr:info.free_dof_adr + 3] = ref.root_lin_vel[f]
+            # MuJoCo's free-joint angular velocity is in the body frame
+            qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = _rotate_inv(q, ref.root_ang_vel[f])
+            qvel[info.joint_dof_adr] = ref.joint_vel[f]
+            self.state[i] = 0.0
+            self.state[i, self._qpos] = qpos
+            self.state[i, self._qvel] = qvel
+            self.clip_id[i], self.frame[i], self.steps[i] = clip[k], f, 0
+            self.action[i] = self.prev_action[i] = 0.0
+            self.applied_target[i] = info.default_joint_pos
+            self.delay[i] = 0 if ev else self.rng.integers(self.cfg.dr.action_delay_steps[0],
+                                                            self.cfg.dr.action_delay_steps[1] + 1)
+            self.next_push[i] = np.inf if ev or not self.cfg.dr.enabled else self.rng.uniform(*self.cfg.dr.push_interval_s)
+        body = self._kinematics(env_ids)
+        if self.prev_body is None:
+            self.prev_body = {k: np.zeros((self.N,) + v.shape[1:]) for k, v in body.items()}
+        for k, v in body.items():
+            self.prev_body[k][env_ids] = v
+        b = self._batch(body_now=None, env_ids=env_ids)
+        self.history.reset(env_ids, obs_terms.proprio(b))
+
+    # ------------------------------------------------------------------ kinematics
+    def _kinematics(self, env_ids=None):
+        """Link poses, sites and hand poses of the given envs from their qpos (mj_kinematics)."""
+        ids = np.arange(self.N) if env_ids is None else np.asarray(env_ids)
+        info, d, m = self.info, self.kin_data, self.model
+        L = len(TRACKED_LINKS)
+        out = {"pos": np.empty((len(ids), L, 3)), "quat": np.empty((len(ids), L, 4)),
+               "sole": np.empty((len(ids), 2, 5, 3)), "palm": np.empty((len(ids), 2, 3)),
+               "knee": np.empty((len(ids), 2, 3)), "hand_R": np.empty((len(ids), 2, 3, 3)),
+               "hand_p": np.empty((len(ids), 2, 3))}
+        for k, i in enumerate(ids):
+            d.qpos[:] = self.state[i, self._qpos]
+            mujoco.mj_kinematics(m, d)
+            out["pos"][k] = d.xpos[info.tracked_body_ids]
+            out["quat"][k] = d.xquat[info.tracked_body_ids]
+            out["sole"][k] = d.site_xpos[info.sole_site_ids]
+            out["palm"][k] = d.site_xpos[info.palm_site_ids]
+            out["knee"][k] = d.site_xpos[info.knee_site_ids]
+            out["hand_R"][k] = d.xmat[info.hand_body_ids].reshape(2, 3, 3)
+            out["hand_p"][k] = d.xpos[info.hand_body_ids]
+        return out
+
+    # ------------------------------------------------------------------ step
+    def step(self, action: np.ndarray):
+        cfg, info = self.cfg, self.info
+        self.prev_action = self.action.copy()
+        self.action = np.clip(np.asarray(action, float).reshape(self.N, self.J), -cfg.action_clip, cfg.action_clip)
+        target = info.default_joint_pos + info.action_scale * self.action
+        control = np.empty((self.N, DECIMATION, self.model.nu))
+        # An action delay of one policy step applies the previous target first.
+        delayed = self.delay > 0
+        control[:] = target[:, None, :]
+        control[delayed] = self.applied_target[delayed][:, None, :]
+        self.applied_target = target
+        self._apply_pushes()
+        self.runner.rollout(self.models, self.scratch, self.state, control, nstep=DECIMATION,
+                            skip_checks=True, state=self._state_out, sensordata=self._sens_out)
+        self.state = self._state_out[:, -1].copy()
+        self.frame += 1
+        self.steps += 1
+        body = self._kinematics()
+        b = self._batch(body)
+        for k, v in body.items():
+            self.prev_body[k] = v
+        total, per_term = reward_terms.compute_rewards(b, self.reward_terms)
+        ref_len = self.ref_len[self.clip_id]
+        exhausted = (self.frame >= ref_len - 1) | (self.steps >= self.max_steps)
+        terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), term_mod.TerminationConfig())
+        failed = np.zeros(self.N, bool)
+        for name, v in terms.items():
+            if name != "time_out":
+                failed |= v
+        truncated = exhausted & ~failed
+        return b, total, per_term, failed, truncated, terms
+
+    def _apply_pushes(self):
+        if self.cfg.evaluation or not self.cfg.dr.enabled:
+            return
+        t = self.steps * POLICY_DT
+        due = t >= self.next_push
+        if not due.any():
+            return
+        dr, info = self.cfg.dr, self.info
+        for i in np.flatnonzero(due):
+            dv = self.rng.uniform(-1, 1, 3) * dr.push_lin_mps
+            dw = self.rng.uniform(-1, 1, 3) * dr.push_ang_rps
+            self.state[i, self._qvel][info.free_dof_adr:info.free_dof_adr + 3] += dv
+            self.state[i, self._qvel][info.free_dof_adr + 3:info.free_dof_adr + 6] += dw
+            self.next_push[i] = t[i] + self.rng.uniform(*dr.push_interval_s)
+
+    def record_failures(self, env_ids):
+        """Adaptive phase sampling: count a failure in the bin of each failed env's phase."""
+        for i in env_ids:
+            ref = self.refs[self.clip_id[i]]
+            b = min(int(self.frame[i] / ref.fps), len(self.bins[self.clip_id[i]]) - 1)
+            self.bins[self.clip_id[i]] *= 0.999
+            self.bins[self.clip_id[i]][b] += 1.0
+
+    # ------------------------------------------------------------------ batch
+    _REF_ARRAYS = ("body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w", "joint_pos", "joint_vel",
+                   "work", "safety", "knee")
+
+    def _stack_references(self):
+        """Every clip's arrays padded to the longest clip: (C, T_max, ...), gathered by fancy indexing."""
+        T = max(r.num_frames for r in self.refs)
+        self.ref_len = np.array([r.num_frames for r in self.refs])
+        self.ref_arrays = {}
+        for a in self._REF_ARRAYS:
+            arrs = [getattr(r, a) for r in self.refs]
+            out = np.zeros((len(arrs), T) + arrs[0].shape[1:], dtype=arrs[0].dtype)
+            for c, x in enumerate(arrs):
+                out[c, :len(x)] = x
+                out[c, len(x):] = x[-1]
+            self.ref_arrays[a] = out
+        self.ref_d_w = np.array([r.d_w for r in self.refs])
+        self.ref_task_hand = np.stack([r.task_hand for r in self.refs])
+
+    def _gather(self, env_ids, attr, offset=0):
+        c = self.clip_id[env_ids]
+        idx = np.minimum(self.frame[env_ids] + offset, self.ref_len[c] - 1)
+        return self.ref_arrays[attr][c, idx]
+
+    def _gather_horizon(self, env_ids, attr, offsets):
+        c = self.clip_id[env_ids]
+        idx = np.minimum(self.frame[env_ids][:, None] + offsets[None], (self.ref_len[c] - 1)[:, None])
+        return self.ref_arrays[attr][c[:, None], idx]
+
+    def _batch(self, body_now, env_ids=None) -> StepBatch:
+        info = self.info
+        ids = np.arange(self.N) if env_ids is None else np.asarray(env_ids)
+        body = body_now if body_now is not None else {k: v[ids] for k, v in self.prev_body.items()}
+        prev = {k: v[ids] for k, v in self.prev_body.items()}
+        qpos, qvel = self.state[ids][:, self._qpos], self.state[ids][:, self._qvel]
+        # link velocities by finite differences over the policy step (cheaper than mj_comVel
+        # per env; a half-step lag that the velocity kernels tolerate)
+        lin_vel = (body["pos"] - prev["pos"]) / POLICY_DT
+        ang_vel = _quat_rate(prev["quat"], body["quat"], POLICY_DT)
+        K, step = self.obs_cfg.horizon, int(round(0.1 * 50))
+        offsets = step * (np.arange(K) + 1)
+        roof = self.roof
+        d_w = self.ref_d_w[self.clip_id[ids]]
+        task_hand = self.ref_task_hand[self.clip_id[ids]]
+        hull = info.hand_hull_B  # (2, V, 3)
+        hull_W = np.einsum("nhij,hvj->nhvi", body["hand_R"], hull) + body["hand_p"][:, :, None]
+        sole = body["sole"]
+        return StepBatch(
+            body_pos_w=body["pos"], body_quat_w=body["quat"], body_lin_vel_w=lin_vel, body_ang_vel_w=ang_vel,
+            root_pos_w=qpos[:, info.free_qpos_adr:info.free_qpos_adr + 3],
+            root_quat_w=qpos[:, info.free_qpos_adr + 3:info.free_qpos_adr + 7],
+            root_ang_vel_b=qvel[:, info.free_dof_adr + 3:info.free_dof_adr + 6],
+            joint_pos=qpos[:, info.joint_qpos_adr], joint_vel=qvel[:, info.joint_dof_adr],
+            action=self.action[ids], prev_action=self.prev_action[ids],
+            default_joint_pos=info.default_joint_pos, joint_lo=info.joint_lo, joint_hi=info.joint_hi,
+            ref_body_pos_w=self._gather(ids, "body_pos_w"), ref_body_quat_w=self._gather(ids, "body_quat_w"),
+            ref_body_lin_vel_w=self._gather(ids, "body_lin_vel_w"),
+            ref_body_ang_vel_w=self._gather(ids, "body_ang_vel_w"),
+            ref_joint_pos=self._gather(ids, "joint_pos"), ref_joint_vel=self._gather(ids, "joint_vel"),
+            ref_joint_pos_horizon=self._gather_horizon(ids, "joint_pos", offsets),
+            ref_joint_vel_horizon=self._gather_horizon(ids, "joint_vel", offsets),
+            work_active=self._gather(ids, "work"), safety_active=self._gather(ids, "safety"),
+            d_w=d_w, task_hand=task_hand,
+            hand_gap=roof.signed_gap(body["palm"]),
+            hand_mesh_min_gap=roof.signed_gap(hull_W).min(axis=-1),
+            knee_contact_active=self._gather(ids, "knee"), knee_gap=roof.signed_gap(body["knee"]),
+            undesired_contact_force=self._undesired_contact(body, ids),
+            sole_gap=roof.signed_gap(sole),
+            height_scan=self._height_scan(qpos[:, info.free_qpos_adr:info.free_qpos_adr + 3],
+                                          qpos[:, info.free_qpos_adr + 3:info.free_qpos_adr + 7]),
+            dt=POLICY_DT,
+        )
+
+    def _undesired_contact(self, body, ids) -> np.ndarray:
+        """Proxy of the contact force on links other than feet and hands: a link origin
+        closer to the terrain than its collision radius counts as 1 N per link.
+        (The batched rollout returns states, not contacts; reading contacts would cost
+        a Python pass over every env's contact list each step.)"""
+        gaps = self.roof.signed_gap(body["pos"][:, self.info.undesired_link_index])
+        return (gaps < self.info.undesired_link_radius).sum(axis=1).astype(float) * 2.0
+
+    def _height_scan(self, p_W, q_W):
+        nx, ny = self.cfg.height_scan_shape
+        s = self.cfg.height_scan_spacing_m
+        gx, gy = np.meshgrid((np.arange(nx) - (nx - 1) / 2) * s, (np.arange(ny) - (ny - 1) / 2) * s, indexing="ij")
+        g = np.stack([gx.ravel(), gy.ravel()], axis=1)              # (S, 2) in the heading frame
+        yaw = np.arctan2(2 * (q_W[:, 0] * q_W[:, 3] + q_W[:, 1] * q_W[:, 2]),
+                         1 - 2 * (q_W[:, 2] ** 2 + q_W[:, 3] ** 2))
+        c, sn = np.cos(yaw), np.sin(yaw)
+        xy = p_W[:, None, :2] + np.stack([c[:, None] * g[:, 0] - sn[:, None] * g[:, 1],
+                                          sn[:, None] * g[:, 0] + c[:, None] * g[:, 1]], axis=-1)
+        return self.roof.surface_height(xy) - p_W[:, 2:3]
+
+    def _outside_terrain(self, b: StepBatch) -> np.ndarray:
+        lo, hi = self.info.terrain_xy_min, self.info.terrain_xy_max
+        m = self.cfg.terrain_margin_m
+        xy = b.root_pos_w[:, :2]
+        return np.any((xy < lo - m) | (xy > hi + m), axis=1)
+
+    def observe(self, b: StepBatch, noise: bool = True, push: bool = False, env_ids=None):
+        """Observations from the batch (history read first, then, if ``push``, extended).
+        ``env_ids``: the batch holds only these envs (after a partial reset)."""
+        rng = self.rng if (noise and not self.cfg.evaluation) else None
+        history = self.history if env_ids is None else _HistoryView(self.history, env_ids)
+        out = obs_terms.compute_observations(b, history, self.obs_cfg, rng)
+        if push:
+            self.history.push(obs_terms.proprio(b))
+        return out
+
+
+class _HistoryView:
+    """The history of a subset of envs, read-only (what compute_observations reads)."""
+
+    def __init__(self, history, env_ids):
+        self.length, self.dim = history.length, history.dim
+        self.frames = history.frames[env_ids]
+
+
+def _rpy_quat(rpy):
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def _rotate_inv(q, v):
+    w, x, y, z = q / np.linalg.norm(q)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return R.T @ v
+
+
+def _quat_rate(q0, q1, dt):
+    """World angular velocity taking q0 to q1 over dt (batched wxyz, ... x 4)."""
+    w0, v0 = q0[..., :1], q0[..., 1:]
+    # dq = q1 * conj(q0)
+    w1, v1 = q1[..., :1], q1[..., 1:]
+    dw = w1 * w0 + np.sum(v1 * v0, axis=-1, keepdims=True)
+    dv = -w1 * v0 + w0 * v1 - np.cross(v1, v0)
+    sign = np.where(dw < 0, -1.0, 1.0)
+    dw, dv = dw * sign, dv * sign
+    s = np.linalg.norm(dv, axis=-1, keepdims=True)
+    angle = 2 * np.arctan2(s, dw)
+    axis = np.where(s > 1e-12, dv / np.maximum(s, 1e-12), 0.0)
+    return axis * angle / dt
+
+
+# ============================================================================ SB3 VecEnv
+
+class TrackingVecEnv(VecEnv):
+    """SB3 VecEnv over :class:`TrackingCore`. Observation = [actor | critic-only]."""
+
+    def __init__(self, references: list[PolicyReference], num_envs: int, cfg: EnvConfig | None = None,
+                 seed: int = 0):
+        self.core = TrackingCore(references, num_envs, cfg, seed)
+        b = self.core._batch(body_now=None)
+        obs, actor_dim = self.core.observe(b)
+        self.actor_obs_dim = int(actor_dim)
+        self._obs = obs.astype(np.float32)
+        obs_space = gym.spaces.Box(-np.inf, np.inf, (obs.shape[1],), np.float32)
+        act_space = gym.spaces.Box(-np.inf, np.inf, (self.core.J,), np.float32)
+        self.render_mode = None
+        super().__init__(num_envs, obs_space, act_space)
+        self._actions = None
+        self._ep_return = np.zeros(num_envs)
+        self._ep_len = np.zeros(num_envs, int)
+
+    # -- VecEnv API
+    def reset(self):
+        self.core.reset(np.arange(self.num_envs))
+        b = self.core._batch(body_now=None)
+        self._obs, _ = self.core.observe(b)
+        self._obs = self._obs.astype(np.float32)
+        return self._obs
+
+    def step_async(self, actions):
+        self._actions = actions
+
+    def step_wait(self):
+        core = self.core
+        b, reward, per_term, failed, truncated, terms = core.step(self._actions)
+        obs, _ = core.observe(b, push=True)
+        obs = obs.astype(np.float32)
+        done = failed | truncated
+        infos = [{"reward_terms": {k: float(v[i]) for k, v in per_term.items()}} for i in range(self.num_envs)]
+        self._ep_return += reward
+        self._ep_len += 1
+        done_ids = np.flatnonzero(done)
+        if len(done_ids):
+            if core.cfg.adaptive_sampling:
+                core.record_failures(np.flatnonzero(failed))
+            for i in done_ids:
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i])
+                infos[i]["termination"] = [k for k, v in terms.items() if v[i]]
+                infos[i]["completed"] = bool(truncated[i])
+            core.reset(done_ids)
+            new_obs, _ = core.observe(core._batch(body_now=None, env_ids=done_ids), env_ids=done_ids)
+            obs[done_ids] = new_obs.astype(np.float32)
+            self._ep_return[done_ids] = 0.0
+            self._ep_len[done_ids] = 0
+        self._obs = obs
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self):
+        self.core.runner.close() if hasattr(self.core.runner, "close") else None
+
+    def get_attr(self, attr_name, indices=None):
+        n = len(self._get_indices(indices))
+        if hasattr(self, attr_name):
+            return [getattr(self, attr_name)] * n
+        return [getattr(self.core, attr_name)] * n
+
+    def set_attr(self, attr_name, value, indices=None):
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        n = len(self._get_indices(indices))
+        if method_name == "set_eval":
+            self.core.set_evaluation(*method_args)
+            return [None] * n
+        return [getattr(self, method_name)(*method_args, **method_kwargs)] * n
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * len(self._get_indices(indices))
+
+    def seed(self, seed=None):
+        self.core.rng = np.random.default_rng(seed)
+        return [seed] * self.num_envs
+
+    def get_images(self):
+        return [None] * self.num_envs
+
+
+class TrackingEnv(gym.Env):
+    """A single environment with the Gymnasium API (the batched core with N = 1)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, reference: PolicyReference, cfg: EnvConfig | None = None, seed: int = 0):
+        cfg = replace(cfg or EnvConfig(), nthread=0)
+        self.core = TrackingCore([reference], 1, cfg, seed)
+        b = self.core._batch(body_now=None)
+        obs, actor_dim = self.core.observe(b)
+        self.actor_obs_dim = int(actor_dim)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (obs.shape[1],), np.float32)
+        self.action_space = gym.spaces.Box(-np.inf, np.inf, (self.core.J,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self.core.rng = np.random.default_rng(seed)
+        self.core.reset(np.array([0]))
+        obs, _ = self.core.observe(self.core._batch(body_now=None))
+        return obs[0].astype(np.float32), {}
+
+    def step(self, action):
+        b, r, per_term, failed, truncated, terms = self.core.step(np.asarray(action)[None])
+        obs, _ = self.core.observe(b, push=True)
+        if failed[0] or truncated[0]:
+            pass  # the caller resets (Gymnasium API)
+        info = {"reward_terms": {k: float(v[0]) for k, v in per_term.items()},
+                "termination": [k for k, v in terms.items() if v[0]]}
+        return obs[0].astype(np.float32), float(r[0]), bool(failed[0]), bool(truncated[0]), info
+
+
+def make_vec_env(config: dict, num_envs: int, seed: int):
+    """Factory used by roofopt_rl.learning: config = {"motions": [{"motion": path, "spec": path}],
+    "condition": "C"|"D"|..., "env": {EnvConfig overrides}}."""
+    from .reference import load_reference
+
+    refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
+    overrides = dict(config.get("env", {}))
+    cfg = EnvConfig(condition=config.get("condition", "C"), **overrides)
+    return TrackingVecEnv(refs, num_envs, cfg, seed)

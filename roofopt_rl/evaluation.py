@@ -1,0 +1,136 @@
+"""Deterministic rollouts of a policy and the paper's metrics on what it executed.
+
+Every episode starts at the clip's first frame with evaluation settings (no pose
+noise, pushes, action delay, COM or friction variation). The executed trajectory
+(pelvis pose + joints at 50 Hz) is scored with the same code as the references
+(:mod:`roofopt.metrics`): E_foot, E_work, mean hand gap, d_handmesh, success, and
+MPJPE_b / MPJPE_w against the reference, the latter over completed rollouts only,
+as in the paper.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from roofopt import g1
+from roofopt.metrics import mpjpe, task_metrics
+from roofopt.motion import RobotMotion
+from roofopt.semantics import SupportSegment, TaskSpec, mask_to_intervals
+
+from .env import EnvConfig, TrackingVecEnv
+from .reference import PolicyReference
+
+
+def reference_motion(ref: PolicyReference) -> RobotMotion:
+    return RobotMotion(ref.fps, ref.root_pos, ref.root_quat, ref.joint_pos, g1.robot_points().joint_names,
+                       {"roof": ref.roof_spec, "synthetic": ref.meta.get("synthetic", False)})
+
+
+def reference_task_spec(ref: PolicyReference) -> TaskSpec:
+    """The clip's task spec at the policy rate (masks carried over from the reference)."""
+    segs = []
+    for k, foot in enumerate(("left", "right")):
+        for a, b in mask_to_intervals(ref.support[:, k]):
+            on_roof = ref.support_on_roof[a:b, k].mean() >= 0.5
+            segs.append(SupportSegment(foot, int(a), int(b), "roof" if on_roof else "floor"))
+    knees = {s: [(int(a), int(b)) for a, b in mask_to_intervals(ref.knee[:, k])] for k, s in enumerate(("left", "right"))}
+    hands = tuple(s for s, on in zip(("left", "right"), ref.task_hand) if on)
+    d_w = None if np.isnan(ref.d_w) else float(ref.d_w)
+    return TaskSpec(ref.meta.get("task", "unknown"), ref.fps, ref.num_frames, segs, knees, ref.work.copy(),
+                    ref.safety.copy(), d_w, hands if d_w is not None else (), hands or ("left", "right"))
+
+
+def rollout_policy(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvConfig | None = None,
+                   seed: int = 0, max_steps: int | None = None):
+    """Run ``episodes`` deterministic episodes from frame 0; returns per episode the executed
+    RobotMotion and whether it completed the clip."""
+    cfg = replace(cfg or EnvConfig(), evaluation=True, episode_s=ref.duration_s + 1.0)
+    env = TrackingVecEnv([ref], episodes, cfg, seed)
+    obs = env.reset()
+    core = env.core
+    fa, qa = core.info.free_qpos_adr, core.info.joint_qpos_adr
+    T = max_steps or ref.num_frames
+    traj = [[core.state[i, core._qpos].copy()] for i in range(episodes)]
+    alive = np.ones(episodes, bool)
+    completed = np.zeros(episodes, bool)
+    for _ in range(T):
+        obs, _, done, infos = env.step(policy_fn(obs))
+        for i in np.flatnonzero(alive):
+            if done[i]:
+                alive[i] = False
+                completed[i] = infos[i].get("completed", False)
+            else:
+                traj[i].append(core.state[i, core._qpos].copy())
+        if not alive.any():
+            break
+    completed |= alive & (len(traj[0]) >= ref.num_frames)
+    names = g1.robot_points().joint_names
+    motions = []
+    for i in range(episodes):
+        q = np.array(traj[i])
+        motions.append(RobotMotion(ref.fps, q[:, fa:fa + 3], q[:, fa + 3:fa + 7], q[:, qa], names,
+                                   {"roof": ref.roof_spec, "synthetic": ref.meta.get("synthetic", False)}))
+    return motions, completed
+
+
+def evaluate(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvConfig | None = None, seed: int = 0) -> dict:
+    motions, completed = rollout_policy(policy_fn, ref, episodes, cfg, seed)
+    spec = reference_task_spec(ref)
+    roof = ref.roof()
+    refm = reference_motion(ref)
+    rows = []
+    for m, done in zip(motions, completed):
+        n = m.num_frames
+        row = task_metrics(m, roof, _truncate(spec, n), completed_frames=n)
+        row["completed"] = bool(done)
+        row["success"] = bool(row["success"] and done)
+        row["frames"] = n
+        if done:
+            row.update(mpjpe(refm, m, frames=np.arange(min(n, refm.num_frames))))
+        rows.append(row)
+    done_rows = [r for r in rows if r["completed"]]
+    agg = {"episodes": episodes, "completed": int(sum(r["completed"] for r in rows)),
+           "success": int(sum(r["success"] for r in rows)), "per_episode": rows}
+    for k in ("mpjpe_b_mm", "mpjpe_w_mm"):
+        v = [r[k] for r in done_rows if k in r]
+        agg[k] = float(np.mean(v)) if v else None
+    for k in ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm"):
+        v = [r[k] for r in rows if r.get(k) is not None]
+        agg[k] = float(np.mean(v)) if v else None
+    return agg
+
+
+def _truncate(spec: TaskSpec, n: int) -> TaskSpec:
+    """The spec restricted to the first n frames (a rollout that fell early)."""
+    segs = [SupportSegment(s.foot, s.start, min(s.end, n), s.surface) for s in spec.support if s.start < n]
+    return TaskSpec(spec.task, spec.fps, spec.num_frames, segs, spec.knee_contact, spec.work_mask,
+                    spec.safety_mask, spec.d_w_m, spec.task_hands, spec.safe_hands, spec.config)
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    from .reference import load_reference
+
+    ap = argparse.ArgumentParser(prog="roofopt_rl evaluate", description=__doc__)
+    ap.add_argument("--run", required=True, help="a training run directory")
+    ap.add_argument("--motion", required=True)
+    ap.add_argument("--spec", required=True)
+    ap.add_argument("--episodes", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    from .learning import load, policy_fn
+
+    model, vecnorm = load(args.run)
+    ref = load_reference(args.motion, args.spec)
+    res = evaluate(policy_fn(model, vecnorm), ref, args.episodes)
+    print(json.dumps(res) if args.json else json.dumps({k: v for k, v in res.items() if k != "per_episode"}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

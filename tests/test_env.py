@@ -1,0 +1,102 @@
+"""The batched tracking environment on the shipped synthetic nailgun clip."""
+
+import numpy as np
+import pytest
+
+from roofopt.motion import RobotMotion
+from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
+from roofopt_rl.env import EnvConfig, TrackingEnv, TrackingVecEnv
+from roofopt_rl.evaluation import evaluate, reference_task_spec
+from roofopt_rl.reference import build_reference
+
+DATA = "data/synthetic/nailgun_17deg"
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("clip")
+    outs, _ = run_clip(f"{DATA}.txt.gz", out)
+    motion = RobotMotion.load(outs.registered)
+    spec = task_spec_for(motion, roof_of(motion), load_annotation(f"{DATA}.annotation.json"))
+    return build_reference(motion, spec, name="nailgun_A")
+
+
+def test_reference_at_policy_rate(reference):
+    assert reference.fps == 50.0
+    assert reference.num_frames == int(np.floor(342 / 30 * 50 + 1e-9)) + 1
+    assert reference.work.any() and reference.d_w == pytest.approx(0.25)
+    spec = reference_task_spec(reference)
+    assert spec.num_frames == reference.num_frames and spec.work_mask.sum() == reference.work.sum()
+
+
+def test_spaces_and_reset_at_the_reference_state(reference):
+    env = TrackingVecEnv([reference], 4, EnvConfig(evaluation=True), seed=1)
+    obs = env.reset()
+    assert obs.shape == (4, env.observation_space.shape[0]) and obs.dtype == np.float32
+    assert 0 < env.actor_obs_dim < obs.shape[1]
+    core = env.core
+    q = core.state[:, core._qpos]
+    fa = core.info.free_qpos_adr
+    # deterministic evaluation starts every episode exactly at frame 0 of the reference
+    assert np.allclose(q[:, fa:fa + 3], reference.root_pos[0])
+    assert np.allclose(q[:, core.info.joint_qpos_adr], reference.joint_pos[0])
+
+
+def test_step_rewards_terms_and_conditions(reference):
+    env_c = TrackingVecEnv([reference], 3, EnvConfig(condition="C"), seed=0)
+    env_d = TrackingVecEnv([reference], 3, EnvConfig(condition="D"), seed=0)
+    for env in (env_c, env_d):
+        env.reset()
+        obs, r, done, infos = env.step(np.zeros((3, 29), np.float32))
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(r))
+        terms = infos[0]["reward_terms"]
+        assert {"anchor_pos", "body_pos", "action_rate"} <= set(terms)
+        assert sum(terms.values()) == pytest.approx(float(r[0]), rel=1e-5, abs=1e-7)
+    assert "work_clearance" not in infos_of(env_c) and "work_clearance" in infos_of(env_d)
+    assert "hand_penetration" in infos_of(env_d)
+
+
+def infos_of(env):
+    _, _, _, infos = env.step(np.zeros((env.num_envs, 29), np.float32))
+    return infos[0]["reward_terms"]
+
+
+def test_lifted_robot_terminates_and_resets(reference):
+    env = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0)
+    env.reset()
+    core = env.core
+    fa = core.info.free_qpos_adr
+    core.state[0, core._qpos.start + fa + 2] += 0.6      # 0.6 m above its reference
+    _, _, done, infos = env.step(np.zeros((2, 29), np.float32))
+    assert done[0] and "anchor_height" in infos[0]["termination"] and not infos[0]["TimeLimit.truncated"]
+    assert "terminal_observation" in infos[0]
+    # the env was reset to the reference start
+    assert np.allclose(core.state[0, core._qpos][fa:fa + 3], reference.root_pos[0])
+
+
+def test_evaluation_is_deterministic(reference):
+    runs = []
+    for _ in range(2):
+        env = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=3)
+        obs = env.reset()
+        for _ in range(5):
+            obs, _, _, _ = env.step(np.full((2, 29), 0.1, np.float32))
+        runs.append(obs)
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_single_gymnasium_env(reference):
+    env = TrackingEnv(reference, EnvConfig(evaluation=True), seed=0)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape
+    obs, r, terminated, truncated, info = env.step(np.zeros(29, np.float32))
+    assert isinstance(r, float) and isinstance(terminated, bool) and "reward_terms" in info
+
+
+def test_evaluation_reports_every_metric(reference):
+    res = evaluate(lambda obs: np.zeros((obs.shape[0], 29), np.float32), reference, episodes=2)
+    # a zero-action robot falls: no completion, so no MPJPE, and no success
+    assert res["completed"] == 0 and res["success"] == 0 and res["mpjpe_b_mm"] is None
+    for k in ("e_foot_cm", "mean_hand_gap_cm"):
+        assert k in res
+    assert all("e_work_cm" in row and "d_handmesh_cm" in row for row in res["per_episode"])
