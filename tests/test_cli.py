@@ -1,0 +1,183 @@
+"""The command line: ``roofopt metrics`` and ``roofopt ingest``, output and error exits."""
+
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+
+import pytest
+
+from roofopt.cli import METRIC_KEYS, main
+from roofopt.metrics import task_metrics
+from roofopt.motion import RobotMotion
+from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
+
+REPO = Path(__file__).resolve().parents[1]
+CLIP = REPO / "data" / "synthetic" / "nailgun_17deg.txt.gz"
+ANN = REPO / "data" / "synthetic" / "nailgun_17deg.annotation.json"
+CUT_LINE = 401          # 1-based line of the log cut in the tests below (of 823: header + 822 frames)
+
+
+@pytest.fixture(scope="module")
+def outs(tmp_path_factory):
+    outs, _ = run_clip(CLIP, tmp_path_factory.mktemp("nailgun_cli"))
+    return outs
+
+
+@pytest.fixture(scope="module")
+def log_lines() -> list[str]:
+    with gzip.open(CLIP, "rt", encoding="utf-8") as f:
+        lines = f.read().splitlines(keepends=True)
+    assert len(lines) == 823
+    return lines
+
+
+def _run(capsys, argv):
+    rc = main([str(a) for a in argv])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+# ----------------------------------------------------------------------------- metrics
+
+def test_metrics_json_prints_one_object_with_the_paper_metrics(capsys, outs):
+    rc, out, err = _run(capsys, ["metrics", outs.registered, "--annotation", ANN, "--json"])
+    assert rc == 0, err
+    lines = out.strip().splitlines()
+    assert len(lines) == 1, out
+    obj = json.loads(lines[0])
+    assert isinstance(obj, dict)
+    for key in ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success"):
+        assert key in obj
+    assert set(obj) == set(METRIC_KEYS) | {"synthetic"}
+    assert obj["synthetic"] is True
+    assert isinstance(obj["success"], bool)
+    # the numbers are roofopt.metrics' own, for the raw registered motion
+    motion = RobotMotion.load(outs.registered)
+    roof = roof_of(motion)
+    expected = task_metrics(motion, roof, task_spec_for(motion, roof, load_annotation(ANN)))
+    for key in METRIC_KEYS:
+        assert obj[key] == pytest.approx(expected[key]), key
+    assert obj["success"] is False and obj["e_work_cm"] > 3.0     # the raw hand misses the 25 cm target
+
+
+def test_metrics_defaults_to_the_annotation_the_motion_names(capsys, outs):
+    rc1, out1, _ = _run(capsys, ["metrics", outs.registered, "--json"])
+    rc2, out2, _ = _run(capsys, ["metrics", outs.registered, "--annotation", ANN, "--json"])
+    assert rc1 == rc2 == 0
+    assert json.loads(out1) == json.loads(out2)
+
+
+def test_metrics_text_output_lists_each_metric(capsys, outs):
+    rc, out, _ = _run(capsys, ["metrics", outs.registered, "--annotation", ANN])
+    assert rc == 0
+    keys = [line.split(":")[0] for line in out.strip().splitlines()]
+    assert keys == list(METRIC_KEYS) + ["synthetic"]
+
+
+@pytest.mark.parametrize("which", ["missing", "human_motion", "tracking_reference", "not_an_npz"])
+def test_metrics_on_a_bad_motion_path_exits_2_with_an_error(capsys, outs, tmp_path, which):
+    path = {"missing": tmp_path / "no_such_motion.npz",
+            "human_motion": outs.human,
+            "tracking_reference": outs.tracking_50hz,
+            "not_an_npz": tmp_path / "notes.npz"}[which]
+    if which == "not_an_npz":
+        path.write_text("this is not a motion\n")
+    rc, out, err = _run(capsys, ["metrics", path, "--annotation", ANN, "--json"])
+    assert rc == 2
+    assert out == ""
+    assert err.startswith("error: ")
+    assert "Traceback" not in err
+    if which != "not_an_npz":       # numpy's own message for a text file names no file
+        assert str(path) in err
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "library bug: RobotMotion.load lets zipfile.BadZipFile (a cut .npz) and IsADirectoryError "
+    "through, and cli.main catches only ValueError/FileNotFoundError, so the command dies with a "
+    "traceback and exit code 1"))
+@pytest.mark.parametrize("which", ["truncated_npz", "directory"])
+def test_metrics_on_a_corrupt_or_directory_path_exits_2(capsys, outs, tmp_path, which):
+    if which == "truncated_npz":
+        path = tmp_path / "cut.registered.npz"
+        data = outs.registered.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    else:
+        path = tmp_path
+    try:
+        rc = main(["metrics", str(path), "--annotation", str(ANN), "--json"])
+    except Exception as e:                # an escaping exception is the bug, reported as a failure
+        pytest.fail(f"{type(e).__name__} escaped main(): {e}")
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: ") and str(path) in err
+
+
+def test_metrics_with_a_missing_annotation_exits_2_naming_it(capsys, outs, tmp_path):
+    missing = tmp_path / "gone.annotation.json"
+    rc, out, err = _run(capsys, ["metrics", outs.registered, "--annotation", missing, "--json"])
+    assert rc == 2 and out == ""
+    assert str(missing) in err
+
+
+# ----------------------------------------------------------------------------- ingest
+
+def test_ingest_writes_a_human_motion(capsys, tmp_path):
+    out_npz = tmp_path / "h.npz"
+    rc, out, err = _run(capsys, ["ingest", CLIP, "--out", out_npz, "--json"])
+    assert rc == 0, err
+    info = json.loads(out)
+    assert info["frames"] == 343 and info["fps"] == 30.0 and info["synthetic"] is True
+    assert info["warnings"] == []
+    assert Path(info["out"]) == out_npz and out_npz.is_file()
+
+
+@pytest.mark.parametrize("gz", [False, True], ids=["txt", "txt.gz"])
+def test_ingest_of_a_log_cut_mid_line_in_the_middle_exits_2_naming_file_and_line(capsys, tmp_path, log_lines, gz):
+    """Line CUT_LINE loses its second half (a bad merge / partial copy); the frames after it remain."""
+    k = CUT_LINE - 1
+    text = "".join(log_lines[:k]) + log_lines[k][: len(log_lines[k]) // 2] + "\n" + "".join(log_lines[k + 1:])
+    path = tmp_path / ("cut.txt.gz" if gz else "cut.txt")
+    if gz:
+        with gzip.open(path, "wt", encoding="utf-8") as f:
+            f.write(text)
+    else:
+        path.write_text(text, encoding="utf-8")
+    out_npz = tmp_path / "h.npz"
+    rc, out, err = _run(capsys, ["ingest", path, "--out", out_npz, "--json"])
+    assert rc == 2
+    assert out == ""
+    assert err.startswith(f"error: {path}, line {CUT_LINE}:"), err
+    assert "middle of the file" in err
+    assert not out_npz.exists()
+
+
+def test_ingest_of_a_log_truncated_mid_line_keeps_the_frames_before_it(capsys, tmp_path, log_lines):
+    """A recording cut while writing (everything after the middle of line CUT_LINE lost): by design
+    (capture._json_objects) the cut last line is dropped with a warning naming it, not an error."""
+    k = CUT_LINE - 1
+    path = tmp_path / "cut_tail.txt.gz"
+    with gzip.open(path, "wt", encoding="utf-8") as f:
+        f.write("".join(log_lines[:k]) + log_lines[k][: len(log_lines[k]) // 2])
+    rc, out, err = _run(capsys, ["ingest", path, "--out", tmp_path / "h.npz", "--json"])
+    assert rc == 0, err
+    info = json.loads(out)
+    assert any(f"line {CUT_LINE}" in w and "truncated" in w for w in info["warnings"]), info["warnings"]
+    # 399 frames (lines 2-400) at 72 Hz: 5.5 s -> 166 frames at 30 Hz
+    assert info["frames"] == pytest.approx(399 / 72 * 30, abs=2)
+
+
+def test_ingest_of_a_cut_gzip_stream_exits_2_naming_the_file(capsys, tmp_path):
+    data = CLIP.read_bytes()
+    path = tmp_path / "cut_stream.txt.gz"
+    path.write_bytes(data[: len(data) // 2])
+    rc, out, err = _run(capsys, ["ingest", path, "--out", tmp_path / "h.npz", "--json"])
+    assert rc == 2 and out == ""
+    assert err.startswith(f"error: {path}:"), err
+
+
+def test_ingest_of_a_missing_log_exits_2(capsys, tmp_path):
+    path = tmp_path / "absent.txt.gz"
+    rc, out, err = _run(capsys, ["ingest", path, "--out", tmp_path / "h.npz"])
+    assert rc == 2 and out == ""
+    assert str(path) in err

@@ -1,0 +1,246 @@
+"""Variants A/M/B/C of the registered nailgun clip, feasibility, and the step solvers."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roofopt import g1
+from roofopt.metrics import support_gaps, task_metrics
+from roofopt.motion import RobotMotion
+from roofopt.pipeline import non_task_upper_body_mpjpe, roof_of, run_clip, task_spec_for
+from roofopt.refinement import (RefineConfig, RefinementInfeasible, RefinementProblem, arm_joints,
+                                check_feasibility, refine, variants)
+
+REPO = Path(__file__).resolve().parents[1]
+CLIP = REPO / "data" / "synthetic" / "nailgun_17deg.txt.gz"
+ANN = REPO / "data" / "synthetic" / "nailgun_17deg.annotation.json"
+
+SLICE = (200, 240)            # 40 frames inside the nailgun work phase (frames 190-284)
+SLICE_WORK_S = [[10 / 30, 30 / 30]]
+
+
+@pytest.fixture(scope="module")
+def annotation() -> dict:
+    return json.loads(ANN.read_text())
+
+
+@pytest.fixture(scope="module")
+def registered(tmp_path_factory) -> RobotMotion:
+    outs, _ = run_clip(CLIP, tmp_path_factory.mktemp("nailgun_refine"))
+    return RobotMotion.load(outs.registered)
+
+
+@pytest.fixture(scope="module")
+def roof(registered):
+    return roof_of(registered)
+
+
+@pytest.fixture(scope="module")
+def spec(registered, roof, annotation):
+    return task_spec_for(registered, roof, annotation)
+
+
+@pytest.fixture(scope="module")
+def refs(registered, roof, spec) -> dict[str, RobotMotion]:
+    return variants(registered, roof, spec)
+
+
+@pytest.fixture(scope="module")
+def metrics(refs, roof, spec) -> dict[str, dict]:
+    return {name: task_metrics(m, roof, spec) for name, m in refs.items()}
+
+
+def _slice(motion: RobotMotion, a: int, b: int) -> RobotMotion:
+    return motion.replace(root_pos=motion.root_pos[a:b], root_quat=motion.root_quat[a:b],
+                          joint_pos=motion.joint_pos[a:b])
+
+
+@pytest.fixture(scope="module")
+def sliced(registered, roof, annotation):
+    """A 40-frame slice and its own task spec (work phase inside the slice)."""
+    m = _slice(registered, *SLICE)
+    ann = copy.deepcopy(annotation)
+    ann["work_phases_s"] = SLICE_WORK_S
+    ann.pop("safety_interval_s")        # the clip's interval lies outside the slice: pad the work phase
+    sp = task_spec_for(m, roof, ann)
+    assert sp.num_frames == 40 and sp.work_mask.sum() == 21 and sp.task_hands == ("right",)
+    return m, sp
+
+
+# ----------------------------------------------------------------------------- the ablation
+
+def test_variants_are_A_M_B_C(refs, registered):
+    assert list(refs) == ["A", "M", "B", "C"]
+    for name, m in refs.items():
+        assert m.meta["stage"] == f"refined_{name}"
+        assert m.num_frames == registered.num_frames
+    np.testing.assert_array_equal(refs["A"].joint_pos, registered.joint_pos)
+    np.testing.assert_array_equal(refs["A"].root_pos, registered.root_pos)
+    assert refs["C"].meta["refinement"]["variant"] == "C"
+    assert refs["C"].meta["refinement"]["solver"] == "banded"
+
+
+def test_variant_C_meets_the_task_criteria(metrics):
+    c = metrics["C"]
+    assert c["e_work_cm"] < 0.1
+    assert c["e_foot_cm"] < 0.1
+    assert c["d_handmesh_cm"] >= 0
+    assert c["mean_hand_gap_cm"] == pytest.approx(25.0, abs=0.1)
+    assert c["work_phase_covered"] and c["success"]
+
+
+@pytest.mark.parametrize("name", ["A", "M", "B"])
+def test_variants_without_the_work_term_miss_the_work_criterion(metrics, name):
+    assert metrics[name]["e_work_cm"] > 3.0
+    assert metrics[name]["success"] is False
+
+
+def test_support_correction_grounds_the_feet_in_B_and_C_but_not_in_A(metrics):
+    assert metrics["A"]["e_foot_cm"] > 2.0        # the raw capture error the refinement fixes
+    assert metrics["B"]["e_foot_cm"] < 0.1
+    assert metrics["M"]["e_foot_cm"] < metrics["A"]["e_foot_cm"]
+
+
+def test_C_keeps_the_non_task_upper_body(refs, registered, spec):
+    assert spec.task_hands == ("right",)
+    assert non_task_upper_body_mpjpe(registered, refs["C"], spec) < 5.0
+    # the non-task arm's joints are not variables of the program at all
+    names = list(registered.joint_names)
+    left = [names.index(j) for j in arm_joints("left")]
+    np.testing.assert_array_equal(refs["C"].joint_pos[:, left], registered.joint_pos[:, left])
+    # while the task arm does move (it has to raise the hand by ~12 cm)
+    right = [names.index(j) for j in arm_joints("right")]
+    assert np.abs(refs["C"].joint_pos[:, right] - registered.joint_pos[:, right]).max() > 0.05
+
+
+def _assert_within_limits_or_raw(refined: RobotMotion, raw: RobotMotion):
+    lo, hi = g1.joint_limits()
+    q, q0 = refined.joint_pos, raw.joint_pos
+    eps = 1e-9
+    # inside [lo, hi], except where the raw was already outside: never further out than the raw
+    assert np.all(q >= np.minimum(lo, q0) - eps)
+    assert np.all(q <= np.maximum(hi, q0) + eps)
+    outside = (q < lo - eps) | (q > hi + eps)
+    raw_outside = (q0 < lo - eps) | (q0 > hi + eps)
+    assert np.all(raw_outside[outside]), "a refined joint left its limits where the raw was inside"
+
+
+def test_C_joints_stay_inside_the_joint_limits(refs, registered):
+    _assert_within_limits_or_raw(refs["C"], registered)
+    _assert_within_limits_or_raw(refs["B"], registered)
+
+
+def test_a_raw_joint_outside_its_limit_is_never_pushed_further_out(sliced, roof):
+    m, _ = sliced
+    lo, hi = g1.joint_limits()
+    names = list(m.joint_names)
+    q = m.joint_pos.copy()
+    j_hi, j_lo = names.index("right_elbow_joint"), names.index("left_knee_joint")
+    q[5:25, j_hi] = hi[j_hi] + 0.05
+    q[5:25, j_lo] = lo[j_lo] - 0.05
+    raw = m.replace(joint_pos=q)
+    ann = {"task": "nailgun", "work_phases_s": SLICE_WORK_S, "target_clearance_m": 0.25, "task_hand": "right"}
+    sp = task_spec_for(raw, roof, ann)
+    out = refine(raw, roof, sp, RefineConfig(variant="C"), check=False).motion
+    _assert_within_limits_or_raw(out, raw)
+
+
+def test_M_is_a_pure_vertical_shift(refs, registered, roof, spec):
+    m = refs["M"]
+    np.testing.assert_array_equal(m.joint_pos, registered.joint_pos)
+    np.testing.assert_array_equal(m.root_quat, registered.root_quat)
+    d = m.root_pos - registered.root_pos
+    np.testing.assert_allclose(d[:, :2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(d[:, 2], d[0, 2], atol=1e-12)
+    dz = m.meta["refinement"]["uniform_offset_z_m"]
+    assert d[0, 2] == pytest.approx(dz)
+    assert abs(dz) > 0.005, "the raw clip has a height error for M to correct"
+    # M removes the mean support gap (up to the roof's tilt: a vertical dz moves a roof gap by dz cos(pitch))
+    assert abs(np.mean(support_gaps(m, roof, spec))) < 0.002
+
+
+def test_refined_C_satisfies_its_constraints(refs, registered, roof, spec):
+    problem = RefinementProblem(registered, roof, spec, RefineConfig(variant="C"))
+    check_feasibility(problem, refs["C"])           # raises nothing
+    # the check can fail: the raw motion misses the work clearance and sinks its feet
+    with pytest.raises(RefinementInfeasible, match="work_right_hand"):
+        check_feasibility(problem, refs["A"])
+
+
+def test_C_cost_history_decreases(refs):
+    h = refs["C"].meta["refinement"]["cost_history"]
+    assert len(h) >= 2
+    assert np.all(np.diff(h) < 0)
+    assert h[-1] < 0.01 * h[0]
+
+
+# ----------------------------------------------------------------------------- infeasible requests
+
+def test_unreachable_clearance_is_infeasible_naming_work_and_frames(registered, roof, annotation):
+    ann = copy.deepcopy(annotation)
+    ann["target_clearance_m"] = 1.5
+    sp = task_spec_for(registered, roof, ann)
+    work = np.flatnonzero(sp.work_mask)
+    with pytest.raises(RefinementInfeasible) as err:
+        refine(registered, roof, sp, RefineConfig(variant="C"))
+    msg = str(err.value)
+    lines = [l for l in msg.splitlines() if "work" in l]
+    assert lines, msg
+    assert f"frames {work[0]}-{work[-1]}" in lines[0], msg
+
+
+def test_support_anchor_off_the_roof_is_infeasible_naming_foot_and_frames(registered, roof, spec):
+    floor = [s for s in spec.support if s.surface == "floor" and s.start == 0]
+    assert floor, "the clip starts with a foot on the floor"
+    seg = floor[0]
+    lowered = [dataclasses.replace(s, surface="roof") if s is seg else s for s in spec.support]
+    bad = dataclasses.replace(spec, support=lowered)
+    with pytest.raises(RefinementInfeasible) as err:
+        refine(registered, roof, bad, RefineConfig(variant="C"))
+    msg = str(err.value)
+    assert "support" in msg and f"foot {seg.foot}" in msg, msg
+    assert f"frames {seg.start}-{seg.end - 1}" in msg, msg
+
+
+def test_refine_rejects_unknown_variants_and_solvers(sliced, roof):
+    m, sp = sliced
+    with pytest.raises(ValueError, match="variants B and C"):
+        refine(m, roof, sp, RefineConfig(variant="M"))
+    with pytest.raises(ValueError, match="unknown solver"):
+        refine(m, roof, sp, RefineConfig(solver="gurobi"))
+
+
+# ----------------------------------------------------------------------------- solvers
+
+@pytest.fixture(scope="module")
+def slice_solves(sliced, roof):
+    m, sp = sliced
+    return {s: refine(m, roof, sp, RefineConfig(variant="C", solver=s)) for s in ("banded", "clarabel")}
+
+
+def test_banded_and_clarabel_reach_the_same_cost(slice_solves):
+    b, c = slice_solves["banded"], slice_solves["clarabel"]
+    assert b.solver == "banded" and c.solver == "clarabel"
+    assert b.cost_history[0] == pytest.approx(c.cost_history[0], rel=1e-12)   # same program
+    assert c.cost_history[-1] == pytest.approx(b.cost_history[-1], rel=0.01)
+    assert b.cost_history[-1] < 0.01 * b.cost_history[0]
+    np.testing.assert_allclose(b.x, c.x, atol=1e-3)
+
+
+@pytest.mark.parametrize("solver", ["banded", "clarabel"])
+def test_cost_history_decreases_monotonically(slice_solves, solver):
+    h = np.asarray(slice_solves[solver].cost_history)
+    assert len(h) >= 2
+    assert np.all(np.diff(h) < 0), h
+
+
+def test_slice_refinement_meets_the_work_target(slice_solves, sliced, roof):
+    _, sp = sliced
+    m = task_metrics(slice_solves["banded"].motion, roof, sp)
+    assert m["e_work_cm"] < 0.1 and m["e_foot_cm"] < 0.1 and m["d_handmesh_cm"] >= 0
