@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from .atomic import atomic_write_text
+
 
 DEFAULT_CLIP = Path(__file__).resolve().parents[1] / "data" / "synthetic" / "nailgun_17deg.txt.gz"
 
@@ -34,14 +36,6 @@ class _Progress:
     def close(self):
         for b in self.bars.values():
             b.close()
-
-
-def _write_text_atomic(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
 
 
 METRIC_KEYS = ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success")
@@ -74,8 +68,8 @@ def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver
     header = (f"# Reference-level ablation, {stem} ({'SYNTHETIC data' if synthetic else 'recorded data'}; "
               f"task {spec.task}, target clearance {'-' if spec.d_w_m is None else f'{100 * spec.d_w_m:.1f} cm'})\n\n"
               "Metrics of the references themselves (no policy), measured by roofopt.metrics.")
-    paths["table_md"] = str(_write_text_atomic(outs_dir / f"{stem}.ablation.md", ablation_markdown(table, header)))
-    paths["table_json"] = str(_write_text_atomic(outs_dir / f"{stem}.ablation.json", json.dumps(table, indent=2)))
+    paths["table_md"] = str(atomic_write_text(outs_dir / f"{stem}.ablation.md", ablation_markdown(table, header)))
+    paths["table_json"] = str(atomic_write_text(outs_dir / f"{stem}.ablation.json", json.dumps(table, indent=2)))
     paths["plot"] = str(inspection.plot_gaps(refs, roof, spec, outs_dir / f"{stem}.gaps.png",
                                              title=f"{stem}: gaps per variant ({'synthetic' if synthetic else 'recorded'})"))
     if html:
@@ -290,7 +284,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, OSError, RuntimeError) as e:   # bad input, unreadable files, a failed solver
         print(f"error: {e}", file=sys.stderr)
         return 2
 

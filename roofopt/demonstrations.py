@@ -54,7 +54,6 @@ import argparse
 import gzip
 import json
 import math
-import os
 import sys
 import tempfile
 import zlib
@@ -67,6 +66,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
+from roofopt.atomic import atomic_write_bytes
 from roofopt.geometry import Roof
 from roofopt.motion import SMPL24_JOINTS
 
@@ -1779,26 +1779,11 @@ class Demonstration:
             data = txt.read_bytes()
         if compress:
             data = gzip.compress(data, compresslevel=9, mtime=0)
-        _atomic_write_bytes(log_path, data)
+        atomic_write_bytes(log_path, data)
         annotation = dict(self.annotation, log=log_path.name)
         ann_path = out_dir / f"{self.name}.annotation.json"
-        _atomic_write_bytes(ann_path, (json.dumps(annotation, indent=2) + "\n").encode())
+        atomic_write_bytes(ann_path, (json.dumps(annotation, indent=2) + "\n").encode())
         return log_path, ann_path
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write via a temporary file in the same directory + rename: never a half-written file."""
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)                  # mkstemp's 0600 would hide shared data files
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 # =========================================================================== generation
@@ -1958,7 +1943,7 @@ def _progress(items, desc: str, enabled: bool):
 def _write_manifest(out_dir: Path, name: str, seed: int, rows: list[dict]) -> Path:
     manifest = {"synthetic": True, "generator": GENERATOR, "generator_version": GENERATOR_VERSION,
                 "seed": int(seed), "error_model": ERROR_MODEL.as_dict(), "clips": rows}
-    return _atomic_write_bytes(out_dir / name, (json.dumps(manifest, indent=2) + "\n").encode())
+    return atomic_write_bytes(out_dir / name, (json.dumps(manifest, indent=2) + "\n").encode())
 
 
 def _row(demo: Demonstration, log: Path, ann: Path) -> dict:

@@ -39,12 +39,12 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from .atomic import atomic_write_bytes
 from scipy.spatial import ConvexHull, cKDTree
 
 _Z_W = np.array([0.0, 0.0, 1.0])
@@ -90,20 +90,6 @@ def _basis_from_normal(n_W: np.ndarray) -> np.ndarray:
     t_u = _unit(uphill)
     t_v = np.cross(n_W, t_u)
     return np.column_stack([t_u, t_v, n_W])
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp" + path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def _sha256(path: Path) -> str:
@@ -559,7 +545,7 @@ class Roof:
         if "." + file_type not in _MESH_SUFFIXES:
             raise ValueError(f"{path}: export supports {_MESH_SUFFIXES}")
         data = self.to_trimesh().export(file_type=file_type)
-        return _atomic_write_bytes(path, data.encode() if isinstance(data, str) else data)
+        return atomic_write_bytes(path, data.encode() if isinstance(data, str) else data)
 
     # ------------------------------------------------------------ frames
     def basis(self) -> np.ndarray:

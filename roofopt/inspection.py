@@ -9,13 +9,13 @@ HTML file (``Meshcat.StaticHtml``) that opens in a browser without a server.
 
 from __future__ import annotations
 
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from . import g1
+from .atomic import atomic_write_text
 from .geometry import Roof
 from .motion import RobotMotion
 from .semantics import TaskSpec
@@ -117,14 +117,7 @@ def record_meshcat(refined: RobotMotion, roof: Roof, raw: RobotMotion | None = N
 
 def save_html(meshcat, path) -> Path:
     """Write Meshcat's self-contained page atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    html = meshcat.StaticHtml()
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(html)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, meshcat.StaticHtml())
 
 
 def plot_gaps(variants: dict[str, RobotMotion], roof: Roof, spec: TaskSpec, path, title: str = "") -> Path:

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_path
 
 # The 24 joints of PICO's body stream, in SMPL order (index = position in the log).
 SMPL24_JOINTS: tuple[str, ...] = (
@@ -30,19 +32,27 @@ SMPL24_JOINTS: tuple[str, ...] = (
 
 
 def atomic_savez(path: str | os.PathLike, **arrays) -> Path:
-    """np.savez into ``path`` via a temporary file in the same directory + rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.npz", dir=path.parent)
-    os.close(fd)
-    try:
+    """np.savez into ``path`` atomically (see roofopt.atomic)."""
+    with atomic_path(path, suffix=".tmp.npz") as tmp:
         np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return Path(path)
+
+
+def _open_npz(path, kind: str):
+    """np.load with errors that name the file and what was expected."""
+    try:
+        z = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:   # cut zip, directory, text, pickle
+        raise ValueError(f"{path}: not a roofopt {kind} .npz file ({type(e).__name__}: {e})") from None
+    if not hasattr(z, "files"):
+        raise ValueError(f"{path}: holds a bare array, not a roofopt {kind} .npz file")
+    if "kind" in z.files and str(z["kind"]) != kind:
+        found = str(z["kind"])
+        z.close()
+        raise ValueError(f"{path}: holds a {found}, not a {kind}")
+    return z
 
 
 def _meta_to_array(meta: dict) -> np.ndarray:
@@ -109,9 +119,7 @@ class HumanMotion:
 
     @classmethod
     def load(cls, path) -> "HumanMotion":
-        with np.load(path, allow_pickle=False) as z:
-            if "kind" in z.files and str(z["kind"]) != "HumanMotion":
-                raise ValueError(f"{path}: holds a {z['kind']}, not a HumanMotion")
+        with _open_npz(path, "HumanMotion") as z:
             devices = {k[len("device__"):]: z[k] for k in z.files if k.startswith("device__")}
             return cls(float(z["fps"]), tuple(str(s) for s in z["joint_names"]),
                        z["positions"], z["orientations"], devices, _meta_from_npz(z))
@@ -174,9 +182,7 @@ class RobotMotion:
 
     @classmethod
     def load(cls, path) -> "RobotMotion":
-        with np.load(path, allow_pickle=False) as z:
-            if "kind" in z.files and str(z["kind"]) != "RobotMotion":
-                raise ValueError(f"{path}: holds a {z['kind']}, not a RobotMotion")
+        with _open_npz(path, "RobotMotion") as z:
             return cls(float(z["fps"]), z["root_pos"], z["root_quat"], z["joint_pos"],
                        tuple(str(s) for s in z["joint_names"]), _meta_from_npz(z))
 
@@ -218,9 +224,7 @@ class TrackingReference:
 
     @classmethod
     def load(cls, path) -> "TrackingReference":
-        with np.load(path, allow_pickle=False) as z:
-            if "kind" in z.files and str(z["kind"]) != "TrackingReference":
-                raise ValueError(f"{path}: holds a {z['kind']}, not a TrackingReference")
+        with _open_npz(path, "TrackingReference") as z:
             return cls(float(z["fps"]), tuple(str(s) for s in z["joint_names"]),
                        tuple(str(s) for s in z["body_names"]),
                        *(z[k] for k in cls._ARRAYS), meta=_meta_from_npz(z))
