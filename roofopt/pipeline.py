@@ -71,7 +71,7 @@ def register_motion(motion: RobotMotion, roof: Roof, toe_to_edge_m: float,
     """
     from .kinematics import quat_wxyz_to_rot
 
-    feet = initial_foot_points(motion)
+    feet = initial_foot_points(motion, frames=1)   # what was measured: the first frame
     heading = quat_wxyz_to_rot(motion.root_quat[0]).apply([1.0, 0.0, 0.0])
     heading[2] = 0.0
     heading /= np.linalg.norm(heading)
@@ -119,7 +119,7 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     reg = register_motion(res.motion, roof, float(ann["registration"]["toe_to_edge_m"]),
                           float(ann["registration"]["lateral_offset_m"]))
     reg.meta["task"] = ann.get("task")
-    reg.meta["annotation"] = str(ann_path)
+    reg.meta["annotation"] = str(ann_path.resolve())
     ref50 = to_tracking_reference(reg, fps=50.0)
     timings["register_and_resample_s"] = time.perf_counter() - t
     say("register", 1, 1)

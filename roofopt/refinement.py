@@ -320,7 +320,7 @@ class RefineWeights:
     mesh: float = 1e5
     prior_root: float = 1.0        # per m^2 of dr_n
     prior_leg: float = 0.1         # per rad^2
-    prior_waist: float = 1.0       # the waist moves the whole upper body: keep it
+    prior_waist: float = 10.0      # the waist moves the whole upper body: keep it
     prior_arm: float = 0.1
     first_frame: float = 10.0
     vel: float = 1.0
@@ -439,7 +439,7 @@ class RefinementProblem:
                 return anchor
         raise RefinementInfeasible(
             f"support term: foot {seg.foot} in frames {seg.start}-{seg.end - 1} is assigned to the {seg.surface} "
-            f"but its sole straddles the roof edge by more than {100 * cfg.max_anchor_shift_m:.0f} cm "
+            f"but its sole lies off it (or across the roof edge) by more than {100 * cfg.max_anchor_shift_m:.0f} cm "
             f"(sole points outside the {seg.surface}: {np.flatnonzero(inside != on_roof).tolist()})")
 
     def _raw_points(self, t, body, p_B):
@@ -731,7 +731,8 @@ def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
     solver = OsqpSolver() if cfg.solver == "osqp" else ClarabelSolver()
     opts = SolverOptions()
     if cfg.solver == "osqp":
-        for k, v in (("eps_abs", 1e-9), ("eps_rel", 1e-9), ("max_iter", 20000)):
+        # 1e-9 ran into OSQP's iteration limit on small clips; 1e-7 still matches banded to 1e-9 in cost
+        for k, v in (("eps_abs", 1e-7), ("eps_rel", 1e-7), ("max_iter", 100000)):
             opts.SetOption(solver.solver_id(), k, v)
 
     def step(blocks, g, mu, lo, hi):
@@ -857,14 +858,16 @@ def uniform_offset(motion: RobotMotion, roof: Roof, spec: TaskSpec) -> RobotMoti
 
     pts = g1.robot_points()
     kin = shared_kinematics()
-    gaps = []
+    gaps, rates = [], []
     for foot, body in pts.foot_bodies.items():
         mask = spec.support_mask(foot)
         if not mask.any():
             continue
-        p = kin.points_W(motion.qpos()[mask], {body: pts.sole_points[body]})[body]
-        gaps.append(roof.signed_gap(p).ravel())
-    dz = -float(np.mean(np.concatenate(gaps))) if gaps else 0.0
+        p = kin.points_W(motion.qpos()[mask], {body: pts.sole_points[body]})[body].reshape(-1, 3)
+        gaps.append(roof.signed_gap(p))
+        # a vertical shift dz changes a gap by dz * n_z (roof: cos(pitch); floor: 1)
+        rates.append(roof.surface_normal(p[:, :2])[:, 2])
+    dz = -float(np.sum(np.concatenate(gaps)) / np.sum(np.concatenate(rates))) if gaps else 0.0
     out = motion.replace(root_pos=motion.root_pos + np.array([0.0, 0.0, dz]))
     out.meta["stage"] = "refined_M"
     out.meta["refinement"] = {"variant": "M", "uniform_offset_z_m": dz}

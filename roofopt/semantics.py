@@ -191,9 +191,9 @@ class TaskSpec:
 
     @classmethod
     def load(cls, path) -> "TaskSpec":
-        with np.load(path, allow_pickle=False) as z:
-            if "kind" in z.files and str(z["kind"]) != "TaskSpec":
-                raise ValueError(f"{path}: holds a {z['kind']}, not a TaskSpec")
+        from .motion import _open_npz
+
+        with _open_npz(path, "TaskSpec") as z:
             m = _meta_from_npz(z)
             return cls(m["task"], m["fps"], m["num_frames"], [SupportSegment(**s) for s in m["support"]],
                        {k: [tuple(iv) for iv in v] for k, v in m["knee_contact"].items()},

@@ -89,14 +89,10 @@ def test_metrics_on_a_bad_motion_path_exits_2_with_an_error(capsys, outs, tmp_pa
     assert out == ""
     assert err.startswith("error: ")
     assert "Traceback" not in err
-    if which != "not_an_npz":       # numpy's own message for a text file names no file
+    if True:
         assert str(path) in err
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug: RobotMotion.load lets zipfile.BadZipFile (a cut .npz) and IsADirectoryError "
-    "through, and cli.main catches only ValueError/FileNotFoundError, so the command dies with a "
-    "traceback and exit code 1"))
 @pytest.mark.parametrize("which", ["truncated_npz", "directory"])
 def test_metrics_on_a_corrupt_or_directory_path_exits_2(capsys, outs, tmp_path, which):
     if which == "truncated_npz":

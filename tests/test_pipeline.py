@@ -124,11 +124,6 @@ def test_first_frame_sole_does_not_penetrate_the_floor(registered, roof, clip_ru
     assert clip_run[2]["registered_min_sole_gap_first_frame_m"] == pytest.approx(gap.min(), abs=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug: pipeline.register_motion passes the lowest sole z over the first 5 frames "
-    "(initial_foot_points(frames=5)) as sole_min_z_m, while registration.register documents "
-    "'the lowest sole point of frame 0 lands on z = 0'; on this clip frame 0's lowest sole point "
-    "ends 6.9 mm above the floor (frame 4's lands on it)"))
 def test_first_frame_lowest_sole_point_lies_on_the_floor(registered, roof):
     sole, _, _ = _first_frame_points(registered)
     assert abs(roof.signed_gap(sole).min()) < 0.002
