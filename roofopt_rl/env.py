@@ -15,7 +15,6 @@ motor table). Resets start near the reference state at a sampled phase.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field, replace
 
 import gymnasium as gym

@@ -1,0 +1,116 @@
+"""Policy-level nailgun C vs D (the paper's Table 3 rows C and D) at a stated budget.
+
+Builds the refined reference (variant C) of the shipped synthetic nailgun clip,
+trains a PPO tracking policy per (condition, seed) from scratch with the paper's
+PPO settings, evaluates each deterministically from frame 0 and writes Markdown and
+CSV into paper_tables/ with the budget, the wall-clock, the machine, and the paper's
+numbers beside ours. Runs are resumable: a finished run is not retrained.
+
+Usage: python studies/nailgun_policy.py [--budget cpu] [--minutes 6] [--seeds 42 123 456]
+       [--conditions C D] [--runs runs/nailgun_policy] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+CLIP = ROOT / "data" / "synthetic" / "nailgun_17deg"
+
+
+def prepare_reference(runs: Path) -> tuple[Path, Path]:
+    """The refined C reference and its task spec of the shipped clip (cached in ``runs``)."""
+    from roofopt.motion import RobotMotion
+    from roofopt.pipeline import ground_clip, load_annotation, run_clip
+
+    motion, spec = runs / "reference" / "nailgun_17deg.ref_C.npz", runs / "reference" / "nailgun_17deg.taskspec.npz"
+    if not (motion.exists() and spec.exists()):
+        outs, _ = run_clip(f"{CLIP}.txt.gz", runs / "reference")
+        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(f"{CLIP}.annotation.json"))
+        refs["C"].save(motion)
+        task_spec.save(spec)
+    return motion, spec
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--budget", default="cpu")
+    ap.add_argument("--minutes", type=float, default=None, help="wall-clock cap per run (overrides the budget's)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[42, 123, 456])
+    ap.add_argument("--conditions", nargs="+", default=["C", "D"])
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "nailgun_policy"))
+    ap.add_argument("--out", default=str(ROOT / "paper_tables"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    from roofopt_rl import learning
+    from roofopt_rl.evaluation import evaluate
+    from roofopt_rl.reference import load_reference
+
+    runs = Path(args.runs)
+    motion, spec = prepare_reference(runs)
+    budget = learning.get_budget(args.budget)
+    if args.minutes is not None:
+        budget = dataclasses.replace(budget, time_limit_s=60.0 * args.minutes)
+    ref = load_reference(motion, spec, name="nailgun_17deg_C")
+    rows, t0 = [], time.perf_counter()
+    for cond in args.conditions:
+        for seed in args.seeds:
+            out = runs / f"{cond}_seed{seed}"
+            config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": cond}
+            res = learning.train(config, budget, seed=seed, out_dir=out, resume=True, progress=not args.json)
+            model, vecnorm = learning.load(out)
+            ev = evaluate(learning.policy_fn(model, vecnorm), ref, episodes=1)
+            ep = ev["per_episode"][0]
+            rows.append({"method": f"{cond}-{'Reference' if cond == 'C' else 'Complete'}", "seed": seed,
+                         "steps": res.num_timesteps, "train_wall_s": res.wall_clock_s,
+                         "completed": ep["completed"], "frames_survived": ep["frames"],
+                         "e_foot_cm": ep.get("e_foot_cm"), "e_work_cm": ep.get("e_work_cm"),
+                         "mean_hand_gap_cm": ep.get("mean_hand_gap_cm"), "d_handmesh_cm": ep.get("d_handmesh_cm"),
+                         "success": ep["success"]})
+            if not args.json:
+                print(rows[-1])
+    df = pd.DataFrame(rows)
+    paper = json.loads((ROOT.parent / "shared" / "paper" / "paper_numbers.json").read_text())["nailgun_ablation"]
+    paper_rows = {r[0]: r for r in paper["rows"]}
+    header = [
+        "# Nailgun C vs D, policy level (SYNTHETIC data, small CPU budget)",
+        "",
+        "- Reference: the shipped synthetic nailgun clip (17 deg platform), refined variant C; D adds r_clear and c_pen.",
+        f"- Budget: `{budget.name}` preset, {budget.num_envs} envs x {budget.n_steps} steps per iteration, wall-clock cap "
+        f"{budget.time_limit_s / 60:.0f} min per run (the paper: 4096 envs x 30,000 iterations = 2.95e9 steps per policy).",
+        f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
+        f"({platform.processor() or 'cpu'}), 2 cores shared with other work; total {time.perf_counter() - t0:.0f} s.",
+        "- Evaluation: one deterministic episode from frame 0 (no noise, pushes, delay, COM/friction variation); "
+        "metrics over the frames the policy survived; success needs completion.",
+        "- Paper (Table 3, mean over seeds): C E_work {c:.3f} cm, 0/3 success; D E_work {d:.3f} cm, 3/3 success.".format(
+            c=paper_rows["C-Reference"][3], d=paper_rows["D-Complete"][3]),
+    ]
+    fmt = lambda v: "-" if v is None or (isinstance(v, float) and np.isnan(v)) else (
+        ("yes" if v else "no") if isinstance(v, (bool, np.bool_)) else (f"{v:.3f}" if isinstance(v, float) else str(v)))
+    lines = header + ["", "| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(fmt(r[c]) for c in df.columns) + " |" for _, r in df.iterrows()]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"nailgun_policy_{budget.name}_{int(budget.time_limit_s // 60)}min"
+    for path, text in ((out / f"{stem}.md", "\n".join(lines) + "\n"), (out / f"{stem}.csv", df.to_csv(index=False))):
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    print(json.dumps({"rows": rows}) if args.json else "\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
