@@ -26,6 +26,7 @@ test: setup
 bench: setup
 	$(PY) benchmarks/bench_retarget.py
 	$(PY) benchmarks/bench_refine.py
+	$(PY) benchmarks/bench_env.py
 
 clean-cache:
 	rm -rf .cache
