@@ -31,7 +31,7 @@ from . import scene as scene_mod
 from . import terminations as term_mod
 from .batch import TRACKED_LINKS, StepBatch
 from .reference import PolicyReference
-from .rotations import quat_mul
+from .rotations import cross, quat_mul
 
 DECIMATION = 4
 POLICY_DT = 0.02
@@ -484,7 +484,7 @@ def _quat_rate(q0, q1, dt):
     # dq = q1 * conj(q0)
     w1, v1 = q1[..., :1], q1[..., 1:]
     dw = w1 * w0 + np.sum(v1 * v0, axis=-1, keepdims=True)
-    dv = -w1 * v0 + w0 * v1 - np.cross(v1, v0)
+    dv = -w1 * v0 + w0 * v1 - cross(v1, v0)
     sign = np.where(dw < 0, -1.0, 1.0)
     dw, dv = dw * sign, dv * sign
     s = np.linalg.norm(dv, axis=-1, keepdims=True)
