@@ -156,10 +156,12 @@ class TrackingCore:
         self.N = num_envs
         self.rng = np.random.default_rng(seed)
         self.roof: Roof = references[0].roof()
-        # no visual meshes: each randomized copy then costs ~0.6 MB instead of ~74 MB
-        self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False)
-        self.info = EnvIndex.build(self.model, scene_info, self.roof)
         self.obs_cfg = self.cfg.obs or obs_terms.ObservationConfig()
+        # no visual meshes: each randomized copy then costs ~0.6 MB instead of ~74 MB
+        self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False,
+                                                       camera=self.obs_cfg.include_depth)
+        self.camera_id = scene_info.camera_id if self.obs_cfg.include_depth else None
+        self.info = EnvIndex.build(self.model, scene_info, self.roof)
         self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
         self._set_models()
         self.runner = rollout.Rollout(nthread=self.cfg.nthread)
@@ -273,6 +275,11 @@ class TrackingCore:
         ids = np.arange(self.N) if env_ids is None else np.asarray(env_ids)
         info, d, m = self.info, self.kin_data, self.model
         L = len(TRACKED_LINKS)
+        depth = self.camera_id is not None
+        if depth:
+            rows, cols = self.obs_cfg.depth_shape
+            out_depth = np.empty((len(ids), rows * cols), np.float32)
+            rng = None if self.cfg.evaluation else self.rng
         out = {"pos": np.empty((len(ids), L, 3)), "quat": np.empty((len(ids), L, 4)),
                "sole": np.empty((len(ids), 2, 5, 3)), "palm": np.empty((len(ids), 2, 3)),
                "knee": np.empty((len(ids), 2, 3)), "hand_R": np.empty((len(ids), 2, 3, 3)),
@@ -287,6 +294,10 @@ class TrackingCore:
             out["knee"][k] = d.site_xpos[info.knee_site_ids]
             out["hand_R"][k] = d.xmat[info.hand_body_ids].reshape(2, 3, 3)
             out["hand_p"][k] = d.xpos[info.hand_body_ids]
+            if depth:   # the torso camera, ray cast (renders ~10x slower on a CPU); noisy in training
+                out_depth[k] = scene_mod.depth_image(m, d, self.camera_id, cols, rows, rng=rng).ravel()
+        if depth:
+            out["depth"] = out_depth
         return out
 
     # ------------------------------------------------------------------ step
@@ -449,7 +460,11 @@ class TrackingCore:
         ``env_ids``: the batch holds only these envs (after a partial reset)."""
         rng = self.rng if (noise and not self.cfg.evaluation) else None
         history = self.history if env_ids is None else _HistoryView(self.history, env_ids)
-        out = obs_terms.compute_observations(b, history, self.obs_cfg, rng)
+        depth = None
+        if self.obs_cfg.include_depth:
+            src = self.prev_body["depth"] if env_ids is None else self.prev_body["depth"][env_ids]
+            depth = src
+        out = obs_terms.compute_observations(b, history, self.obs_cfg, rng, depth=depth)
         if push:
             self.history.push(obs_terms.proprio(b))
         return out

@@ -749,11 +749,14 @@ def cast_depth(model: mujoco.MjModel, data: mujoco.MjData, camera, width: int = 
                max_range: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free planar depth (H, W) in m and the hit geom ids (H, W) (-1: nothing within range).
 
-    Uses the camera and geom poses of ``data`` as last computed (mj_forward / mj_step).
+    Uses the geom poses of ``data`` as last computed (mj_kinematics suffices).
     Only terrain geoms (group 0) are seen; pixels with no hit read ``max_range``.
     """
     cam = camera if isinstance(camera, (int, np.integer)) else _id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     rays_C = _camera_rays(width, height, float(model.cam_fovy[cam]))
+    # camera poses are not part of mj_kinematics; a caller that only ran it (the batched
+    # env does) would cast from the origin
+    mujoco.mj_camlight(model, data)
     R_WC = data.cam_xmat[cam].reshape(3, 3)
     rays_W = np.ascontiguousarray(rays_C @ R_WC.T).ravel()
     n = width * height

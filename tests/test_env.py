@@ -100,3 +100,19 @@ def test_evaluation_reports_every_metric(reference):
     for k in ("e_foot_cm", "mean_hand_gap_cm"):
         assert k in res
     assert all("e_work_cm" in row and "d_handmesh_cm" in row for row in res["per_episode"])
+
+
+def test_perceptive_configuration_sees_the_terrain(reference):
+    from roofopt_rl.observations import ObservationConfig
+
+    cfg = EnvConfig(obs=ObservationConfig(include_depth=True), evaluation=True)
+    env = TrackingVecEnv([reference], 2, cfg, seed=0)
+    plain = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0)
+    rows, cols = cfg.obs.depth_shape
+    assert env.actor_obs_dim == plain.actor_obs_dim + rows * cols
+    env.reset()
+    env.step(np.zeros((2, 29), np.float32))
+    depth = env.core.prev_body["depth"]
+    # the torso camera looks down at the floor and roof ahead: nearer than its 3 m range
+    assert depth.shape == (2, rows * cols) and np.all(np.isfinite(depth))
+    assert (depth < 2.5).mean() > 0.5 and depth.min() > 0.1
