@@ -29,6 +29,11 @@ How the paper's settings map onto SB3
   ``collect_rollouts``, as rsl_rl does.
 - Observation normalization: ``VecNormalize(norm_obs=True, norm_reward=False)``, clip 10,
   saved with every checkpoint (rsl_rl's empirical normalizer, same role).
+- Env wrapping: ``make_vec_env`` -> :class:`FiniteActionBounds` (SB3 rejects the contract's
+  infinite action bounds; +-1000 instead) -> ``VecMonitor`` -> ``VecNormalize``.
+- One ``model.learn`` call per iteration (exactly one rollout + one update), so checkpoints,
+  the wall-clock cap and the progress bar act on iteration boundaries, where the saved
+  ``num_timesteps`` counts exactly the steps that were trained on.
 
 Run directory layout (``out_dir``)
 ----------------------------------
@@ -133,20 +138,23 @@ class Budget:
 
 
 SMOKE = Budget(
-    name="smoke", num_envs=2, iterations=2, checkpoint_every=1, time_limit_s=120.0,
+    name="smoke", num_envs=2, iterations=2, checkpoint_every=1, time_limit_s=120.0, torch_threads=1,
     note="tests and wiring checks: seconds; learns nothing")
 
-# CPU: sized for 2 cores and 60 minutes. tracking.md's measurement on this machine: raw G1
-# physics about 4,000 policy steps/s per env and core, SB3 PPO end to end about 1,700
-# policy steps/s with 8 subprocess envs. With 64 envs x 24 steps = 1,536 steps per
-# iteration, an env rate of 2,000 steps/s and the [512, 256, 128] update measured here
-# (5 x 4 minibatches of 384: about 0.1 s on 2 threads) an iteration takes about 0.9 s:
-# 3,600 iterations (5.5 M steps) is what an hour holds at that rate; the explicit 3,600 s
-# wall-clock cap ends the run on time whatever the env's real speed.
+# CPU: sized for 2 cores and 60 minutes, from rates measured on this machine (2 cores, shared
+# with other jobs, load 3-5) with the real TrackingVecEnv (nailgun clip, condition D,
+# 1,357-D observation of which 1,045 actor): env alone 3,400 policy steps/s at 64 envs
+# (EnvConfig.nthread 2); one PPO iteration of 64 x 24 = 1,536 steps takes 1.6-2.0 s, about
+# 0.7 s of rollout and 0.9 s of update (5 epochs x 4 minibatches of 384 through the two
+# [512, 256, 128] MLPs, whose 1,045- and 1,357-wide first layers dominate). So 2,000
+# iterations (3.1 M steps) is what an hour holds; the 3,600 s wall-clock cap (cumulative
+# over resumes, env construction included, checked before each iteration against the last
+# iteration's duration) ends the run on time whatever the machine's load. The learner runs
+# on 1 torch thread: with 2 threads on 2 busy cores the update was erratic, 0.4-15 s.
 CPU = Budget(
-    name="cpu", num_envs=64, iterations=3600, time_limit_s=3600.0, checkpoint_every=50,
-    torch_threads=2,
-    note="2 CPU cores, at most 60 min (wall-clock capped); about 5.5 M steps, <0.2% of the paper's budget")
+    name="cpu", num_envs=64, iterations=2000, time_limit_s=3600.0, checkpoint_every=50,
+    torch_threads=1,
+    note="2 CPU cores, at most 60 min (wall-clock capped); about 3 M steps, 0.1% of the paper's budget")
 
 PAPER = Budget(
     name="paper", num_envs=4096, iterations=30_000, checkpoint_every=500, keep_checkpoints=5,
@@ -325,6 +333,7 @@ class RewardTermLogger(BaseCallback):
 
     def __init__(self):
         super().__init__(verbose=0)
+        self.last_ep_len: float | None = None  # of the last rollout with an episode end (progress bar)
         self._reset()
 
     def _reset(self) -> None:
@@ -357,7 +366,8 @@ class RewardTermLogger(BaseCallback):
             self.logger.record(f"reward_terms/{name}", self.sums[name] / max(self.counts[name], 1))
         self.logger.record("episode/count", len(self.ep_lengths))
         if self.ep_lengths:
-            self.logger.record("episode/length_mean", float(np.mean(self.ep_lengths)))
+            self.last_ep_len = float(np.mean(self.ep_lengths))
+            self.logger.record("episode/length_mean", self.last_ep_len)
             self.logger.record("episode/return_mean", float(np.mean(self.ep_returns)))
             self.logger.record("episode/timeout_fraction", self.ep_timeouts / len(self.ep_lengths))
 
@@ -493,6 +503,14 @@ def _make_logger(out_dir: Path, segment: int) -> Logger:
     return Logger(folder=str(log_dir), output_formats=formats)
 
 
+def _remove_partial_checkpoints(out_dir: Path) -> None:
+    """Temporary folders / files of a save that a kill interrupted (one trainer per run dir)."""
+    ck_root = out_dir / CHECKPOINT_DIR
+    if ck_root.is_dir():
+        for p in ck_root.glob(".*"):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
 def _archive_previous_run(out_dir: Path) -> None:
     """--no-resume: move an earlier run's checkpoints and logs aside instead of deleting them."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -516,8 +534,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
     over all segments; ``time_limit_s`` bounds the cumulative wall-clock, checked between
     iterations (stopping inside a rollout would count env steps that were never trained on).
     """
-    from tqdm.auto import tqdm
-
+    t_start = time.monotonic()  # the wall-clock cap counts env construction and model setup too
     budget = get_budget(budget)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -527,6 +544,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
 
     if not resume:
         _archive_previous_run(out_dir)
+    _remove_partial_checkpoints(out_dir)
     ckpt = latest_checkpoint(out_dir) if resume else None
     state = read_state(ckpt) if ckpt else None
     cfg_file = out_dir / "config.json"
@@ -542,12 +560,24 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
             warnings.warn(f"resuming a run started with seed {state['seed']} under seed {seed}", stacklevel=2)
     _atomic_write_text(cfg_file, json.dumps(config, indent=2, sort_keys=True))
 
+    seg_seed = _segment_seed(seed, int(state["iterations"]) if state else 0)
+    prev_threads = th.get_num_threads()
+    if budget.torch_threads:
+        th.set_num_threads(budget.torch_threads)  # restored on return
+    try:
+        return _train(config, budget, seed, out_dir, settings, factory, progress, verbose, state, ckpt,
+                      seg_seed, t_start, batch_size)
+    finally:
+        th.set_num_threads(prev_threads)
+
+
+def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, state, ckpt, seg_seed,
+           t_start, batch_size) -> TrainResult:
+    from tqdm.auto import tqdm
+
     it0 = int(state["iterations"]) if state else 0
     wall0 = float(state["wall_clock_s"]) if state else 0.0
     segment = int(state.get("segment", 0)) + 1 if state else 0
-    seg_seed = _segment_seed(seed, it0)
-    if budget.torch_threads:
-        th.set_num_threads(budget.torch_threads)
     set_random_seed(seg_seed)
 
     venv = factory(config, budget.num_envs, seg_seed)
@@ -599,15 +629,15 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
     callback = RewardTermLogger()
     it, last_saved = it0, (ckpt if state else None)
     last_saved_it = it0 if state else -1
-    t_start = time.monotonic()
     stopped_by = "iterations"
+    last_iteration_s = 0.0
     bar = tqdm(total=budget.iterations, initial=min(it0, budget.iterations), disable=not progress,
                desc=f"train[{budget.name}]", unit="it", dynamic_ncols=True)
     try:
         while it < budget.iterations:
             wall = wall0 + time.monotonic() - t_start
-            if budget.time_limit_s is not None and wall >= budget.time_limit_s:
-                stopped_by = "time_limit"
+            if budget.time_limit_s is not None and wall + last_iteration_s >= budget.time_limit_s:
+                stopped_by = "time_limit"  # the next iteration would (likely) end past the cap
                 break
             t_it = time.monotonic()
             model.logger.record("time/total_iterations", it + 1)
@@ -616,14 +646,15 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
             model.learn(total_timesteps=budget.steps_per_iteration, callback=callback,
                         reset_num_timesteps=False, log_interval=1, progress_bar=False)
             it += 1
-            model.logger.record("time/iteration_s", time.monotonic() - t_it)
+            last_iteration_s = time.monotonic() - t_it
+            model.logger.record("time/iteration_s", last_iteration_s)
             if it % budget.checkpoint_every == 0 or it == budget.iterations:
                 last_saved = _save_checkpoint(model, vecnorm, out_dir,
                                               make_state(it, wall0 + time.monotonic() - t_start),
                                               budget.keep_checkpoints)
                 last_saved_it = it
             if progress:
-                ep_len = model.logger.name_to_value.get("episode/length_mean")
+                ep_len = callback.last_ep_len
                 bar.set_postfix(lr=f"{model.current_lr:.1e}", steps=model.num_timesteps,
                                 **({"ep_len": f"{ep_len:.0f}"} if ep_len else {}))
             bar.update(1)

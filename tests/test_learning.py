@@ -242,12 +242,14 @@ def test_resume_continues_after_a_kill(tmp_path):
     assert model.learning_rate == pytest.approx(state["learning_rate"])
     assert model.lr_schedule(1.0) == pytest.approx(state["learning_rate"])
 
+    (run / "checkpoints" / ".iter_000003.partial").mkdir()  # a save the kill interrupted
     # the env config must stay the same to resume: drop the crash switch by rewriting config.json
     (run / "config.json").write_text(json.dumps(CONFIG))
     resumed = _train(run, 4)
     assert resumed.resumed_from_iteration == 2
     assert resumed.num_timesteps == full.num_timesteps == 4 * steps
     assert learning.read_state(resumed.checkpoint)["segment"] == 1
+    assert not list((run / "checkpoints").glob(".*"))
     rows = list(csv.DictReader(open(run / "logs" / "progress_001.csv")))
     first_lr = next(float(r["train/learning_rate"]) for r in rows if r.get("train/learning_rate"))
     assert first_lr == pytest.approx(state["learning_rate"])  # the resumed update started from the saved lr
@@ -261,8 +263,14 @@ def test_resume_continues_after_a_kill(tmp_path):
 
 def test_time_limit_stops_between_iterations(tmp_path):
     budget = dataclasses.replace(SMOKE, iterations=1000, time_limit_s=0.0)
-    r = learning.train(CONFIG, budget, seed=1, out_dir=tmp_path, progress=False, env_factory=make_fake_vec_env)
+    r = learning.train(CONFIG, budget, seed=1, out_dir=tmp_path / "a", progress=False, env_factory=make_fake_vec_env)
     assert r.stopped_by == "time_limit" and r.iterations == 0 and r.num_timesteps == 0
+    budget = dataclasses.replace(SMOKE, iterations=100_000, time_limit_s=2.0, checkpoint_every=1000)
+    r = learning.train(CONFIG, budget, seed=1, out_dir=tmp_path / "b", progress=False, env_factory=make_fake_vec_env)
+    assert r.stopped_by == "time_limit" and 0 < r.iterations < 100_000
+    assert r.num_timesteps == r.iterations * SMOKE.steps_per_iteration  # no half-collected rollout counted
+    assert r.wall_clock_s < 2.5
+    assert learning.read_state(r.checkpoint)["iterations"] == r.iterations  # saved on the way out
 
 
 def test_policy_fn_is_deterministic(smoke_run):
