@@ -161,6 +161,7 @@ class TrackingCore:
         self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False,
                                                        camera=self.obs_cfg.include_depth)
         self.camera_id = scene_info.camera_id if self.obs_cfg.include_depth else None
+        self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
         self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
         self._set_models()
@@ -478,6 +479,12 @@ class _HistoryView:
         self.frames = history.frames[env_ids]
 
 
+def g1_joint_names():
+    from roofopt import g1
+
+    return g1.robot_points().joint_names
+
+
 def _rpy_quat(rpy):
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
@@ -525,6 +532,15 @@ class TrackingVecEnv(VecEnv):
         self.render_mode = None
         super().__init__(num_envs, obs_space, act_space)
         self._actions = None
+        # what a deployment needs to turn actor outputs into motor commands (ONNX metadata)
+        si = self.core.scene_info
+        layout = obs_terms.observation_layout(self.core.obs_cfg, S=b.height_scan.shape[1])
+        self.deploy_metadata = {
+            "joint_names": list(g1_joint_names()), "action_scale": np.asarray(si.action_scale).tolist(),
+            "default_joint_pos": np.asarray(si.default_joint_pos).tolist(), "kp": np.asarray(si.kp).tolist(),
+            "kd": np.asarray(si.kd).tolist(), "observation_layout": layout.describe(),
+            "actor_obs_dim": self.actor_obs_dim, "policy_rate_hz": 50,
+        }
         self._ep_return = np.zeros(num_envs)
         self._ep_len = np.zeros(num_envs, int)
 
