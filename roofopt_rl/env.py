@@ -75,6 +75,7 @@ class EnvConfig:
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
+    only_positive_rewards: bool = True         # clip the step reward at 0 (legged_gym), see TrackingCore.step
 
 
 @dataclass
@@ -324,6 +325,12 @@ class TrackingCore:
         for k, v in body.items():
             self.prev_body[k] = v
         total, per_term = reward_terms.compute_rewards(b, self.reward_terms)
+        if self.cfg.only_positive_rewards:
+            # With the initial action std of 1, the action-rate penalty alone (~0.12 per
+            # step) outweighs the whole tracking reward (<= 0.1): a negative step reward
+            # makes falling early the best policy. legged_gym clips the sum at zero for
+            # exactly this; the terms are logged unclipped.
+            total = np.maximum(total, 0.0)
         ref_len = self.ref_len[self.clip_id]
         exhausted = (self.frame >= ref_len - 1) | (self.steps >= self.max_steps)
         terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), term_mod.TerminationConfig())

@@ -51,7 +51,8 @@ def test_step_rewards_terms_and_conditions(reference):
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(r))
         terms = infos[0]["reward_terms"]
         assert {"anchor_pos", "body_pos", "action_rate"} <= set(terms)
-        assert sum(terms.values()) == pytest.approx(float(r[0]), rel=1e-5, abs=1e-7)
+        # the step reward is the sum of the terms, clipped at zero
+        assert max(sum(terms.values()), 0.0) == pytest.approx(float(r[0]), rel=1e-5, abs=1e-7)
     assert "work_clearance" not in infos_of(env_c) and "work_clearance" in infos_of(env_d)
     assert "hand_penetration" in infos_of(env_d)
 
