@@ -79,7 +79,10 @@ def make_system(clip, actor, deploy, tmp_path, **safety_overrides):
     bridge.start()
     io = DdsIO(1)
     io.wait_for_state(3.0)
-    safety = dataclasses.replace(SafetyConfig.for_g1(), interpolation_s=0.4, **safety_overrides)
+    # a loaded CI machine may delay a tick: these tests are not about overruns (the
+    # safety unit tests are), so the watchdog allows 5 periods here
+    safety = dataclasses.replace(SafetyConfig.for_g1(), interpolation_s=0.4, overrun_periods=5.0,
+                                 **safety_overrides)
     log = RunLogWriter(tmp_path / "run.log", {"sim": True, "source": "sim_bridge", "test": True})
     runner = PolicyRunner(actor, ref, deploy, io, log, safety=safety)
     return bridge, io, runner, rec, log
@@ -100,7 +103,7 @@ def bring_to_policy(runner, policy_ticks=5):
     assert runner.monitor.mode is Mode.HOLD, runner.monitor.last_refusal
     assert runner.operator("start")
     run_ticks(runner, policy_ticks)
-    assert runner.monitor.mode is Mode.POLICY
+    assert runner.monitor.mode is Mode.POLICY, runner.monitor.transitions
 
 
 def close(bridge, io, log):
@@ -115,7 +118,7 @@ def test_policy_runs_on_the_sim_bridge_end_to_end(clip, onnx_actor_and_meta, tmp
     try:
         bring_to_policy(runner)
         run_ticks(runner, 25)                   # half a second of the policy on the "robot"
-        assert runner.monitor.mode is Mode.POLICY and runner.k >= 25
+        assert runner.monitor.mode is Mode.POLICY and runner.k >= 25, runner.monitor.transitions
         assert runner.operator("stop") and runner.monitor.mode is Mode.HOLD
         run_ticks(runner, 3)
         state = io.latest_state()[0]
