@@ -3,21 +3,13 @@
 import numpy as np
 import pytest
 
-from roofopt.motion import RobotMotion
-from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
 from roofopt_rl.deploy_obs import DeployObservation
 from roofopt_rl.env import EnvConfig, TrackingVecEnv
-from roofopt_rl.reference import build_reference
-
-DATA = "data/synthetic/nailgun_17deg"
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    outs, _ = run_clip(f"{DATA}.txt.gz", tmp_path_factory.mktemp("clip"))
-    motion = RobotMotion.load(outs.registered)
-    spec = task_spec_for(motion, roof_of(motion), load_annotation(f"{DATA}.annotation.json"))
-    return build_reference(motion, spec, name="nailgun_A")
+def reference(nailgun_clip):
+    return nailgun_clip[0]
 
 
 def test_deploy_observation_matches_training_at_the_reference_start(reference):

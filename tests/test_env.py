@@ -3,22 +3,13 @@
 import numpy as np
 import pytest
 
-from roofopt.motion import RobotMotion
-from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
 from roofopt_rl.env import EnvConfig, TrackingEnv, TrackingVecEnv
 from roofopt_rl.evaluation import evaluate, reference_task_spec
-from roofopt_rl.reference import build_reference
-
-DATA = "data/synthetic/nailgun_17deg"
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    out = tmp_path_factory.mktemp("clip")
-    outs, _ = run_clip(f"{DATA}.txt.gz", out)
-    motion = RobotMotion.load(outs.registered)
-    spec = task_spec_for(motion, roof_of(motion), load_annotation(f"{DATA}.annotation.json"))
-    return build_reference(motion, spec, name="nailgun_A")
+def reference(nailgun_clip):
+    return nailgun_clip[0]
 
 
 def test_reference_at_policy_rate(reference):

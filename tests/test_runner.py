@@ -9,16 +9,12 @@ import numpy as np
 import pytest
 
 from roofopt.geometry import Roof
-from roofopt.motion import RobotMotion
-from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
 from roofopt_rl import unitree_msgs as um
-from roofopt_rl.reference import build_reference
 from roofopt_rl.runlog import read_log, RunLogWriter
 from roofopt_rl.runner import DdsIO, DeployConfig, PolicyRunner
 from roofopt_rl.safety import Mode, SafetyConfig
 from roofopt_rl.sim_bridge import SimBridge
 
-DATA = "data/synthetic/nailgun_17deg"
 # A fault seen at a tick is answered by that tick's command: within one control period
 # plus delivery, and the tick may be up to a period away; bound at 5 periods (100 ms).
 # A stale state is only a fault once it is older than the staleness limit (50 ms).
@@ -27,13 +23,8 @@ STALE_TO_DAMPING_BOUND_S = 0.05 + 0.1
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory):
-    out = tmp_path_factory.mktemp("clip")
-    outs, _ = run_clip(f"{DATA}.txt.gz", out)
-    motion = RobotMotion.load(outs.registered)
-    spec = task_spec_for(motion, roof_of(motion), load_annotation(f"{DATA}.annotation.json"))
-    motion_path, spec_path = motion.save(out / "m.npz"), spec.save(out / "spec.npz")
-    return build_reference(motion, spec, name="nailgun_A"), motion_path, spec_path, out
+def clip(nailgun_clip):
+    return nailgun_clip
 
 
 @pytest.fixture(scope="module")
