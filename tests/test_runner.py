@@ -134,7 +134,7 @@ def test_policy_runs_on_the_sim_bridge_end_to_end(clip, onnx_actor_and_meta, tmp
     assert len(trial.link_error_mm) == 14
 
 
-FAULTS = ["nan_policy", "policy_exception", "stale_state", "tilt", "remote_estop"]
+FAULTS = ["nan_policy", "policy_exception", "stale_state", "tilt", "remote_estop", "sensor_nan", "loop_overrun"]
 
 
 @pytest.mark.parametrize("fault", FAULTS)
@@ -162,6 +162,18 @@ def test_fault_injection_ends_in_damping(clip, onnx_actor_and_meta, tmp_path, fa
             bridge.set_base_pose(ref.root_pos[0] + [0, 0, 0.3], tilt, ref.joint_pos[0])
         elif fault == "remote_estop":
             bridge.core.set_wireless_remote(um.pack_remote(["select"]))
+        elif fault == "sensor_nan":
+            lowstate = bridge.core.lowstate
+
+            def broken_encoder():
+                state = lowstate()
+                state.motor_state[3].q = float("nan")    # a knee encoder reports garbage
+                return state
+
+            bridge.core.lowstate = broken_encoder
+        elif fault == "loop_overrun":
+            time.sleep(0.15)                    # the control loop stalls for 7.5 periods
+            t_fault = time.monotonic()          # detectable from the first tick after the stall
         injected["on"] = True
         run_ticks(runner, 10)
         assert runner.monitor.mode is Mode.DAMPING, fault
