@@ -91,12 +91,21 @@ def main(argv=None) -> int:
         f"- Budget: `{budget.name}` preset, {budget.num_envs} envs x {budget.n_steps} steps per iteration, wall-clock cap "
         f"{budget.time_limit_s / 60:.0f} min per run (the paper: 4096 envs x 30,000 iterations = 2.95e9 steps per policy).",
         f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
-        f"({platform.processor() or 'cpu'}), 2 cores shared with other work; total {time.perf_counter() - t0:.0f} s.",
+        f"({platform.processor() or 'cpu'}), 2 cores shared with other work; training wall-clock "
+        f"{df['train_wall_s'].sum():.0f} s in all (this script's own run: {time.perf_counter() - t0:.0f} s, "
+        "finished runs are reused).",
         "- Evaluation: one deterministic episode from frame 0 (no noise, pushes, delay, COM/friction variation); "
         "metrics over the frames the policy survived; success needs completion.",
         "- Paper (Table 3, mean over seeds): C E_work {c:.3f} cm, 0/3 success; D E_work {d:.3f} cm, 3/3 success.".format(
             c=paper_rows["C-Reference"][3], d=paper_rows["D-Complete"][3]),
     ]
+    done = df["completed"].any()
+    first_work_s = float(np.flatnonzero(ref.work)[0] / ref.fps) if ref.work.any() else float("nan")
+    header.append(
+        "- Result: " + (f"{int(df['completed'].sum())} of {len(df)} policies completed the clip." if done else
+                        f"no policy completed the clip: each fell after {df['frames_survived'].min() / ref.fps:.2f}-"
+                        f"{df['frames_survived'].max() / ref.fps:.2f} s, before the work phase (from {first_work_s:.2f} s), "
+                        "so E_work, hand gap and d_handmesh are undefined ('-'). Learning curves: the PNG beside this table."))
     fmt = lambda v: "-" if v is None or (isinstance(v, float) and np.isnan(v)) else (
         ("yes" if v else "no") if isinstance(v, (bool, np.bool_)) else (f"{v:.3f}" if isinstance(v, float) else str(v)))
     lines = header + ["", "| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
@@ -108,8 +117,44 @@ def main(argv=None) -> int:
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(text)
         tmp.replace(path)
+    plot_curves(runs, args.conditions, args.seeds, out / f"{stem}_curves.png", budget)
     print(json.dumps({"rows": rows}) if args.json else "\n".join(lines))
     return 0
+
+
+def plot_curves(runs: Path, conditions, seeds, path: Path, budget) -> Path:
+    """Mean episode length and return against environment steps, one line per run."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_len, ax_ret) = plt.subplots(1, 2, figsize=(11, 4))
+    for cond in conditions:
+        for seed in seeds:
+            rows = []
+            for f in sorted((runs / f"{cond}_seed{seed}" / "logs").glob("progress_*.csv")):
+                rows += [r for r in csv.DictReader(open(f)) if r.get("time/total_timesteps")]
+            if not rows:
+                continue
+            steps = [float(r["time/total_timesteps"]) for r in rows]
+            ax_len.plot(steps, [float(r["episode/length_mean"] or "nan") / 50.0 for r in rows],
+                        ls="-" if cond == "D" else "--", label=f"{cond} seed {seed}")
+            ax_ret.plot(steps, [float(r["episode/return_mean"] or "nan") for r in rows],
+                        ls="-" if cond == "D" else "--", label=f"{cond} seed {seed}")
+    ax_len.set_xlabel("environment steps")
+    ax_len.set_ylabel("mean episode length (s)")
+    ax_ret.set_xlabel("environment steps")
+    ax_ret.set_ylabel("mean episode return")
+    ax_len.legend(fontsize=7)
+    fig.suptitle(f"nailgun C/D from scratch, budget {budget.name} capped at {budget.time_limit_s / 60:.0f} min "
+                 "per run (synthetic data)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 if __name__ == "__main__":
