@@ -78,14 +78,23 @@ def raw_rate(env, n, seconds, nthread, decimation=4):
 
 
 def ppo_rate(ref, n, seconds, nthread):
-    from stable_baselines3 import PPO
+    """The project's PPO (paper settings, asymmetric actor-critic, obs normalization), end to end."""
+    import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
     from roofopt_rl.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.learning import PAPER_PPO, RslPPO, wrap_env
+    from roofopt_rl.policy import AsymmetricActorCriticPolicy
 
-    env = VecNormalize(TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0), norm_reward=False)
-    model = PPO("MlpPolicy", env, n_steps=24, batch_size=n * 24 // 4, n_epochs=5, verbose=0, device="cpu",
-                policy_kwargs=dict(net_arch=[512, 256, 128]))
+    torch.set_num_threads(1)  # as the cpu budget runs it
+    venv = wrap_env(TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0))
+    env = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=PAPER_PPO.clip_obs)
+    s = PAPER_PPO
+    model = RslPPO(AsymmetricActorCriticPolicy, env, learning_rate=s.learning_rate, n_steps=24,
+                   batch_size=n * 24 // s.n_minibatches, n_epochs=s.n_epochs, gamma=s.gamma, gae_lambda=s.gae_lambda,
+                   clip_range=s.clip_range, clip_range_vf=s.clip_range_vf, ent_coef=s.ent_coef, vf_coef=s.vf_coef,
+                   max_grad_norm=s.max_grad_norm, device="cpu", verbose=0,
+                   policy_kwargs=dict(actor_obs_dim=venv.get_attr("actor_obs_dim")[0]))
     model.learn(n * 24)  # warm-up
     t0, done = time.perf_counter(), 0
     while time.perf_counter() - t0 < seconds:
