@@ -1401,7 +1401,6 @@ class _Builder:
             t += 0.10 * cycle
             keys.append((t, c_top))
         w1 = t
-        lat = _left_of(yaw)
 
         def hammer_hand(tt, keys=keys):
             h = _eval_keys(keys, c_top, tt)

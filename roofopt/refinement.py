@@ -709,7 +709,6 @@ def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
     prog = MathematicalProgram()
     d = prog.NewContinuousVariables(T, nx, "d")
     dflat = d.ravel()
-    H_traj = problem.H_traj.tocoo()
     # constant trajectory Hessian as one sparse-structured cost per coupled frame pair
     frame_costs = [prog.AddQuadraticCost(np.zeros((nx, nx)), np.zeros(nx), d[t], is_convex=True) for t in range(T)]
     Ht = problem.H_traj.tocsr()
@@ -726,7 +725,6 @@ def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
                 Q = np.block([[np.zeros((nx, nx)), blk], [blk.T, np.zeros((nx, nx))]])
                 vars_ = np.concatenate([d[t], d[s]])
             pair_costs.append(prog.AddQuadraticCost(Q, np.zeros(len(vars_)), vars_, is_convex=None))
-    del H_traj
     bbox = prog.AddBoundingBoxConstraint(np.full(T * nx, -1e20), np.full(T * nx, 1e20), dflat)
     solver = OsqpSolver() if cfg.solver == "osqp" else ClarabelSolver()
     opts = SolverOptions()

@@ -641,9 +641,7 @@ class TrackingEnv(gym.Env):
 
     def step(self, action):
         b, r, per_term, failed, truncated, terms = self.core.step(np.asarray(action)[None])
-        obs, _ = self.core.observe(b, push=True)
-        if failed[0] or truncated[0]:
-            pass  # the caller resets (Gymnasium API)
+        obs, _ = self.core.observe(b, push=True)   # the caller resets on termination (Gymnasium API)
         info = {"reward_terms": {k: float(v[0]) for k, v in per_term.items()},
                 "termination": [k for k, v in terms.items() if v[0]]}
         return obs[0].astype(np.float32), float(r[0]), bool(failed[0]), bool(truncated[0]), info

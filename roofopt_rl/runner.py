@@ -23,11 +23,9 @@ or any object with ``latest_state() -> (LowState | None, receive_time_s)`` and
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
