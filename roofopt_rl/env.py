@@ -76,6 +76,8 @@ class EnvConfig:
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
     only_positive_rewards: bool = True         # clip the step reward at 0 (legged_gym), see TrackingCore.step
+    action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
+                                               # "reference_residual": target = reference joints + scale a
 
 
 @dataclass
@@ -307,7 +309,12 @@ class TrackingCore:
         cfg, info = self.cfg, self.info
         self.prev_action = self.action.copy()
         self.action = np.clip(np.asarray(action, float).reshape(self.N, self.J), -cfg.action_clip, cfg.action_clip)
-        target = info.default_joint_pos + info.action_scale * self.action
+        if cfg.action_mode == "reference_residual":
+            # a = 0 follows the reference's joints (a sample-efficiency option, issue 7)
+            base = self.ref_arrays["joint_pos"][self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)]
+        else:   # the paper's: offsets on the default pose
+            base = info.default_joint_pos
+        target = base + info.action_scale * self.action
         control = np.empty((self.N, DECIMATION, self.model.nu))
         # An action delay of one policy step applies the previous target first.
         delayed = self.delay > 0

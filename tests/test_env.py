@@ -108,3 +108,15 @@ def test_perceptive_configuration_sees_the_terrain(reference):
     # the torso camera looks down at the floor and roof ahead: nearer than its 3 m range
     assert depth.shape == (2, rows * cols) and np.all(np.isfinite(depth))
     assert (depth < 2.5).mean() > 0.5 and depth.min() > 0.1
+
+
+def test_reference_residual_actions_follow_the_reference(reference):
+    env = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True, action_mode="reference_residual"), seed=0)
+    env.reset()
+    env.step(np.zeros((2, 29), np.float32))
+    # a = 0 targets the reference's joints of the frame the step moves to
+    assert np.allclose(env.core.applied_target, reference.joint_pos[1])
+    plain = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0)
+    plain.reset()
+    plain.step(np.zeros((2, 29), np.float32))
+    assert np.allclose(plain.core.applied_target, plain.core.info.default_joint_pos)
