@@ -34,6 +34,7 @@ from typing import Iterable, Iterator, Mapping, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from roofopt.kinematics import quat_mul
 from roofopt.motion import SMPL24_JOINTS, HumanMotion
 
 __all__ = [
@@ -92,18 +93,6 @@ class CaptureError(ValueError):
 # Quaternion and frame helpers (pure)
 # --------------------------------------------------------------------------- #
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of wxyz quaternions, broadcasting over leading axes."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
-
-
 def _xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
 
@@ -119,7 +108,7 @@ def pico_to_world(pose_P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     pose_P = np.asarray(pose_P, dtype=float)
     p_W = pose_P[..., :3] @ R_WP.T
-    q_W = _quat_mul(_Q_WP, _xyzw_to_wxyz(pose_P[..., 3:7]))
+    q_W = quat_mul(_Q_WP, _xyzw_to_wxyz(pose_P[..., 3:7]))
     return p_W, q_W
 
 
@@ -127,7 +116,7 @@ def world_to_pico(p_W: np.ndarray, q_W: np.ndarray) -> np.ndarray:
     """Inverse of ``pico_to_world``: W position + wxyz -> PICO (..., 7) scalar-last pose."""
     p_P = np.asarray(p_W, dtype=float) @ R_WP          # R_PW = R_WP^T, applied to row vectors
     q_PW = _Q_WP * np.array([1.0, -1.0, -1.0, -1.0])   # conjugate = inverse of a unit quat
-    q_P = _quat_mul(q_PW, np.asarray(q_W, dtype=float))
+    q_P = quat_mul(q_PW, np.asarray(q_W, dtype=float))
     return np.concatenate([p_P, _wxyz_to_xyzw(q_P)], axis=-1)
 
 

@@ -9,7 +9,6 @@ HTML file (``Meshcat.StaticHtml``) that opens in a browser without a server.
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -53,11 +52,7 @@ def record_meshcat(refined: RobotMotion, roof: Roof, raw: RobotMotion | None = N
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
 
-    tmp = Path(tempfile.mkdtemp(prefix="roofopt_roof_"))
-    roof_obj = roof.export(tmp / "roof.obj")
-    import trimesh
-
-    mesh = trimesh.load(roof_obj, force="mesh")
+    mesh = roof.to_trimesh()
     meshcat.SetTriangleMesh("roof", np.asarray(mesh.vertices).T, np.asarray(mesh.faces).T,
                             Rgba(0.72, 0.52, 0.36, 1.0))
 

@@ -17,6 +17,20 @@ from . import g1
 
 # ----------------------------------------------------------------------------- rotations
 
+def quat_mul(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Hamilton product q1 * q2 of wxyz quaternions (apply q2 first), broadcast over
+    leading axes. Indexing, not np.moveaxis: this runs in the simulator step."""
+    q1, q2 = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
+    w1, x1, y1, z1 = q1[..., 0], q1[..., 1], q1[..., 2], q1[..., 3]
+    w2, x2, y2, z2 = q2[..., 0], q2[..., 1], q2[..., 2], q2[..., 3]
+    return np.stack([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ], axis=-1)
+
+
 def quat_wxyz_to_rot(q_wxyz: np.ndarray) -> Rotation:
     q = np.asarray(q_wxyz, float)
     return Rotation.from_quat(np.concatenate([q[..., 1:], q[..., :1]], axis=-1))

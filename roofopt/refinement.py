@@ -388,8 +388,9 @@ class RefinementProblem:
         prior = np.array([w.prior_root] + [w.prior_leg if j in LEGS else w.prior_waist if j in WAIST else w.prior_arm
                                            for j in self.joints])
         self.traj_terms: list[TrajectoryTerm] = [PriorTerm(prior, w.first_frame), SmoothnessTerm(w.vel, w.acc)]
-        self.A = sp.vstack([tt.matrix(self.T, self.nx) for tt in self.traj_terms]).tocsr()
-        self.H_traj = (self.A.T @ self.A).tocsr()
+        self.traj_A = {tt.name: tt.matrix(self.T, self.nx).tocsr() for tt in self.traj_terms}
+        A = sp.vstack(list(self.traj_A.values())).tocsr()
+        self.H_traj = (A.T @ A).tocsr()
 
         lo, hi = g1.joint_limits()
         q = motion.joint_pos[:, self.kin.joint_index]
@@ -522,9 +523,9 @@ class RefinementProblem:
             for name, r, _ in items:
                 terms[name] = terms.get(name, 0.0) + float(r @ r)
         xf = x.ravel()
-        for tt in self.traj_terms:
-            r = tt.matrix(self.T, self.nx) @ xf
-            terms[tt.name] = float(r @ r)
+        for name, A in self.traj_A.items():
+            r = A @ xf
+            terms[name] = float(r @ r)
         total = sum(terms.values())
         return (total, terms) if per_term else total
 
@@ -643,11 +644,6 @@ class BandedSystem:
             y[k:] += ab[k, : n - k] * v[: n - k]
             y[: n - k] += ab[k, : n - k] * v[k:]
         return y
-
-    def _to_sparse(self, ab: np.ndarray) -> sp.csr_matrix:
-        diags = [ab[k, : self.n - k] for k in range(self.bw + 1)]
-        L = sp.diags(diags, [-k for k in range(self.bw + 1)], shape=(self.n, self.n))
-        return (L + sp.triu(L.T, 1)).tocsr()
 
 
 # ----------------------------------------------------------------------------- solvers

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from roofopt.geometry import Roof
+from roofopt.kinematics import quat_mul
 from roofopt.motion import RobotMotion
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -180,21 +181,11 @@ def transform_points(points, R, p) -> np.ndarray:
     return points @ R.T + np.asarray(p, dtype=float)
 
 
-def quat_multiply(q1, q2) -> np.ndarray:
-    """Hamilton product q1 * q2 of wxyz quaternions, broadcast over leading dimensions."""
-    w1, x1, y1, z1 = np.moveaxis(np.asarray(q1, float), -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(np.asarray(q2, float), -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
-
-
 def transform_quaternions(q_wxyz, R) -> np.ndarray:
     """(..., 4) world orientations R_MB (wxyz) -> R_GB = R_GM R_MB (wxyz)."""
     q_R = Rotation.from_matrix(_check_rotation(R)).as_quat(scalar_first=True)
     # Left-multiplying by one fixed quaternion keeps the sequence's sign continuity.
-    return quat_multiply(q_R, q_wxyz)
+    return quat_mul(q_R, q_wxyz)
 
 
 def apply_transform(motion: RobotMotion, R, p) -> RobotMotion:

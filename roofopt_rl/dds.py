@@ -178,11 +178,7 @@ class LowCmd_(idl.IdlStruct, typename="unitree_hg.msg.dds_.LowCmd_"):
     def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
         if not _fast_path(buffer, endianness, use_version_2):
             return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
-        values = [self.mode_pr, self.mode_machine]
-        for m in self.motor_cmd:
-            values += (m.mode, m.q, m.dq, m.tau, m.kp, m.kd, m.reserve)
-        values += (*self.reserve, self.crc)
-        return _XCDR1_LE_HEADER + _LOWCMD_CDR.pack(*values)
+        return _XCDR1_LE_HEADER + _LOWCMD_CDR.pack(*um.lowcmd_values(self))
 
     @classmethod
     def deserialize(cls, data, has_header=True, use_version_2=None) -> "LowCmd_":
@@ -240,14 +236,7 @@ class LowState_(idl.IdlStruct, typename="unitree_hg.msg.dds_.LowState_"):
     def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
         if not _fast_path(buffer, endianness, use_version_2):
             return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
-        imu = self.imu_state
-        values = [*self.version, self.mode_pr, self.mode_machine, self.tick,
-                  *imu.quaternion, *imu.gyroscope, *imu.accelerometer, *imu.rpy, imu.temperature]
-        for m in self.motor_state:
-            values += (m.mode, m.q, m.dq, m.ddq, m.tau_est, *m.temperature, m.vol, *m.sensor,
-                       m.motorstate, *m.reserve)
-        values += (*self.wireless_remote, *self.reserve, self.crc)
-        return _XCDR1_LE_HEADER + _LOWSTATE_CDR.pack(*values)
+        return _XCDR1_LE_HEADER + _LOWSTATE_CDR.pack(*um.lowstate_values(self))
 
     @classmethod
     def deserialize(cls, data, has_header=True, use_version_2=None) -> "LowState_":

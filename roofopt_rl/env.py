@@ -31,7 +31,7 @@ from . import scene as scene_mod
 from . import terminations as term_mod
 from .batch import TRACKED_LINKS, StepBatch
 from .reference import PolicyReference
-from .rotations import cross, quat_mul
+from .rotations import cross, quat_apply_inverse, quat_mul
 
 DECIMATION = 4
 POLICY_DT = 0.02
@@ -254,7 +254,7 @@ class TrackingCore:
             qpos[info.joint_qpos_adr] = joints
             qvel[info.free_dof_adr:info.free_dof_adr + 3] = ref.root_lin_vel[f]
             # MuJoCo's free-joint angular velocity is in the body frame
-            qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = _rotate_inv(q, ref.root_ang_vel[f])
+            qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = quat_apply_inverse(q / np.linalg.norm(q), ref.root_ang_vel[f])
             qvel[info.joint_dof_adr] = ref.joint_vel[f]
             self.state[i] = 0.0
             self.state[i, self._qpos] = qpos
@@ -445,8 +445,9 @@ class TrackingCore:
         )
 
     def _undesired_contact(self, body, ids) -> np.ndarray:
-        """Proxy of the contact force on links other than feet and hands: a link origin
-        closer to the terrain than its collision radius counts as 1 N per link.
+        """Proxy of the contact force on links other than feet, hands and knees: a link origin
+        closer to the terrain than its collision radius counts 2 N (above the reward's 1 N
+        threshold) per link.
         (The batched rollout returns states, not contacts; reading contacts would cost
         a Python pass over every env's contact list each step.)"""
         gaps = self.roof.signed_gap(body["pos"][:, self.info.undesired_link_index])
@@ -504,14 +505,6 @@ def _rpy_quat(rpy):
     cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
     return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
-def _rotate_inv(q, v):
-    w, x, y, z = q / np.linalg.norm(q)
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-    return R.T @ v
 
 
 def _quat_rate(q0, q1, dt):

@@ -67,7 +67,7 @@ def rollout_policy(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvC
                 traj[i].append(core.state[i, core._qpos].copy())
         if not alive.any():
             break
-    completed |= alive & (len(traj[0]) >= ref.num_frames)
+    completed |= alive & np.array([len(t) >= ref.num_frames for t in traj])
     names = g1.robot_points().joint_names
     motions = []
     for i in range(episodes):

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from roofopt.kinematics import quat_mul  # noqa: F401  (one Hamilton product for the project)
+
 GRAVITY_DIR_W = np.array([0.0, 0.0, -1.0])  # unit gravity direction in the Z-up world frame
 
 
@@ -24,20 +26,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def quat_mul(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Hamilton product q1 * q2 (apply q2 first, then q1)."""
-    q1, q2 = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
-    w1, x1, y1, z1 = q1[..., 0], q1[..., 1], q1[..., 2], q1[..., 3]
-    w2, x2, y2, z2 = q2[..., 0], q2[..., 1], q2[..., 2], q2[..., 3]
-    return np.stack([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ], axis=-1)
-
-
-quat_multiply = quat_mul  # the longer name, used by roofopt_rl.env
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:

@@ -214,8 +214,7 @@ class PolicyRunner:
     def shutdown(self, seconds: float = 1.0, rate_hz: float = 100.0):
         """Leave the robot damped: e-stop, then the damping command sent for ``seconds``."""
         self.monitor.estop(self.clock())
-        cmd = um.damping_cmd(self.monitor.config.damping_kd if hasattr(self.monitor.config, "damping_kd") else 5.0,
-                             mode_machine=self.mode_machine or G1_29DOF_MODE_MACHINE)
+        cmd = um.damping_cmd(self.monitor.config.damping_kd, mode_machine=self.mode_machine or G1_29DOF_MODE_MACHINE)
         for _ in range(int(seconds * rate_hz)):
             self.io.send(cmd)
             time.sleep(1.0 / rate_hz)

@@ -139,11 +139,17 @@ def pack_lowcmd(cmd: LowCmd) -> bytes:
     """The 1004-byte wire image of ``cmd`` (its crc field as it is)."""
     if len(cmd.motor_cmd) != NUM_MOTOR_SLOTS:
         raise ValueError(f"motor_cmd must have {NUM_MOTOR_SLOTS} entries, got {len(cmd.motor_cmd)}")
+    return LOWCMD_STRUCT.pack(*lowcmd_values(cmd))
+
+
+def lowcmd_values(cmd) -> list:
+    """The fields of a LowCmd_ in wire order, flattened. Works on any object with the IDL's
+    attribute names (these dataclasses and roofopt_rl.dds's IDL types alike)."""
     values = [cmd.mode_pr, cmd.mode_machine]
     for m in cmd.motor_cmd:
         values += (m.mode, m.q, m.dq, m.tau, m.kp, m.kd, m.reserve)
     values += (*cmd.reserve, cmd.crc)
-    return LOWCMD_STRUCT.pack(*values)
+    return values
 
 
 def unpack_lowcmd(data: bytes) -> LowCmd:
@@ -160,6 +166,11 @@ def pack_lowstate(state: LowState) -> bytes:
         raise ValueError(f"motor_state must have {NUM_MOTOR_SLOTS} entries, got {len(state.motor_state)}")
     if len(state.wireless_remote) != WIRELESS_REMOTE_BYTES:
         raise ValueError(f"wireless_remote must have {WIRELESS_REMOTE_BYTES} bytes")
+    return LOWSTATE_STRUCT.pack(*lowstate_values(state))
+
+
+def lowstate_values(state) -> list:
+    """The fields of a LowState_ in wire order, flattened (any object with the IDL's names)."""
     imu = state.imu_state
     values = [*state.version, state.mode_pr, state.mode_machine, state.tick,
               *imu.quaternion, *imu.gyroscope, *imu.accelerometer, *imu.rpy, imu.temperature]
@@ -167,7 +178,7 @@ def pack_lowstate(state: LowState) -> bytes:
         values += (m.mode, m.q, m.dq, m.ddq, m.tau_est, *m.temperature, m.vol, *m.sensor,
                    m.motorstate, *m.reserve)
     values += (*state.wireless_remote, *state.reserve, state.crc)
-    return LOWSTATE_STRUCT.pack(*values)
+    return values
 
 
 _MOTOR_STATE_VALUES = 15   # scalars per MotorState in the packed tuple
