@@ -29,9 +29,10 @@ from . import observations as obs_terms
 from . import rewards as reward_terms
 from . import scene as scene_mod
 from . import terminations as term_mod
+from .assist import AssistConfig, hoist_wrench, next_scale
 from .batch import TRACKED_LINKS, StepBatch
 from .reference import PolicyReference
-from .rotations import cross, quat_apply_inverse, quat_mul
+from .rotations import cross, quat_apply, quat_apply_inverse, quat_mul
 
 DECIMATION = 4
 POLICY_DT = 0.02
@@ -78,6 +79,15 @@ class EnvConfig:
     only_positive_rewards: bool = True         # clip the step reward at 0 (legged_gym), see TrackingCore.step
     action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
                                                # "reference_residual": target = reference joints + scale a
+    feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
+                                               # offsets to the reference joints (roofopt_rl.feedforward)
+    assist: AssistConfig | dict | None = None  # training-only hoist on the pelvis (roofopt_rl.assist)
+
+    def __post_init__(self):
+        if isinstance(self.assist, dict):
+            self.assist = AssistConfig(**self.assist)
+        if self.action_mode not in ("default", "reference_residual"):
+            raise ValueError(f"unknown action_mode {self.action_mode!r}")
 
 
 @dataclass
@@ -167,6 +177,8 @@ class TrackingCore:
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
         self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
+        if self.cfg.action_mode == "reference_residual":
+            self._stack_residual_base()
         self._set_models()
         self.runner = rollout.Rollout(nthread=self.cfg.nthread)
         self.scratch = [mujoco.MjData(self.model) for _ in range(max(1, self.cfg.nthread))]
@@ -193,6 +205,8 @@ class TrackingCore:
         self.history = obs_terms.History(self.N, self.obs_cfg.history, obs_terms.proprio_dim(self.J))
         self.bins = [np.ones(max(1, int(np.ceil(r.duration_s)))) for r in references]
         self.max_steps = int(round(self.cfg.episode_s / POLICY_DT))
+        self.assist_scale = float(self.cfg.assist.initial_scale) if self.cfg.assist else 0.0
+        self._falls_since_update, self._steps_since_update = 0, 0
         self.reset(np.arange(self.N))
 
     # ------------------------------------------------------------------ models
@@ -310,8 +324,8 @@ class TrackingCore:
         self.prev_action = self.action.copy()
         self.action = np.clip(np.asarray(action, float).reshape(self.N, self.J), -cfg.action_clip, cfg.action_clip)
         if cfg.action_mode == "reference_residual":
-            # a = 0 follows the reference's joints (a sample-efficiency option, issue 7)
-            base = self.ref_arrays["joint_pos"][self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)]
+            # a = 0 follows the reference's joints (+ feedforward): a sample-efficiency option, issue 7
+            base = self.residual_base[self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)]
         else:   # the paper's: offsets on the default pose
             base = info.default_joint_pos
         target = base + info.action_scale * self.action
@@ -322,7 +336,11 @@ class TrackingCore:
         control[delayed] = self.applied_target[delayed][:, None, :]
         self.applied_target = target
         self._apply_pushes()
-        self.runner.rollout(self.models, self.scratch, self.state, control, nstep=DECIMATION,
+        spec = mujoco.mjtState.mjSTATE_CTRL
+        if self.assist_active:
+            spec = spec | mujoco.mjtState.mjSTATE_XFRC_APPLIED
+            control = np.concatenate([control, self._hoist_xfrc()[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
+        self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=DECIMATION,
                             skip_checks=True, state=self._state_out, sensordata=self._sens_out)
         self.state = self._state_out[:, -1].copy()
         self.frame += 1
@@ -346,7 +364,41 @@ class TrackingCore:
             if name != "time_out":
                 failed |= v
         truncated = exhausted & ~failed
+        self._falls_since_update += int(failed.sum())
+        self._steps_since_update += self.N
         return b, total, per_term, failed, truncated, terms
+
+    # ------------------------------------------------------------------ hoist (training aid)
+    @property
+    def assist_active(self) -> bool:
+        return self.cfg.assist is not None and self.assist_scale > 0.0 and not self.cfg.evaluation
+
+    def _hoist_xfrc(self) -> np.ndarray:
+        """(N, 6 nbody) xfrc_applied: the hoist wrench on the pelvis, zero elsewhere."""
+        info, idx = self.info, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)
+        qpos, qvel = self.state[:, self._qpos], self.state[:, self._qvel]
+        fq, fv = info.free_qpos_adr, info.free_dof_adr
+        q_W = qpos[:, fq + 3:fq + 7]
+        ra = self.ref_arrays
+        wrench = hoist_wrench(
+            qpos[:, fq:fq + 3], qvel[:, fv:fv + 3], q_W, quat_apply(q_W, qvel[:, fv + 3:fv + 6]),
+            ra["body_pos_w"][self.clip_id, idx, 0], ra["body_lin_vel_w"][self.clip_id, idx, 0],
+            ra["body_quat_w"][self.clip_id, idx, 0], ra["body_ang_vel_w"][self.clip_id, idx, 0],
+            self.cfg.assist, self.assist_scale)
+        xfrc = np.zeros((self.N, self.model.nbody, 6))
+        xfrc[:, info.tracked_body_ids[0]] = wrench     # TRACKED_LINKS[0] is the pelvis
+        return xfrc.reshape(self.N, -1)
+
+    def set_assist(self, scale: float) -> None:
+        self.assist_scale = float(np.clip(scale, 0.0, 1.0))
+
+    def update_assist(self) -> float:
+        """Apply the curriculum to the falls since the last call; returns the new hoist scale."""
+        if self.cfg.assist is not None and self._steps_since_update:
+            rate = self._falls_since_update / (self._steps_since_update * POLICY_DT)
+            self.assist_scale = next_scale(self.assist_scale, rate, self.cfg.assist)
+        self._falls_since_update, self._steps_since_update = 0, 0
+        return self.assist_scale
 
     def _apply_pushes(self):
         if self.cfg.evaluation or not self.cfg.dr.enabled:
@@ -389,6 +441,20 @@ class TrackingCore:
             self.ref_arrays[a] = out
         self.ref_d_w = np.array([r.d_w for r in self.refs])
         self.ref_task_hand = np.stack([r.task_hand for r in self.refs])
+
+    def _stack_residual_base(self):
+        """(C, T_max, J) joint targets at a = 0 in ``reference_residual`` mode."""
+        base = self.ref_arrays["joint_pos"].copy()
+        if self.cfg.feedforward:
+            from .feedforward import reference_offsets
+
+            si = self.scene_info
+            for c, r in enumerate(self.refs):
+                off = reference_offsets(self.model, r, self.info, np.asarray(si.kp), np.asarray(si.kd),
+                                        np.asarray(si.effort_limit))
+                base[c, :len(off)] += off
+                base[c, len(off):] += off[-1]
+        self.residual_base = base
 
     def _gather(self, env_ids, attr, offset=0):
         c = self.clip_id[env_ids]
@@ -605,6 +671,8 @@ class TrackingVecEnv(VecEnv):
         if method_name == "set_eval":
             self.core.set_evaluation(*method_args)
             return [None] * n
+        if method_name in ("update_assist", "set_assist"):
+            return [getattr(self.core, method_name)(*method_args, **method_kwargs)] * n
         return [getattr(self, method_name)(*method_args, **method_kwargs)] * n
 
     def env_is_wrapped(self, wrapper_class, indices=None):
@@ -647,12 +715,107 @@ class TrackingEnv(gym.Env):
         return obs[0].astype(np.float32), float(r[0]), bool(failed[0]), bool(truncated[0]), info
 
 
+class MultiRoofVecEnv(VecEnv):
+    """Several :class:`TrackingVecEnv` (one per roof: one MuJoCo scene each) as one VecEnv.
+
+    The multi-slope library has a roof per pitch and module count; each group steps its
+    own batch, and the groups' environments are concatenated in the given order.
+    ``get_attr`` answers from the first group (the observation layout is the same for all);
+    ``env_method`` calls every group and returns one answer per environment."""
+
+    def __init__(self, groups: list[TrackingVecEnv]):
+        if not groups:
+            raise ValueError("MultiRoofVecEnv needs at least one group")
+        dims = {g.observation_space.shape for g in groups}
+        if len(dims) > 1:
+            raise ValueError(f"groups disagree on the observation shape: {sorted(dims)}")
+        self.groups = groups
+        self._slices, start = [], 0
+        for g in groups:
+            self._slices.append(slice(start, start + g.num_envs))
+            start += g.num_envs
+        self.actor_obs_dim = groups[0].actor_obs_dim
+        self.deploy_metadata = groups[0].deploy_metadata
+        self.render_mode = None
+        super().__init__(start, groups[0].observation_space, groups[0].action_space)
+
+    def reset(self):
+        return np.concatenate([g.reset() for g in self.groups])
+
+    def step_async(self, actions):
+        for g, sl in zip(self.groups, self._slices):
+            g.step_async(actions[sl])
+
+    def step_wait(self):
+        out = [g.step_wait() for g in self.groups]
+        infos = [i for o in out for i in o[3]]
+        return (np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out]),
+                np.concatenate([o[2] for o in out]), infos)
+
+    def close(self):
+        for g in self.groups:
+            g.close()
+
+    def get_attr(self, attr_name, indices=None):
+        n = len(self._get_indices(indices))
+        if hasattr(self, attr_name) and attr_name not in ("render_mode",):
+            return [getattr(self, attr_name)] * n
+        return [self.groups[0].get_attr(attr_name, [0])[0]] * n
+
+    def set_attr(self, attr_name, value, indices=None):
+        for g in self.groups:
+            g.set_attr(attr_name, value)
+
+    def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        idx = self._get_indices(indices)
+        if method_name == "update_assist":   # one hoist for all roofs, from the falls of all of them
+            cores = [g.core for g in self.groups]
+            falls = sum(c._falls_since_update for c in cores)
+            steps = sum(c._steps_since_update for c in cores)
+            scale = cores[0].assist_scale
+            if cores[0].cfg.assist is not None and steps:
+                scale = next_scale(scale, falls / (steps * POLICY_DT), cores[0].cfg.assist)
+            for c in cores:
+                c.set_assist(scale)
+                c._falls_since_update, c._steps_since_update = 0, 0
+            return [scale] * len(idx)
+        out = []
+        for g in self.groups:
+            out += g.env_method(method_name, *method_args, **method_kwargs)
+        return [out[i] for i in idx]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * len(self._get_indices(indices))
+
+    def seed(self, seed=None):
+        return [s for k, g in enumerate(self.groups) for s in g.seed(None if seed is None else seed + k)]
+
+    def get_images(self):
+        return [None] * self.num_envs
+
+
+def split_envs(num_envs: int, n_groups: int) -> list[int]:
+    """Environments per group, as equal as possible, every group at least one."""
+    if num_envs < n_groups:
+        raise ValueError(f"{num_envs} environments cannot cover {n_groups} roofs (one env per roof at least)")
+    base, extra = divmod(num_envs, n_groups)
+    return [base + (k < extra) for k in range(n_groups)]
+
+
 def make_vec_env(config: dict, num_envs: int, seed: int):
     """Factory used by roofopt_rl.learning: config = {"motions": [{"motion": path, "spec": path}],
-    "condition": "C"|"D"|..., "env": {EnvConfig overrides}}."""
+    "condition": "C"|"D"|..., "env": {EnvConfig overrides}}. Clips on different roofs
+    give a :class:`MultiRoofVecEnv` (one scene per roof, environments split evenly)."""
     from .reference import load_reference
 
     refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
     overrides = dict(config.get("env", {}))
     cfg = EnvConfig(condition=config.get("condition", "C"), **overrides)
-    return TrackingVecEnv(refs, num_envs, cfg, seed)
+    by_roof: dict[str, list[PolicyReference]] = {}
+    for r in refs:
+        by_roof.setdefault(repr(r.roof_spec), []).append(r)
+    if len(by_roof) == 1:
+        return TrackingVecEnv(refs, num_envs, cfg, seed)
+    counts = split_envs(num_envs, len(by_roof))
+    return MultiRoofVecEnv([TrackingVecEnv(g, n, cfg, seed + 7919 * k)
+                            for k, (g, n) in enumerate(zip(by_roof.values(), counts))])

@@ -63,7 +63,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.utils import FloatSchedule, explained_variance, set_random_seed, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
@@ -372,6 +372,29 @@ class RewardTermLogger(BaseCallback):
             self.logger.record("episode/timeout_fraction", self.ep_timeouts / len(self.ep_lengths))
 
 
+class AssistCurriculum(BaseCallback):
+    """After each rollout, lets the env fade (or strengthen) its training hoist from the
+    falls it counted (``roofopt_rl.assist``) and logs ``curriculum/assist_scale``."""
+
+    def __init__(self):
+        super().__init__(verbose=0)
+        self.scale: float | None = None
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.scale = float(self.training_env.env_method("update_assist")[0])
+        self.logger.record("curriculum/assist_scale", self.scale)
+
+
+def _env_assist_scale(venv: VecEnv) -> float | None:
+    try:
+        return float(venv.get_attr("assist_scale")[0])
+    except AttributeError:
+        return None
+
+
 # --------------------------------------------------------------------------- checkpoints
 def _atomic_write_text(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -617,6 +640,9 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
             seed=seed, device=budget.device, verbose=verbose)
         model.set_lr(settings.learning_rate)
     model.set_logger(_make_logger(out_dir, segment))
+    has_assist = config.get("env", {}).get("assist") is not None
+    if has_assist and state is not None and state.get("assist_scale") is not None:
+        vecnorm.env_method("set_assist", float(state["assist_scale"]))
 
     def make_state(it: int, wall: float) -> dict:
         return {"iterations": it, "num_timesteps": int(model.num_timesteps), "wall_clock_s": round(wall, 3),
@@ -624,9 +650,11 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
                 "segment_seed": seg_seed, "budget": dataclasses.asdict(budget),
                 "settings": dataclasses.asdict(settings), "actor_obs_dim": actor_obs_dim,
                 "obs_dim": int(vecnorm.observation_space.shape[0]),
+                "assist_scale": _env_assist_scale(vecnorm) if has_assist else None,
                 "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
-    callback = RewardTermLogger()
+    term_logger = RewardTermLogger()
+    callback = CallbackList([term_logger, AssistCurriculum()]) if has_assist else term_logger
     it, last_saved = it0, (ckpt if state else None)
     last_saved_it = it0 if state else -1
     stopped_by = "iterations"
@@ -654,7 +682,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
                                               budget.keep_checkpoints)
                 last_saved_it = it
             if progress:
-                ep_len = callback.last_ep_len
+                ep_len = term_logger.last_ep_len
                 bar.set_postfix(lr=f"{model.current_lr:.1e}", steps=model.num_timesteps,
                                 **({"ep_len": f"{ep_len:.0f}"} if ep_len else {}))
             bar.update(1)

@@ -29,18 +29,27 @@ import pandas as pd  # noqa: E402
 CLIP = ROOT / "data" / "synthetic" / "nailgun_17deg"
 
 
-def prepare_reference(runs: Path) -> tuple[Path, Path]:
-    """The refined C reference and its task spec of the shipped clip (cached in ``runs``)."""
+def prepare_variants(runs: Path) -> tuple[dict[str, Path], Path]:
+    """The refined references A/M/B/C of the shipped clip and its task spec (cached in ``runs``)."""
     from roofopt.motion import RobotMotion
     from roofopt.pipeline import ground_clip, load_annotation, run_clip
 
-    motion, spec = runs / "reference" / "nailgun_17deg.ref_C.npz", runs / "reference" / "nailgun_17deg.taskspec.npz"
-    if not (motion.exists() and spec.exists()):
-        outs, _ = run_clip(f"{CLIP}.txt.gz", runs / "reference")
+    out = runs / "reference"
+    paths = {v: out / f"nailgun_17deg.ref_{v}.npz" for v in "AMBC"}
+    spec = out / "nailgun_17deg.taskspec.npz"
+    if not (all(p.exists() for p in paths.values()) and spec.exists()):
+        outs, _ = run_clip(f"{CLIP}.txt.gz", out)
         refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(f"{CLIP}.annotation.json"))
-        refs["C"].save(motion)
+        for v, p in paths.items():
+            refs[v].save(p)
         task_spec.save(spec)
-    return motion, spec
+    return paths, spec
+
+
+def prepare_reference(runs: Path) -> tuple[Path, Path]:
+    """The refined C reference and its task spec of the shipped clip (cached in ``runs``)."""
+    paths, spec = prepare_variants(runs)
+    return paths["C"], spec
 
 
 def main(argv=None) -> int:

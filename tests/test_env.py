@@ -111,11 +111,18 @@ def test_perceptive_configuration_sees_the_terrain(reference):
 
 
 def test_reference_residual_actions_follow_the_reference(reference):
-    env = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True, action_mode="reference_residual"), seed=0)
+    env = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True, action_mode="reference_residual",
+                                                   feedforward=False), seed=0)
     env.reset()
     env.step(np.zeros((2, 29), np.float32))
     # a = 0 targets the reference's joints of the frame the step moves to
     assert np.allclose(env.core.applied_target, reference.joint_pos[1])
+    ff = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True, action_mode="reference_residual"), seed=0)
+    ff.reset()
+    ff.step(np.zeros((2, 29), np.float32))
+    offset = ff.core.applied_target - reference.joint_pos[1]
+    assert np.allclose(offset, ff.core.residual_base[0, 1] - reference.joint_pos[1])
+    assert np.abs(offset).max() > 0.01       # the feedforward holds the pose against gravity
     plain = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0)
     plain.reset()
     plain.step(np.zeros((2, 29), np.float32))

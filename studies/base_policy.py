@@ -1,0 +1,278 @@
+"""The base tracking policy (issue 7): trained across sessions, committed under models/base_policy/.
+
+A general G1 tracking policy on the SYNTHETIC multi-slope library (every motion type at
+9, 17 and 25 deg, repetition 1: 27 clips on 6 roofs), trained by roofopt_rl.learning with
+the recipe in ``RECIPE`` (residual actions on the reference with model feedforward, a
+fading training hoist, adaptive phase sampling; roofopt_rl.feedforward / assist). The
+task-semantic clips that the tables evaluate on are never in its training; the shipped
+library clip ``uphill_17deg_rep3`` is held out to test generalization.
+
+The committed state is what the learner needs to continue: the weights (Adam moments
+reset to keep it small: a resumed segment re-estimates them), the observation
+normalizer, the learner state (iteration, steps, wall-clock, learning rate, hoist
+scale), plus ``record.json`` (one entry per training segment: samples, wall-clock,
+machine, evaluation) and ``curve.csv`` (the learning curve over all segments). Each
+``train`` run continues from it and rewrites all of it; nothing there is hand-edited.
+
+"Good enough to fine-tune from" (``criterion`` in the record): with the hoist gone
+(scale 0 in training), deterministic evaluation from frame 0 completes at least half of
+the training clips and survives at least 5 s on the held-out clip.
+
+Usage: python studies/base_policy.py train --minutes 40 [--json]
+       python studies/base_policy.py evaluate [--clips 6] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+COMMITTED = ROOT / "models" / "base_policy"
+RUNS = ROOT / "runs" / "base_policy"
+HELD_OUT = ROOT / "data" / "synthetic" / "uphill_17deg_rep3"
+PITCHES = (9, 17, 25)
+SKIPPED: dict[str, str] = {}      # library clips whose refinement failed: name -> reason
+
+# The environment recipe (EnvConfig overrides) and PPO settings of the base and of every
+# policy fine-tuned from it; a fine-tune must use the same observation and action layout.
+RECIPE = {"action_mode": "reference_residual", "feedforward": True, "assist": {}, "adaptive_sampling": True}
+
+
+def ppo_settings():
+    from roofopt_rl.learning import PAPER_PPO
+
+    # Smaller MLPs than the paper's (512, 256, 128): the update is ~40% of a CPU iteration,
+    # and the weights stay ~3 MB to commit. Initial action std 0.3: residuals on a reference
+    # that already stands need small exploration (std 1 shakes the robot off its feet).
+    return dataclasses.replace(PAPER_PPO, actor_net=(256, 128, 128), critic_net=(256, 128, 128), log_std_init=-1.2)
+
+
+def library_names() -> list[str]:
+    from roofopt.demonstrations import MOTION_TYPES, library_clip_name
+
+    return [library_clip_name(m, p, 1) for m in MOTION_TYPES for p in PITCHES]
+
+
+def _refine(log: Path, out: Path) -> dict:
+    """The refined C reference + task spec of one clip (cached)."""
+    from roofopt.motion import RobotMotion
+    from roofopt.pipeline import annotation_path_for, ground_clip, load_annotation, run_clip
+
+    name = log.name.split(".")[0]
+    motion, spec = out / f"{name}.ref_C.npz", out / f"{name}.taskspec.npz"
+    if not (motion.exists() and spec.exists()):
+        outs, _ = run_clip(log, out / name)
+        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(annotation_path_for(log)))
+        refs["C"].save(motion)
+        task_spec.save(spec)
+    return {"name": name, "motion": str(motion), "spec": str(spec)}
+
+
+def prepare_library(runs: Path = RUNS, progress: bool = True) -> tuple[list[dict], dict]:
+    """(training clips, held-out clip) as {"name", "motion", "spec"}; generated and refined once."""
+    from roofopt.demonstrations import generate_library
+
+    logs = runs / "library_logs"
+    names = library_names()
+    missing = [n for n in names if not (logs / f"{n}.txt.gz").exists()]
+    if missing:
+        generate_library(logs, seed=0, repetitions=1, only=set(missing), progress=progress)
+    refs = runs / "references"
+    from roofopt.refinement import RefinementInfeasible
+
+    train = []
+    for n in names:
+        try:
+            train.append(_refine(logs / f"{n}.txt.gz", refs))
+        except RefinementInfeasible as e:   # recorded in the training record, not hidden
+            SKIPPED[n] = str(e).splitlines()[0] + " " + " ".join(l.strip() for l in str(e).splitlines()[1:])
+    return train, _refine(Path(f"{HELD_OUT}.txt.gz"), refs)
+
+
+def _config(train: list[dict]) -> dict:
+    return {"motions": [{"motion": c["motion"], "spec": c["spec"]} for c in train], "condition": "C",
+            "env": RECIPE}
+
+
+def _read_json(path: Path, default):
+    return json.loads(path.read_text()) if path.exists() else default
+
+
+def _atomic_copytree(src: Path, dst: Path) -> None:
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(src, tmp)
+    old = dst.with_name(dst.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if dst.exists():
+        dst.rename(old)
+    tmp.rename(dst)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> bool:
+    """Put the committed checkpoint where roofopt_rl.learning resumes from, unless the run
+    directory already holds a newer one. True when a committed state was used."""
+    from roofopt_rl.learning import latest_checkpoint, read_state
+
+    ck = committed / "checkpoint"
+    if not (ck / "state.json").exists():
+        return False
+    have = latest_checkpoint(runs)
+    c_state = read_state(ck)
+    if have is not None and read_state(have)["iterations"] >= c_state["iterations"]:
+        return False
+    dst = runs / "checkpoints" / f"iter_{int(c_state['iterations']):06d}"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_copytree(ck, dst)
+    return True
+
+
+def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
+    """Copy the run's newest checkpoint into ``committed`` with Adam's moments dropped."""
+    from roofopt_rl.learning import MODEL_FILE, VECNORM_FILE, RslPPO, latest_checkpoint
+
+    ck = latest_checkpoint(runs)
+    if ck is None:
+        raise FileNotFoundError(f"no checkpoint under {runs}")
+    stage = committed.parent / (committed.name + ".stage")
+    shutil.rmtree(stage, ignore_errors=True)
+    (stage / "checkpoint").mkdir(parents=True)
+    model = RslPPO.load(ck / MODEL_FILE, device="cpu")
+    opt = model.policy.optimizer
+    model.policy.optimizer = type(opt)(model.policy.parameters(), **opt.defaults)
+    model.save(stage / "checkpoint" / MODEL_FILE)
+    shutil.copy2(ck / VECNORM_FILE, stage / "checkpoint" / VECNORM_FILE)
+    shutil.copy2(ck / "state.json", stage / "checkpoint" / "state.json")
+    for f in ("record.json", "curve.csv", "README.md"):
+        if (committed / f).exists():
+            shutil.copy2(committed / f, stage / f)
+    _atomic_copytree(stage, committed)
+    shutil.rmtree(stage, ignore_errors=True)
+    return committed
+
+
+def evaluate_base(train: list[dict], held_out: dict, checkpoint_dir: Path, max_clips: int | None = None) -> dict:
+    """Deterministic evaluation from frame 0 (no hoist, noise or pushes) on training clips and the held-out clip."""
+    from roofopt_rl import learning
+    from roofopt_rl.env import EnvConfig
+    from roofopt_rl.evaluation import evaluate
+    from roofopt_rl.reference import load_reference
+
+    model, vecnorm = learning.load(checkpoint_dir.parent.parent, checkpoint=checkpoint_dir)
+    act = learning.policy_fn(model, vecnorm)
+    cfg = EnvConfig(**{k: v for k, v in RECIPE.items() if k != "assist"})
+    clips = train if max_clips is None else train[:: max(1, len(train) // max_clips)][:max_clips]
+    rows = []
+    for c in clips + [held_out]:
+        ref = load_reference(c["motion"], c["spec"], name=c["name"])
+        ev = evaluate(act, ref, episodes=1, cfg=cfg)
+        ep = ev["per_episode"][0]
+        rows.append({"clip": c["name"], "held_out": c is held_out, "frames": int(ep["frames"]),
+                     "clip_frames": ref.num_frames, "survived_s": round(ep["frames"] / ref.fps, 2),
+                     "completed": bool(ep["completed"]), "mpjpe_b_mm": ev["mpjpe_b_mm"]})
+    tr = [r for r in rows if not r["held_out"]]
+    ho = rows[-1]
+    return {"clips": rows, "train_completed": sum(r["completed"] for r in tr), "train_evaluated": len(tr),
+            "train_mean_survived_s": float(np.mean([r["survived_s"] for r in tr])),
+            "held_out_survived_s": ho["survived_s"], "held_out_completed": ho["completed"]}
+
+
+def criterion(ev: dict, assist_scale: float | None) -> dict:
+    ok = (not assist_scale) and ev["train_completed"] >= 0.5 * ev["train_evaluated"] and ev["held_out_survived_s"] >= 5.0
+    return {"rule": "hoist gone, >= half the evaluated training clips completed, >= 5 s on the held-out clip",
+            "met": bool(ok)}
+
+
+def _append_curve(runs: Path, committed: Path, wall0: float) -> None:
+    import pandas as pd
+
+    logs = sorted((runs / "logs").glob("progress_*.csv"))
+    if not logs:
+        return
+    cols = ["time/total_iterations", "time/total_timesteps", "time/wall_clock_s", "episode/length_mean",
+            "episode/timeout_fraction", "curriculum/assist_scale", "rollout/ep_rew_mean", "train/learning_rate"]
+    new = pd.read_csv(logs[-1])
+    new = new[[c for c in cols if c in new.columns]]
+    new = new[new.get("time/wall_clock_s", pd.Series(np.inf, index=new.index)) >= wall0 - 1e-6]
+    path = committed / "curve.csv"
+    old = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=new.columns)
+    out = pd.concat([old, new], ignore_index=True).drop_duplicates("time/total_iterations", keep="last")
+    tmp = path.with_name("curve.csv.tmp")
+    out.to_csv(tmp, index=False)
+    tmp.replace(path)
+
+
+def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips: int | None = 9) -> dict:
+    from roofopt_rl import learning
+
+    train_clips, held_out = prepare_library(progress=progress)
+    seeded = seed_run_from_committed()
+    state0 = learning.read_state(learning.latest_checkpoint(RUNS)) if learning.latest_checkpoint(RUNS) else None
+    wall0 = float(state0["wall_clock_s"]) if state0 else 0.0
+    steps0 = int(state0["num_timesteps"]) if state0 else 0
+    budget = dataclasses.replace(learning.CPU, name="cpu", num_envs=num_envs, iterations=10**9,
+                                 time_limit_s=wall0 + 60.0 * minutes, keep_checkpoints=2)
+    t0 = time.time()
+    res = learning.train(_config(train_clips), budget, seed=0, out_dir=RUNS, resume=True, progress=progress,
+                         settings=ppo_settings())
+    commit_state()
+    state = learning.read_state(COMMITTED / "checkpoint")
+    ev = evaluate_base(train_clips, held_out, learning.latest_checkpoint(RUNS), max_clips=eval_clips)
+    record = _read_json(COMMITTED / "record.json", {"what": __doc__.split("\n\n")[0], "synthetic": True,
+                                                     "recipe": RECIPE, "segments": []})
+    record["ppo"] = dataclasses.asdict(ppo_settings())
+    record["training_clips"] = [c["name"] for c in train_clips]
+    record["held_out_clip"] = held_out["name"]
+    record["skipped_clips"] = dict(SKIPPED)
+    seg = {"segment": len(record["segments"]), "started_from_committed": seeded,
+           "steps": int(state["num_timesteps"]) - steps0, "total_steps": int(state["num_timesteps"]),
+           "iterations": int(state["iterations"]), "wall_clock_s": round(float(state["wall_clock_s"]) - wall0, 1),
+           "total_wall_clock_s": float(state["wall_clock_s"]), "num_envs": num_envs,
+           "steps_per_s": round(res.segment_steps_per_s, 1), "assist_scale": state.get("assist_scale"),
+           "machine": f"{platform.machine()} {os.cpu_count()} cpus, {platform.python_version()}",
+           "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "evaluation": ev,
+           "criterion": criterion(ev, state.get("assist_scale")), "session_wall_s": round(time.time() - t0, 1)}
+    record["segments"].append(seg)
+    record["latest"] = {k: seg[k] for k in ("total_steps", "total_wall_clock_s", "assist_scale", "criterion")}
+    _append_curve(RUNS, COMMITTED, wall0)
+    tmp = COMMITTED / "record.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2))
+    tmp.replace(COMMITTED / "record.json")
+    return seg
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train")
+    t.add_argument("--minutes", type=float, required=True, help="training wall-clock of this segment")
+    t.add_argument("--envs", type=int, default=64)
+    t.add_argument("--json", action="store_true")
+    e = sub.add_parser("evaluate")
+    e.add_argument("--clips", type=int, default=None, help="evaluate this many training clips (default all)")
+    e.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if args.cmd == "train":
+        out = train(args.minutes, args.envs, progress=not args.json)
+    else:
+        train_clips, held_out = prepare_library(progress=not args.json)
+        out = evaluate_base(train_clips, held_out, COMMITTED / "checkpoint", max_clips=args.clips)
+    print(json.dumps(out, default=float) if args.json else json.dumps(out, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
