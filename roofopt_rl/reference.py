@@ -101,3 +101,28 @@ def load_reference(motion_path, spec_path, name: str | None = None) -> PolicyRef
 
     return build_reference(RobotMotion.load(motion_path), TaskSpec.load(spec_path),
                            name=name or Path(motion_path).name.split(".")[0])
+
+
+def standing_reference(ref: PolicyReference, duration_s: float = 12.0, frame: int = 0,
+                       name: str | None = None) -> PolicyReference:
+    """Frame ``frame`` of ``ref`` held still for ``duration_s``: the "stand 10 s without a fall"
+    reference of the sample-efficiency benchmark. Velocities are zero, both feet support,
+    no work, safety or knee phases."""
+    if not 0 <= frame < ref.num_frames:
+        raise ValueError(f"frame {frame} is outside the clip's {ref.num_frames} frames")
+    T = int(round(duration_s * ref.fps)) + 1
+
+    def hold(a):
+        return np.repeat(a[frame:frame + 1], T, axis=0)
+
+    z = np.zeros
+    return PolicyReference(
+        name=name or f"{ref.name}_stand{frame}", fps=ref.fps,
+        root_pos=hold(ref.root_pos), root_quat=hold(ref.root_quat), root_lin_vel=z((T, 3)), root_ang_vel=z((T, 3)),
+        joint_pos=hold(ref.joint_pos), joint_vel=z((T, ref.joint_pos.shape[1])),
+        body_pos_w=hold(ref.body_pos_w), body_quat_w=hold(ref.body_quat_w),
+        body_lin_vel_w=z((T,) + ref.body_lin_vel_w.shape[1:]),
+        body_ang_vel_w=z((T,) + ref.body_ang_vel_w.shape[1:]),
+        work=z(T, bool), safety=z(T, bool), knee=z((T, 2), bool), support=np.ones((T, 2), bool),
+        support_on_roof=hold(ref.support_on_roof), d_w=np.nan, task_hand=np.zeros(2, bool),
+        roof_spec=ref.roof_spec, meta={**ref.meta, "task": "standing"})

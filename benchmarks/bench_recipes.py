@@ -1,0 +1,125 @@
+"""Samples to "stand 10 s without a fall" for the learning recipes of issue 7, measured in one run.
+
+The criterion's reference is the first frame of the refined synthetic nailgun clip held
+still for 12 s (roofopt_rl.reference.standing_reference) on its roof. Each recipe trains
+PPO (the paper's settings, 64 envs x 24 steps) from scratch on it; every ``--eval-every``
+iterations a deterministic episode from frame 0 (no noise, pushes, delay, hoist) measures
+how long the robot stays up. Reported per recipe: environment steps and training
+wall-clock when the episode first lasted >= 10 s (null if never within the budget), and
+the longest survival seen.
+
+Recipes:
+- paper_scratch: the paper's actions (default pose + 0.25 effort/kp x a), std 1;
+- residual: reference joints + a, std 0.3;
+- residual_ff: + model feedforward (roofopt_rl.feedforward);
+- residual_ff_hoist: + the fading training hoist and adaptive phase sampling (the base recipe).
+
+Usage: python benchmarks/bench_recipes.py [--minutes 0.45] [--recipes ...] [--json]
+(the default budget keeps the whole benchmark under 2 minutes and shows little; the
+figures quoted in the issue notes come from --minutes 5).
+"""
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+RECIPES = {
+    "paper_scratch": ({}, {}),
+    "residual": ({"action_mode": "reference_residual", "feedforward": False}, {"log_std_init": -1.2}),
+    "residual_ff": ({"action_mode": "reference_residual"}, {"log_std_init": -1.2}),
+    "residual_ff_hoist": ({"action_mode": "reference_residual", "assist": {}, "adaptive_sampling": True},
+                          {"log_std_init": -1.2}),
+}
+CRITERION_S = 10.0
+
+
+def survival_s(model, vecnorm, ref, env_over) -> float:
+    from roofopt_rl import learning
+    from roofopt_rl.env import EnvConfig
+    from roofopt_rl.evaluation import rollout_policy
+
+    cfg = EnvConfig(**{k: v for k, v in env_over.items() if k != "assist"})
+    motions, _ = rollout_policy(learning.policy_fn(model, vecnorm), ref, 1, cfg)
+    return (motions[0].num_frames - 1) / ref.fps
+
+
+def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> dict:
+    from roofopt_rl import learning
+    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+
+    env_over, ppo_over = RECIPES[name]
+    settings = dataclasses.replace(learning.PAPER_PPO, **ppo_over)
+
+    def factory(config, n, s):
+        return TrackingVecEnv([ref], n, EnvConfig(**env_over), seed=s)
+
+    best, hit, it = 0.0, None, 0
+    wall = 0.0
+    curve = []
+    while wall < 60.0 * minutes:
+        it += eval_every
+        budget = dataclasses.replace(learning.CPU, num_envs=num_envs, iterations=it, checkpoint_every=eval_every,
+                                     keep_checkpoints=1, time_limit_s=60.0 * minutes)
+        res = learning.train({"condition": "C", "env": env_over}, budget, seed=seed, out_dir=out / name,
+                             resume=True, progress=False, settings=settings, env_factory=factory)
+        if curve and res.num_timesteps == curve[-1][0]:
+            break          # the time cap left no room for another segment
+        wall = res.wall_clock_s
+        model, vecnorm = learning.load(out / name)
+        s = survival_s(model, vecnorm, ref, env_over)
+        curve.append((res.num_timesteps, round(wall, 1), round(s, 2)))
+        best = max(best, s)
+        if s >= CRITERION_S and hit is None:
+            hit = {"steps": res.num_timesteps, "wall_s": round(wall, 1)}
+            break
+        if res.stopped_by == "time_limit":
+            break
+    return {"recipe": name, "criterion_reached": hit is not None, "steps_to_criterion": hit and hit["steps"],
+            "wall_s_to_criterion": hit and hit["wall_s"], "best_survival_s": round(best, 2),
+            "steps": curve[-1][0] if curve else 0, "train_wall_s": round(wall, 1), "curve": curve}
+
+
+def main(argv=None) -> int:
+    from bench_env import demo_reference
+    from roofopt_rl.reference import standing_reference
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=0.45, help="training wall-clock per recipe")
+    ap.add_argument("--eval-every", type=int, default=10, help="iterations between evaluations")
+    ap.add_argument("--envs", type=int, default=64)
+    ap.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    ref = standing_reference(demo_reference(), 12.0)
+    t0 = time.perf_counter()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.recipes:
+            rows.append(run_recipe(name, ref, args.minutes, args.eval_every, args.envs, Path(tmp)))
+            if not args.json:
+                r = rows[-1]
+                print(f"{name:20s} criterion {'yes' if r['criterion_reached'] else 'no ':3s} "
+                      f"steps {r['steps_to_criterion']} wall {r['wall_s_to_criterion']} s; best survival "
+                      f"{r['best_survival_s']} s after {r['steps']} steps / {r['train_wall_s']} s")
+    base = next((r for r in rows if r["recipe"] == "paper_scratch"), None)
+    out = {"benchmark": "recipes_to_stand_10s", "synthetic": True, "minutes_per_recipe": args.minutes,
+           "num_envs": args.envs, "wall_s": round(time.perf_counter() - t0, 1), "recipes": rows}
+    if base:
+        out["best_survival_ratio_vs_paper_scratch"] = {
+            r["recipe"]: round(r["best_survival_s"] / max(base["best_survival_s"], 1e-9), 2) for r in rows}
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

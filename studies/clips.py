@@ -1,0 +1,75 @@
+"""Refined SYNTHETIC clips for the studies, generated and refined once and cached under ``runs``.
+
+``library_clip("uphill_17deg_rep1", runs)`` and ``task_clip("hammering", runs, "C")`` return a
+:class:`grid.Clip` (motion + task spec paths) of the refined variant, or raise
+``RefinementInfeasible`` when the refinement cannot meet the clip (callers record it).
+The shipped clips in data/synthetic/ are used as they are; others are generated with seed 0.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from grid import ROOT, Clip
+
+SHIPPED = ROOT / "data" / "synthetic"
+_LIBRARY = re.compile(r"^(?P<motion>[a-z]+)_(?P<pitch>\d+)deg_rep(?P<rep>\d+)$")
+
+
+def _refined(log: Path, out: Path, variant: str) -> Clip:
+    from roofopt.motion import RobotMotion
+    from roofopt.pipeline import annotation_path_for, ground_clip, load_annotation, run_clip
+
+    name = log.name.split(".")[0]
+    paths = {v: out / f"{name}.ref_{v}.npz" for v in "AMBC"}
+    spec = out / f"{name}.taskspec.npz"
+    if not (all(p.exists() for p in paths.values()) and spec.exists()):
+        outs, _ = run_clip(log, out / name)
+        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(annotation_path_for(log)))
+        for v, p in paths.items():
+            refs[v].save(p)
+        task_spec.save(spec)
+    return Clip(name=f"{name}" if variant == "C" else f"{name}_{variant}", motion=str(paths[variant]), spec=str(spec))
+
+
+def library_clip(name: str, runs: Path, variant: str = "C") -> Clip:
+    from roofopt.demonstrations import generate_library
+
+    m = _LIBRARY.match(name)
+    if m is None:
+        raise ValueError(f"{name!r} is not a library clip name (<motion>_<pitch>deg_rep<k>)")
+    log = SHIPPED / f"{name}.txt.gz"
+    if not log.exists():
+        logs = Path(runs) / "library_logs"
+        log = logs / f"{name}.txt.gz"
+        if not log.exists():
+            generate_library(logs, seed=0, pitches=(int(m["pitch"]),), repetitions=int(m["rep"]),
+                             motion_types=(m["motion"],), only={name}, progress=False)
+    return _refined(log, Path(runs) / "references", variant)
+
+
+def task_clip(task: str, runs: Path, variant: str = "C") -> Clip:
+    from roofopt.demonstrations import generate_task_collection, task_clip_name
+
+    name = task_clip_name(task)
+    log = SHIPPED / f"{name}.txt.gz"
+    if not log.exists():
+        logs = Path(runs) / "task_logs"
+        log = logs / f"{name}.txt.gz"
+        if not log.exists():
+            generate_task_collection(logs, seed=0, tasks=(task,), progress=False)
+    return _refined(log, Path(runs) / "references", variant)
+
+
+def try_clips(names, make) -> tuple[list[Clip], dict[str, str]]:
+    """(clips, {name: reason}) for the names whose refinement succeeds / fails."""
+    from roofopt.refinement import RefinementInfeasible
+
+    ok, skipped = [], {}
+    for n in names:
+        try:
+            ok.append(make(n))
+        except RefinementInfeasible as e:
+            skipped[n] = " ".join(line.strip() for line in str(e).splitlines())
+    return ok, skipped

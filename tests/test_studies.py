@@ -1,0 +1,132 @@
+"""Every study script at the smoke budget: tables written with every column, jobs idempotent,
+failures reported instead of aborting the grid."""
+
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "studies"))
+
+import grid  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    return tmp_path_factory.mktemp("study_runs")
+
+
+def _table(path: Path, columns):
+    df = pd.read_csv(path)
+    assert list(df.columns) == list(columns)
+    md = path.with_suffix(".md").read_text()
+    assert "SYNTHETIC" in md and "smoke" in md and "Paper" in md
+    return df, md
+
+
+def test_nailgun_ablation_smoke_and_idempotence(runs, tmp_path, capsys):
+    import nailgun_ablation
+
+    args = ["--budget", "smoke", "--conditions", "A", "D", "--seeds", "1", "--backend", "serial", "--base", "none",
+            "--runs", str(runs), "--out", str(tmp_path), "--json"]
+    assert nailgun_ablation.main(args) == 0
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    df, md = _table(tmp_path / "nailgun_ablation_smoke.csv",
+                    ["clip", "method", "seed", "train_steps", "train_wall_s", "completed", "survived_s",
+                     *nailgun_ablation.METRICS, "success"])
+    assert set(df["method"]) == {"A-Raw", "D-Complete"}
+    assert "E_work 0.531" in md            # the paper's D beside ours
+    # a finished job is not retrained: the second run returns the stored results
+    result = runs / "nailgun_ablation" / "D_seed1" / "result.json"
+    stamp = result.stat().st_mtime_ns
+    assert nailgun_ablation.main(args) == 0
+    assert result.stat().st_mtime_ns == stamp
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"] == first["rows"]
+
+
+def test_cross_task_smoke(runs, tmp_path):
+    import cross_task
+
+    assert cross_task.main(["--budget", "smoke", "--tasks", "pushing", "--conditions", "D", "--seeds", "1",
+                            "--backend", "serial", "--base", "none", "--runs", str(runs), "--out", str(tmp_path)]) == 0
+    df, md = _table(tmp_path / "cross_task_smoke.csv",
+                    ["clip", "method", "seed", "train_steps", "train_wall_s", "completed", "survived_s",
+                     "e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success"])
+    assert list(df["clip"]) == ["pushing_17deg"]
+    assert "pushing_18.5cm D-Complete" in md
+
+
+def test_motion_coverage_and_slope_matrix_smoke(runs, tmp_path):
+    import motion_coverage
+
+    assert motion_coverage.main(["--budget", "smoke", "--motion-types", "uphill", "--slope-sets", "17",
+                                 "--episodes", "2", "--backend", "serial", "--runs", str(runs),
+                                 "--out", str(tmp_path)]) == 0
+    t1, _ = _table(tmp_path / "motion_coverage_smoke.csv",
+                   ["motion", "train_slopes", "seed", "clips", "completed", "mpjpe_b_mm", "mpjpe_w_mm",
+                    "paper_mpjpe_b_mm", "paper_mpjpe_w_mm"])
+    assert list(t1["motion"]) == ["uphill"] and t1["paper_mpjpe_b_mm"][0] == pytest.approx(22.07)
+    t2, _ = _table(tmp_path / "slope_matrix_smoke.csv",
+                   ["train_slopes", "eval_slope", "seed", "seen_in_training", "success", "mpjpe_b_mm", "mpjpe_b_std",
+                    "mpjpe_w_mm", "mpjpe_w_std", "paper_success", "paper_mpjpe_b_mm"])
+    assert sorted(t2["eval_slope"]) == [9, 17, 25]
+    assert list(t2[t2["eval_slope"] == 17]["seen_in_training"]) == [True]
+    assert all(s.endswith("/2") for s in t2["success"])
+
+
+def test_failed_job_is_reported_and_the_grid_goes_on(runs, tmp_path):
+    from clips import task_clip
+
+    good = task_clip("nailgun", runs)
+    bad = grid.Clip("missing", str(tmp_path / "nope.npz"), str(tmp_path / "nope_spec.npz"))
+    jobs = [grid.Job("faults", "bad", "C", 1, "smoke", (bad,), (bad,)),
+            grid.Job("faults", "good", "C", 1, "smoke", (good,), (good,))]
+    results = grid.run_grid(jobs, runs, backend="serial", retries=1)
+    assert [r["status"] for r in results] == ["failed", "done"]
+    assert results[0]["attempts"] == 2
+    assert json.loads((runs / "faults" / "bad" / "error.json").read_text())["error"].startswith("FileNotFoundError")
+    assert "bad (FileNotFoundError" in grid.missing_note(results)
+    with pytest.raises(ValueError):
+        grid.run_grid(jobs + jobs[:1], runs)
+
+
+def test_physical_table_from_logs(tmp_path):
+    import numpy as np
+    import physical_table
+
+    from roofopt.g1 import robot_points
+    from roofopt_rl.runlog import LogRecord, RunLogWriter
+    from roofopt_rl.safety import Mode
+
+    names = robot_points().joint_names
+    logs = []
+    for k, motion in enumerate(["nailgun", "nailgun", "bending"]):
+        path = tmp_path / f"trial{k}.log"
+        with RunLogWriter(path, {"synthetic": True, "motion": motion}, joint_names=names, rate_hz=50.0) as w:
+            for t in range(50):
+                q_ref = np.zeros(29)
+                q = q_ref + 0.01 * (k + 1)
+                w.write(LogRecord(t / 50.0, q, np.zeros(29), q_ref, q_ref, [1, 0, 0, 0], [0, 0, 0],
+                                  int(Mode.POLICY), 0, t))
+        logs.append(str(path))
+    assert physical_table.main(logs + ["--out", str(tmp_path), "--stem", "phys"]) == 0
+    df = pd.read_csv(tmp_path / "phys.csv")
+    assert list(df["motion"]) == ["nailgun", "bending"] and list(df["trials"]) == [2, 1]
+    assert df["mpjpe_b_mm"][0] > 0
+    assert "synthetic" in (tmp_path / "phys.md").read_text()
+    with pytest.raises(ValueError):
+        physical_table.main(["--motion", "broken"])
+
+
+def test_ray_backend_runs_a_job(runs):
+    pytest.importorskip("ray")
+    from clips import task_clip
+
+    clip = task_clip("nailgun", runs)
+    job = grid.Job("ray", "A_seed1", "A", 1, "smoke", (clip,), (clip,))
+    [res] = grid.run_grid([job], runs, backend="ray")
+    assert res["status"] == "done" and res["train_steps"] > 0
+    assert (runs / "ray" / "A_seed1" / "result.json").exists()
