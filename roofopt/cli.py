@@ -52,13 +52,14 @@ def ablation_markdown(table: dict, header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver: str, html: bool, prog) -> dict:
+def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver: str, html: bool, prog,
+                     on_infeasible: str = "raise") -> dict:
     """Variants A/M/B/C, task spec, metrics table, plots and (optionally) the HTML view."""
     from . import inspection
     from .pipeline import ground_clip, roof_of
 
     prog("refine", 0, 1)
-    refs, spec, table = ground_clip(motion, annotation, solver=solver)
+    refs, spec, table = ground_clip(motion, annotation, solver=solver, on_infeasible=on_infeasible)
     prog("refine", 1, 1)
     roof = roof_of(motion)
     paths = {"task_spec": str(spec.save(outs_dir / f"{stem}.taskspec.npz"))}
@@ -133,7 +134,8 @@ def _cmd_refine(args) -> int:
     ann, _ = _load_annotation_for(path, args.annotation, motion)
     stem = path.name.split(".")[0]
     prog = _Progress(not args.json)
-    res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog)
+    res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog,
+                           "record" if args.allow_infeasible else "raise")
     prog.close()
     if args.json:
         print(json.dumps(res))
@@ -240,6 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--out", required=True)
     rf.add_argument("--solver", default="banded")
     rf.add_argument("--html", action="store_true", help="also write the Meshcat HTML view of C against A")
+    rf.add_argument("--allow-infeasible", action="store_true",
+                    help="keep best-effort B/C where the G1 cannot meet a request; the table lists the unmet ones")
     rf.add_argument("--json", action="store_true")
     rf.set_defaults(func=_cmd_refine)
 

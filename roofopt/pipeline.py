@@ -175,17 +175,24 @@ def roof_of(motion: RobotMotion) -> Roof:
     return Roof.from_spec(motion.meta["roof"])
 
 
-def ground_clip(motion: RobotMotion, annotation: dict, solver: str = "banded", source: str = "annotation"):
-    """Variants A/M/B/C of a registered motion, its task spec, and each variant's metrics."""
+def ground_clip(motion: RobotMotion, annotation: dict, solver: str = "banded", source: str = "annotation",
+                on_infeasible: str = "raise"):
+    """Variants A/M/B/C of a registered motion, its task spec, and each variant's metrics.
+
+    ``on_infeasible="record"``: keep best-effort B/C where the robot cannot meet a request
+    (their metrics row lists the unmet requests under "infeasible") instead of raising."""
     from .metrics import mpjpe, task_metrics
     from .refinement import variants as make_variants
 
     roof = roof_of(motion)
     spec = task_spec_for(motion, roof, annotation, source=source)
-    refs = make_variants(motion, roof, spec, solver=solver)
+    refs = make_variants(motion, roof, spec, solver=solver, on_infeasible=on_infeasible)
     table = {}
     for name, m in refs.items():
         row = task_metrics(m, roof, spec)
+        unmet = m.meta.get("refinement", {}).get("infeasible")
+        if unmet:
+            row["infeasible"] = {k: len(v) for k, v in unmet.items()}   # frames per unmet request
         row.update(mpjpe(motion, m))
         row["upper_body_non_task_mpjpe_b_mm"] = non_task_upper_body_mpjpe(motion, m, spec)
         table[name] = row

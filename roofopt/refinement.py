@@ -784,7 +784,16 @@ SOLVERS = {"banded": _solve_banded, "osqp": _solve_qp_steps, "clarabel": _solve_
 
 
 def check_feasibility(problem: RefinementProblem, refined: RobotMotion):
-    """Raise RefinementInfeasible naming the term and frames whose request stays unmet.
+    """Raise RefinementInfeasible naming the term and frames whose request stays unmet
+    (see :func:`feasibility_violations`)."""
+    lines = [f"{name}: off by more than {100 * problem.cfg.infeasible_tol_m:.1f} cm in frames {_frames_text(f)}"
+             for name, f in feasibility_violations(problem, refined).items()]
+    if lines:
+        raise RefinementInfeasible("refinement cannot meet the request (joint limits or reach):\n  " + "\n  ".join(lines))
+
+
+def feasibility_violations(problem: RefinementProblem, refined: RobotMotion) -> dict[str, np.ndarray]:
+    """{request: frames} of the requests the refined motion leaves unmet (empty: all met).
 
     Judged as the metrics judge the result: support sole points off their surface,
     the work hand off its clearance, a knee patch off its contact target, or a
@@ -816,15 +825,20 @@ def check_feasibility(problem: RefinementProblem, refined: RobotMotion):
         elif isinstance(ft, MeshClearanceTerm):
             p = kin.points_W(q[frames], {ft.body: ft.hull_B})[ft.body]
             bad[f"{ft.name} (nonpenetration)"] = frames[roof.signed_gap(p).min(axis=1) < -tol]
-    lines = [f"{name}: off by more than {100 * tol:.1f} cm in frames {_frames_text(f)}"
-             for name, f in bad.items() if len(f)]
-    if lines:
-        raise RefinementInfeasible("refinement cannot meet the request (joint limits or reach):\n  " + "\n  ".join(lines))
+    return {name: f for name, f in bad.items() if len(f)}
 
 
 def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | None = None,
-           check: bool = True) -> RefineResult:
-    """Refine a registered motion (variant B or C of the paper)."""
+           check: bool = True, on_infeasible: str = "raise") -> RefineResult:
+    """Refine a registered motion (variant B or C of the paper).
+
+    A request the G1 cannot meet (reach, joint limits: e.g. a human's double support
+    across a height step too tall for the robot's legs) raises RefinementInfeasible
+    (``on_infeasible="raise"``), or with ``"record"`` returns the best-effort solution
+    with the unmet requests and their frames in ``meta["refinement"]["infeasible"]``.
+    ``check=False`` skips the judgement."""
+    if on_infeasible not in ("raise", "record"):
+        raise ValueError(f"on_infeasible must be 'raise' or 'record', got {on_infeasible!r}")
     cfg = cfg or RefineConfig()
     if cfg.variant not in ("B", "C"):
         raise ValueError(f"refine() builds variants B and C; got {cfg.variant!r} (A and M: see variants())")
@@ -835,13 +849,16 @@ def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | 
     x, history, iters = SOLVERS[cfg.solver](problem, cfg)
     seconds = time.perf_counter() - t0
     out = problem.apply(x)
-    if check:
+    unmet = {}
+    if check and on_infeasible == "raise":
         check_feasibility(problem, out)
+    elif check:
+        unmet = {k: [int(i) for i in v] for k, v in feasibility_violations(problem, out).items()}
     _, terms = problem.cost(x, per_term=True)
     out.meta["stage"] = f"refined_{cfg.variant}"
     out.meta["refinement"] = {"variant": cfg.variant, "solver": cfg.solver, "iterations": iters,
                               "seconds": seconds, "cost_history": history, "term_costs": terms,
-                              "joints": list(problem.joints)}
+                              "joints": list(problem.joints), "infeasible": unmet}
     return RefineResult(out, x, history, terms, seconds, iters, cfg.solver)
 
 
@@ -869,10 +886,11 @@ def uniform_offset(motion: RobotMotion, roof: Roof, spec: TaskSpec) -> RobotMoti
 
 
 def variants(motion: RobotMotion, roof: Roof, spec: TaskSpec, solver: str = "banded",
-             check: bool = True) -> dict[str, RobotMotion]:
+             check: bool = True, on_infeasible: str = "raise") -> dict[str, RobotMotion]:
     """The reference-level ablation: A (registered raw), M, B, C."""
     a = motion.replace()
     a.meta["stage"] = "refined_A"
+    kw = dict(check=check, on_infeasible=on_infeasible)
     return {"A": a, "M": uniform_offset(motion, roof, spec),
-            "B": refine(motion, roof, spec, RefineConfig(variant="B", solver=solver), check=check).motion,
-            "C": refine(motion, roof, spec, RefineConfig(variant="C", solver=solver), check=check).motion}
+            "B": refine(motion, roof, spec, RefineConfig(variant="B", solver=solver), **kw).motion,
+            "C": refine(motion, roof, spec, RefineConfig(variant="C", solver=solver), **kw).motion}

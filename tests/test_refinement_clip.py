@@ -244,3 +244,17 @@ def test_slice_refinement_meets_the_work_target(slice_solves, sliced, roof):
     _, sp = sliced
     m = task_metrics(slice_solves["banded"].motion, roof, sp)
     assert m["e_work_cm"] < 0.1 and m["e_foot_cm"] < 0.1 and m["d_handmesh_cm"] >= 0
+
+
+def test_record_mode_keeps_the_best_effort_and_names_the_unmet_request(registered, roof, annotation):
+    ann = copy.deepcopy(annotation)
+    ann["target_clearance_m"] = 1.5
+    sp = task_spec_for(registered, roof, ann)
+    work = np.flatnonzero(sp.work_mask)
+    res = refine(registered, roof, sp, RefineConfig(variant="C"), on_infeasible="record")
+    unmet = res.motion.meta["refinement"]["infeasible"]
+    key = next(k for k in unmet if k.startswith("work"))
+    assert unmet[key] == [int(i) for i in work]          # every work frame is out of reach
+    assert res.motion.num_frames == registered.num_frames
+    with pytest.raises(ValueError):
+        refine(registered, roof, sp, RefineConfig(variant="C"), on_infeasible="ignore")
