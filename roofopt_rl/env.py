@@ -82,12 +82,16 @@ class EnvConfig:
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
                                                # offsets to the reference joints (roofopt_rl.feedforward)
     assist: AssistConfig | dict | None = None  # training-only hoist on the pelvis (roofopt_rl.assist)
+    backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.warp_backend)
+    warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
 
     def __post_init__(self):
         if isinstance(self.assist, dict):
             self.assist = AssistConfig(**self.assist)
         if self.action_mode not in ("default", "reference_residual"):
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
+        if self.backend not in ("cpu", "warp"):
+            raise ValueError(f"unknown backend {self.backend!r}: 'cpu' or 'warp'")
 
 
 @dataclass
@@ -179,6 +183,7 @@ class TrackingCore:
         self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
         if self.cfg.action_mode == "reference_residual":
             self._stack_residual_base()
+        self.physics = None
         self._set_models()
         self.runner = rollout.Rollout(nthread=self.cfg.nthread)
         self.scratch = [mujoco.MjData(self.model) for _ in range(max(1, self.cfg.nthread))]
@@ -219,6 +224,12 @@ class TrackingCore:
                 friction_range=dr.friction, kp_scale_range=dr.gain_scale, kd_scale_range=dr.gain_scale,
                 mass_scale_range=dr.mass_scale, torso_com_offset_m=dr.torso_com_m)
             self.models = scene_mod.randomized_models(self.model, self.N, self.rng, rc)
+        if self.cfg.backend == "warp":
+            _check_backend_options(self.cfg)
+            from .warp_backend import WarpPhysics
+
+            self.physics = WarpPhysics(self.model, self.models, device=self.cfg.warp_device)
+        self._warp_poses = None
 
     def set_evaluation(self, on: bool):
         self.cfg = replace(self.cfg, evaluation=bool(on))
@@ -318,6 +329,14 @@ class TrackingCore:
             out["depth"] = out_depth
         return out
 
+    def _poses_from_warp(self, p: dict) -> dict:
+        """The :meth:`_kinematics` dict from the warp backend's device kinematics (all envs)."""
+        info = self.info
+        return {"pos": p["xpos"][:, info.tracked_body_ids], "quat": p["xquat"][:, info.tracked_body_ids],
+                "sole": p["site_xpos"][:, info.sole_site_ids], "palm": p["site_xpos"][:, info.palm_site_ids],
+                "knee": p["site_xpos"][:, info.knee_site_ids], "hand_R": p["xmat"][:, info.hand_body_ids],
+                "hand_p": p["xpos"][:, info.hand_body_ids]}
+
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray):
         cfg, info = self.cfg, self.info
@@ -340,12 +359,21 @@ class TrackingCore:
         if self.assist_active:
             spec = spec | mujoco.mjtState.mjSTATE_XFRC_APPLIED
             control = np.concatenate([control, self._hoist_xfrc()[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
-        self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=DECIMATION,
-                            skip_checks=True, state=self._state_out, sensordata=self._sens_out)
-        self.state = self._state_out[:, -1].copy()
+        if self.physics is not None:
+            nu = self.model.nu
+            qpos, qvel = self.physics.step(self.state[:, self._qpos], self.state[:, self._qvel], control[:, 0, :nu],
+                                           control[:, 0, nu:] if self.assist_active else None, DECIMATION)
+            self.state[:, self._qpos], self.state[:, self._qvel] = qpos, qvel
+            self.state[:, 0] += DECIMATION * self.model.opt.timestep
+            self._warp_poses = self.physics.poses()
+        else:
+            self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=DECIMATION,
+                                skip_checks=True, state=self._state_out, sensordata=self._sens_out)
+            self.state = self._state_out[:, -1].copy()
         self.frame += 1
         self.steps += 1
-        body = self._kinematics()
+        body = self._kinematics() if self._warp_poses is None else self._poses_from_warp(self._warp_poses)
+        self._warp_poses = None
         b = self._batch(body)
         for k, v in body.items():
             self.prev_body[k] = v
@@ -550,6 +578,11 @@ class TrackingCore:
         if push:
             self.history.push(obs_terms.proprio(b))
         return out
+
+
+def _check_backend_options(cfg: EnvConfig) -> None:
+    if cfg.backend == "warp" and cfg.obs is not None and getattr(cfg.obs, "include_depth", False):
+        raise ValueError("the warp backend does not render depth images; use backend='cpu'")
 
 
 class _HistoryView:

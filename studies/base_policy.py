@@ -36,6 +36,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
 
 import numpy as np  # noqa: E402
 
@@ -44,6 +45,7 @@ RUNS = ROOT / "runs" / "base_policy"
 HELD_OUT = ROOT / "data" / "synthetic" / "uphill_17deg_rep3"
 PITCHES = (9, 17, 25)
 SKIPPED: dict[str, str] = {}      # library clips whose refinement failed: name -> reason
+UNMET: dict[str, dict] = {}       # kept clips with requests the G1 cannot meet: name -> {request: frames}
 
 # The environment recipe (EnvConfig overrides) and PPO settings of the base and of every
 # policy fine-tuned from it; a fine-tune must use the same observation and action layout.
@@ -65,40 +67,20 @@ def library_names() -> list[str]:
     return [library_clip_name(m, p, 1) for m in MOTION_TYPES for p in PITCHES]
 
 
-def _refine(log: Path, out: Path) -> dict:
-    """The refined C reference + task spec of one clip (cached)."""
-    from roofopt.motion import RobotMotion
-    from roofopt.pipeline import annotation_path_for, ground_clip, load_annotation, run_clip
-
-    name = log.name.split(".")[0]
-    motion, spec = out / f"{name}.ref_C.npz", out / f"{name}.taskspec.npz"
-    if not (motion.exists() and spec.exists()):
-        outs, _ = run_clip(log, out / name)
-        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(annotation_path_for(log)))
-        refs["C"].save(motion)
-        task_spec.save(spec)
-    return {"name": name, "motion": str(motion), "spec": str(spec)}
-
-
 def prepare_library(runs: Path = RUNS, progress: bool = True) -> tuple[list[dict], dict]:
-    """(training clips, held-out clip) as {"name", "motion", "spec"}; generated and refined once."""
-    from roofopt.demonstrations import generate_library
+    """(training clips, held-out clip) as {"name", "motion", "spec"}; generated and refined once.
+    Clips whose refinement is ill-posed are left out (``SKIPPED``); best-effort references
+    with unmet requests are kept and listed (``UNMET``)."""
+    from clips import library_clip, try_clips, unmet_requests
 
-    logs = runs / "library_logs"
-    names = library_names()
-    missing = [n for n in names if not (logs / f"{n}.txt.gz").exists()]
-    if missing:
-        generate_library(logs, seed=0, repetitions=1, only=set(missing), progress=progress)
-    refs = runs / "references"
-    from roofopt.refinement import RefinementInfeasible
-
-    train = []
-    for n in names:
-        try:
-            train.append(_refine(logs / f"{n}.txt.gz", refs))
-        except RefinementInfeasible as e:   # recorded in the training record, not hidden
-            SKIPPED[n] = str(e).splitlines()[0] + " " + " ".join(l.strip() for l in str(e).splitlines()[1:])
-    return train, _refine(Path(f"{HELD_OUT}.txt.gz"), refs)
+    clips, skipped = try_clips(library_names(), lambda n: library_clip(n, runs))
+    SKIPPED.update(skipped)
+    held = library_clip(HELD_OUT.name, runs)
+    for c in clips + [held]:
+        if unmet_requests(c):
+            UNMET[c.name] = unmet_requests(c)
+    as_dict = lambda c: {"name": c.name, "motion": c.motion, "spec": c.spec}   # noqa: E731
+    return [as_dict(c) for c in clips], as_dict(held)
 
 
 def _config(train: list[dict]) -> dict:
@@ -237,6 +219,7 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
     record["training_clips"] = [c["name"] for c in train_clips]
     record["held_out_clip"] = held_out["name"]
     record["skipped_clips"] = dict(SKIPPED)
+    record["clips_with_unmet_requests"] = dict(UNMET)
     seg = {"segment": len(record["segments"]), "started_from_committed": seeded,
            "steps": int(state["num_timesteps"]) - steps0, "total_steps": int(state["num_timesteps"]),
            "iterations": int(state["iterations"]), "wall_clock_s": round(float(state["wall_clock_s"]) - wall0, 1),

@@ -1,8 +1,10 @@
 """Refined SYNTHETIC clips for the studies, generated and refined once and cached under ``runs``.
 
 ``library_clip("uphill_17deg_rep1", runs)`` and ``task_clip("hammering", runs, "C")`` return a
-:class:`grid.Clip` (motion + task spec paths) of the refined variant, or raise
-``RefinementInfeasible`` when the refinement cannot meet the clip (callers record it).
+:class:`grid.Clip` (motion + task spec paths) of the refined variant. Where the G1 cannot
+meet a request the best effort is kept and :func:`unmet_requests` says which; a clip whose
+request is ill-posed before solving (a support foot far off its surface) raises
+``RefinementInfeasible`` (:func:`try_clips` records those).
 The shipped clips in data/synthetic/ are used as they are; others are generated with seed 0.
 """
 
@@ -26,7 +28,9 @@ def _refined(log: Path, out: Path, variant: str) -> Clip:
     spec = out / f"{name}.taskspec.npz"
     if not (all(p.exists() for p in paths.values()) and spec.exists()):
         outs, _ = run_clip(log, out / name)
-        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(annotation_path_for(log)))
+        # best effort where the G1 cannot meet a request (unmet requests: meta["refinement"]["infeasible"])
+        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(annotation_path_for(log)),
+                                         on_infeasible="record")
         for v, p in paths.items():
             refs[v].save(p)
         task_spec.save(spec)
@@ -60,6 +64,14 @@ def task_clip(task: str, runs: Path, variant: str = "C") -> Clip:
         if not log.exists():
             generate_task_collection(logs, seed=0, tasks=(task,), progress=False)
     return _refined(log, Path(runs) / "references", variant)
+
+
+def unmet_requests(clip: Clip) -> dict[str, int]:
+    """{request: frames} the refinement left unmet in this clip's reference (empty: none)."""
+    from roofopt.motion import RobotMotion
+
+    unmet = RobotMotion.load(clip.motion).meta.get("refinement", {}).get("infeasible") or {}
+    return {k: len(v) for k, v in unmet.items()}
 
 
 def try_clips(names, make) -> tuple[list[Clip], dict[str, str]]:

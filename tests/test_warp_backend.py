@@ -1,0 +1,49 @@
+"""The MuJoCo Warp backend against the CPU path (Warp's CPU device: no GPU needed)."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco_warp")
+
+from roofopt_rl.env import EnvConfig, TrackingCore  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def reference(nailgun_clip):
+    return nailgun_clip[0]
+
+
+def test_warp_and_cpu_agree_on_a_randomized_rollout(reference):
+    cfg = dict(action_mode="reference_residual", assist={})
+    cpu = TrackingCore([reference], 3, EnvConfig(**cfg), seed=5)
+    warp = TrackingCore([reference], 3, EnvConfig(backend="warp", warp_device="cpu", **cfg), seed=5)
+    # the same randomized parameters reach the device's batched model fields
+    fr = warp.physics.m.geom_friction.numpy()
+    assert fr.shape[0] == 3
+    assert np.allclose(fr, np.stack([m.geom_friction for m in cpu.models]), atol=1e-6)
+    assert not np.allclose(fr[0], fr[1])
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        a = rng.normal(0.0, 0.2, (3, 29))
+        b_cpu, r_cpu, _, f_cpu, *_ = cpu.step(a)
+        b_w, r_w, _, f_w, *_ = warp.step(a)
+    # float32 on the device, float64 on the CPU: agreement to ~1e-5 over 10 policy steps
+    assert np.abs(b_cpu.body_pos_w - b_w.body_pos_w).max() < 1e-4
+    assert np.abs(r_cpu - r_w).max() < 1e-4
+    assert (f_cpu == f_w).all()
+
+
+def test_warp_backend_rejects_depth():
+    from roofopt_rl.observations import ObservationConfig
+
+    with pytest.raises(ValueError, match="depth"):
+        import dataclasses
+
+        from roofopt_rl.env import _check_backend_options
+        _check_backend_options(EnvConfig(backend="warp", obs=dataclasses.replace(ObservationConfig(),
+                                                                                 include_depth=True)))
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="backend"):
+        EnvConfig(backend="jax")
