@@ -89,8 +89,12 @@ def evaluate(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvConfig 
         row["completed"] = bool(done)
         row["success"] = bool(row["success"] and done)
         row["frames"] = n
+        err = mpjpe(refm, m, frames=np.arange(min(n, refm.num_frames)))
+        # phase-aligned error over the frames survived, for falls too (the zero-shot baseline);
+        # the paper's MPJPE_b / MPJPE_w count completed rollouts only
+        row["mpjpe_b_survived_mm"] = err["mpjpe_b_mm"]
         if done:
-            row.update(mpjpe(refm, m, frames=np.arange(min(n, refm.num_frames))))
+            row.update(err)
         rows.append(row)
     done_rows = [r for r in rows if r["completed"]]
     agg = {"episodes": episodes, "completed": int(sum(r["completed"] for r in rows)),

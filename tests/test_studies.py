@@ -130,3 +130,16 @@ def test_ray_backend_runs_a_job(runs):
     [res] = grid.run_grid([job], runs, backend="ray")
     assert res["status"] == "done" and res["train_steps"] > 0
     assert (runs / "ray" / "A_seed1" / "result.json").exists()
+
+
+def test_baselines_smoke(runs, tmp_path):
+    import baselines
+
+    assert baselines.main(["--budget", "smoke", "--train-types", "uphill", "--seeds", "1", "--backend", "serial",
+                           "--runs", str(runs), "--out", str(tmp_path)]) == 0
+    df, md = _table(tmp_path / "baselines_smoke.csv",
+                    ["baseline", "seed", "train_steps", "eval_clip", "stable_completion", "falls", "survived_s",
+                     "local_link_error_mm"])
+    zs = df[df["baseline"].str.startswith("zero-shot")].iloc[0]
+    assert zs["stable_completion"].endswith("/2") and zs["local_link_error_mm"] > 0
+    assert "STANDS IN FOR SONIC" in md and "NOT IMPLEMENTED" in md
