@@ -67,13 +67,14 @@ def library_names() -> list[str]:
     return [library_clip_name(m, p, 1) for m in MOTION_TYPES for p in PITCHES]
 
 
-def prepare_library(runs: Path = RUNS, progress: bool = True) -> tuple[list[dict], dict]:
+def prepare_library(runs: Path = RUNS, progress: bool = True, names: list[str] | None = None
+                    ) -> tuple[list[dict], dict]:
     """(training clips, held-out clip) as {"name", "motion", "spec"}; generated and refined once.
     Clips whose refinement is ill-posed are left out (``SKIPPED``); best-effort references
     with unmet requests are kept and listed (``UNMET``)."""
     from clips import library_clip, try_clips, unmet_requests
 
-    clips, skipped = try_clips(library_names(), lambda n: library_clip(n, runs))
+    clips, skipped = try_clips(names or library_names(), lambda n: library_clip(n, runs))
     SKIPPED.update(skipped)
     held = library_clip(HELD_OUT.name, runs)
     for c in clips + [held]:
@@ -197,23 +198,27 @@ def _append_curve(runs: Path, committed: Path, wall0: float) -> None:
     tmp.replace(path)
 
 
-def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips: int | None = 9) -> dict:
+def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips: int | None = 9,
+          runs: Path = RUNS, committed: Path = COMMITTED, names: list[str] | None = None) -> dict:
+    """One training segment of ``minutes`` from the committed state (or from scratch), then
+    commit, evaluate and append to the record. ``names``: training clips (default the library)."""
     from roofopt_rl import learning
 
-    train_clips, held_out = prepare_library(progress=progress)
-    seeded = seed_run_from_committed()
-    state0 = learning.read_state(learning.latest_checkpoint(RUNS)) if learning.latest_checkpoint(RUNS) else None
+    train_clips, held_out = prepare_library(runs, progress=progress, names=names)
+    seeded = seed_run_from_committed(runs, committed)
+    last = learning.latest_checkpoint(runs)
+    state0 = learning.read_state(last) if last else None
     wall0 = float(state0["wall_clock_s"]) if state0 else 0.0
     steps0 = int(state0["num_timesteps"]) if state0 else 0
     budget = dataclasses.replace(learning.CPU, name="cpu", num_envs=num_envs, iterations=10**9,
                                  time_limit_s=wall0 + 60.0 * minutes, keep_checkpoints=2)
     t0 = time.time()
-    res = learning.train(_config(train_clips), budget, seed=0, out_dir=RUNS, resume=True, progress=progress,
+    res = learning.train(_config(train_clips), budget, seed=0, out_dir=runs, resume=True, progress=progress,
                          settings=ppo_settings())
-    commit_state()
-    state = learning.read_state(COMMITTED / "checkpoint")
-    ev = evaluate_base(train_clips, held_out, learning.latest_checkpoint(RUNS), max_clips=eval_clips)
-    record = _read_json(COMMITTED / "record.json", {"what": __doc__.split("\n\n")[0], "synthetic": True,
+    commit_state(runs, committed)
+    state = learning.read_state(committed / "checkpoint")
+    ev = evaluate_base(train_clips, held_out, learning.latest_checkpoint(runs), max_clips=eval_clips)
+    record = _read_json(committed / "record.json", {"what": __doc__.split("\n\n")[0], "synthetic": True,
                                                      "recipe": RECIPE, "segments": []})
     record["ppo"] = dataclasses.asdict(ppo_settings())
     record["training_clips"] = [c["name"] for c in train_clips]
@@ -230,10 +235,10 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
            "criterion": criterion(ev, state.get("assist_scale")), "session_wall_s": round(time.time() - t0, 1)}
     record["segments"].append(seg)
     record["latest"] = {k: seg[k] for k in ("total_steps", "total_wall_clock_s", "assist_scale", "criterion")}
-    _append_curve(RUNS, COMMITTED, wall0)
-    tmp = COMMITTED / "record.json.tmp"
+    _append_curve(runs, committed, wall0)
+    tmp = committed / "record.json.tmp"
     tmp.write_text(json.dumps(record, indent=2))
-    tmp.replace(COMMITTED / "record.json")
+    tmp.replace(committed / "record.json")
     return seg
 
 

@@ -1,0 +1,37 @@
+"""The base policy's committed state: a segment commits, the next continues from it."""
+
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "studies"))
+
+
+def test_segments_continue_from_the_committed_state(tmp_path):
+    import base_policy
+
+    from roofopt_rl.learning import MODEL_FILE, latest_checkpoint, read_state
+
+    runs, committed = tmp_path / "runs", tmp_path / "committed"
+    kw = dict(num_envs=2, progress=False, eval_clips=1, runs=runs, committed=committed,
+              names=["uphill_17deg_rep1"])
+    first = base_policy.train(0.05, **kw)
+    assert first["segment"] == 0 and not first["started_from_committed"] and first["steps"] > 0
+    state = read_state(committed / "checkpoint")
+    # Adam's moments are not committed: the committed model is smaller than the run's
+    run_ck = latest_checkpoint(runs)
+    assert (committed / "checkpoint" / MODEL_FILE).stat().st_size < 0.6 * (run_ck / MODEL_FILE).stat().st_size
+    # a fresh run directory (another machine, a later session) continues from the committed state
+    second = base_policy.train(0.05, **{**kw, "runs": tmp_path / "elsewhere"})
+    assert second["started_from_committed"] and second["segment"] == 1
+    assert second["total_steps"] == state["num_timesteps"] + second["steps"]
+    record = json.loads((committed / "record.json").read_text())
+    assert [s["segment"] for s in record["segments"]] == [0, 1]
+    assert record["held_out_clip"] == "uphill_17deg_rep3"
+    assert {"criterion", "evaluation"} <= set(record["segments"][1])
+    curve = pd.read_csv(committed / "curve.csv")
+    assert curve["time/total_iterations"].is_monotonic_increasing
+    assert curve["time/total_iterations"].iloc[-1] == read_state(committed / "checkpoint")["iterations"]
