@@ -116,3 +116,46 @@ def mpjpe(a: RobotMotion, b: RobotMotion, links=None, frames=None) -> dict:
     bb = to_base_frame(pb, b.root_pos[frames], b.root_quat[frames])
     base = np.linalg.norm(ba - bb, axis=-1).mean()
     return {"mpjpe_b_mm": 1000 * float(base), "mpjpe_w_mm": 1000 * float(w)}
+
+
+def joint_acceleration_rms(motion: RobotMotion, joints: slice = slice(0, 12)) -> float:
+    """RMS (rad/s^2) of the second finite difference of the given joints (default: the 12 leg joints)."""
+    q = motion.joint_pos[:, joints]
+    if len(q) < 3:
+        return float("nan")
+    acc = (q[2:] - 2 * q[1:-1] + q[:-2]) * motion.fps ** 2
+    return float(np.sqrt(np.mean(acc ** 2)))
+
+
+def prior_comparison(executed: RobotMotion, prior: RobotMotion, roof, d_w_m: float, task_hand: str = "right",
+                     links=None) -> dict:
+    """The pure-RL baseline against a recorded prior (the paper's Table 5): both motions with
+    root translation and yaw removed (:func:`to_base_frame`), compared over the best
+    continuous window of equal duration (the shorter motion slid along the longer one):
+
+    - core-link position error (cm): mean and std over the window's frames of the mean
+      link distance;
+    - work-gap error (cm): mean and std of |d_hand - d_w| of the executed motion's task hand;
+    - lower-body joint-acceleration RMS (rad/s^2) of the executed window and of the prior.
+    Both motions must share a frame rate."""
+    if abs(executed.fps - prior.fps) > 1e-6:
+        raise ValueError(f"frame rates differ: {executed.fps} vs {prior.fps} Hz (resample one first)")
+    pa = to_base_frame(tracked_link_positions(executed, links), executed.root_pos, executed.root_quat)
+    pb = to_base_frame(tracked_link_positions(prior, links), prior.root_pos, prior.root_quat)
+    L = min(len(pa), len(pb))
+    short_is_exec = len(pa) <= len(pb)
+    best, best_off = None, 0
+    for off in range(abs(len(pa) - len(pb)) + 1):
+        a, b = (pa[:L], pb[off:off + L]) if short_is_exec else (pa[off:off + L], pb[:L])
+        e = np.linalg.norm(a - b, axis=-1).mean(axis=-1)
+        if best is None or e.mean() < best.mean():
+            best, best_off = e, off
+    ex = np.arange(L) if short_is_exec else np.arange(best_off, best_off + L)
+    gap_err = np.abs(hand_clearance(executed, roof, task_hand, ex) - d_w_m)
+    window = executed.replace(root_pos=executed.root_pos[ex], root_quat=executed.root_quat[ex],
+                              joint_pos=executed.joint_pos[ex])
+    return {"window_s": (L - 1) / executed.fps, "window_offset_frames": int(best_off),
+            "core_link_error_cm": [100 * float(best.mean()), 100 * float(best.std())],
+            "work_gap_error_cm": [100 * float(gap_err.mean()), 100 * float(gap_err.std())],
+            "lower_body_joint_acc_rms": joint_acceleration_rms(window),
+            "prior_lower_body_joint_acc_rms": joint_acceleration_rms(prior)}

@@ -82,6 +82,7 @@ class EnvConfig:
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
                                                # offsets to the reference joints (roofopt_rl.feedforward)
     assist: AssistConfig | dict | None = None  # training-only hoist on the pelvis (roofopt_rl.assist)
+    terminations: dict | None = None           # TerminationConfig overrides (e.g. pure RL: no hand-height term)
     backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.warp_backend)
     warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
 
@@ -181,6 +182,7 @@ class TrackingCore:
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
         self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
+        self.term_cfg = term_mod.TerminationConfig(**(self.cfg.terminations or {}))
         if self.cfg.action_mode == "reference_residual":
             self._stack_residual_base()
         self.physics = None
@@ -386,7 +388,7 @@ class TrackingCore:
             total = np.maximum(total, 0.0)
         ref_len = self.ref_len[self.clip_id]
         exhausted = (self.frame >= ref_len - 1) | (self.steps >= self.max_steps)
-        terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), term_mod.TerminationConfig())
+        terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), self.term_cfg)
         failed = np.zeros(self.N, bool)
         for name, v in terms.items():
             if name != "time_out":
@@ -839,9 +841,9 @@ def make_vec_env(config: dict, num_envs: int, seed: int):
     """Factory used by roofopt_rl.learning: config = {"motions": [{"motion": path, "spec": path}],
     "condition": "C"|"D"|..., "env": {EnvConfig overrides}}. Clips on different roofs
     give a :class:`MultiRoofVecEnv` (one scene per roof, environments split evenly)."""
-    from .reference import load_reference
+    from .reference import reference_from_entry
 
-    refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
+    refs = [reference_from_entry(m) for m in config["motions"]]
     overrides = dict(config.get("env", {}))
     cfg = EnvConfig(condition=config.get("condition", "C"), **overrides)
     by_roof: dict[str, list[PolicyReference]] = {}

@@ -126,3 +126,32 @@ def standing_reference(ref: PolicyReference, duration_s: float = 12.0, frame: in
         work=z(T, bool), safety=z(T, bool), knee=z((T, 2), bool), support=np.ones((T, 2), bool),
         support_on_roof=hold(ref.support_on_roof), d_w=np.nan, task_hand=np.zeros(2, bool),
         roof_spec=ref.roof_spec, meta={**ref.meta, "task": "standing"})
+
+
+def command_reference(ref: PolicyReference, velocity_W, duration_s: float = 10.0, frame: int = 0,
+                      d_w: float | None = None, task_hand=("right",), name: str | None = None) -> PolicyReference:
+    """A locomotion command as a reference, for the pure-RL baseline: the pose of ``ref`` at
+    ``frame`` (joints held, no motion prior) translated at the constant ``velocity_W`` (m/s),
+    with the whole clip a work phase at clearance ``d_w`` (m) for ``task_hand``. Its body
+    velocities are the command (``rewards.base_velocity`` reads the pelvis's)."""
+    v = np.asarray(velocity_W, float).reshape(3)
+    out = standing_reference(ref, duration_s, frame, name=name or f"{ref.name}_command")
+    shift = np.arange(out.num_frames)[:, None] / out.fps * v[None]
+    out.root_pos = out.root_pos + shift
+    out.body_pos_w = out.body_pos_w + shift[:, None]
+    out.root_lin_vel = np.repeat(v[None], out.num_frames, axis=0)
+    out.body_lin_vel_w = np.repeat(out.root_lin_vel[:, None], out.body_pos_w.shape[1], axis=1)
+    out.work = np.ones(out.num_frames, bool)
+    out.d_w = np.nan if d_w is None else float(d_w)
+    out.task_hand = np.array([h in task_hand for h in ("left", "right")])
+    out.meta = {**out.meta, "task": "pure_rl_command", "command_velocity_mps": v.tolist()}
+    return out
+
+
+def reference_from_entry(entry: dict) -> PolicyReference:
+    """The reference of one ``config["motions"]`` entry: ``{"motion", "spec"}`` files, plus
+    optional ``"command": {command_reference kwargs}`` (a locomotion command from its pose)."""
+    ref = load_reference(entry["motion"], entry["spec"], name=entry.get("name"))
+    if entry.get("command"):
+        ref = command_reference(ref, **entry["command"])
+    return ref

@@ -247,6 +247,34 @@ REG_TERMS: tuple[RewardTerm, ...] = (
 DEFAULT_TERMS: tuple[RewardTerm, ...] = WBT_TERMS + CLEAR_TERMS + PEN_TERMS + CONTACT_TERMS + REG_TERMS
 
 
+# ---------------------------------------------------------------------------------------
+# Pure RL (Table 5's baseline): locomotion and hand-target rewards, no motion prior
+# ---------------------------------------------------------------------------------------
+
+def base_velocity(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
+    """exp(-||v_xy - v_cmd,xy||^2 / sigma^2) of the pelvis; the command is the (command)
+    reference's pelvis velocity (roofopt_rl.reference.command_reference)."""
+    err = _sq_norm(b.body_lin_vel_w[:, 0, :2] - b.ref_body_lin_vel_w[:, 0, :2])
+    return _kernel(err, p["sigma"])
+
+
+def upright(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
+    """exp(-||g_xy||^2 / sigma^2) of the anchor's projected gravity (1 when the torso is upright)."""
+    from .rotations import projected_gravity
+
+    g = projected_gravity(b.body_quat_w[:, ANCHOR])
+    return _kernel(_sq_norm(g[:, :2]), p["sigma"])
+
+
+# Locomotion weights are ours (the paper gives none): velocity as strong as whole-body
+# tracking's body terms, heading and uprightness as its anchor terms.
+PURE_RL_TERMS: tuple[RewardTerm, ...] = (
+    RewardTerm("base_velocity", base_velocity, 1.0, {"sigma": 0.25}),
+    RewardTerm("anchor_ori", anchor_orientation, 0.5, {"sigma": 0.4}),
+    RewardTerm("upright", upright, 0.5, {"sigma": 0.3}),
+) + CLEAR_TERMS + PEN_TERMS + REG_TERMS
+
+
 def terms_for_condition(cond: str) -> tuple[RewardTerm, ...]:
     """Reward terms of the nailgun ablation's conditions.
 
@@ -265,7 +293,9 @@ def terms_for_condition(cond: str) -> tuple[RewardTerm, ...]:
         return WBT_TERMS + CONTACT_TERMS + REG_TERMS
     if c == "D":
         return DEFAULT_TERMS
-    raise ValueError(f"unknown condition {cond!r}: expected one of A, M, B, C, D")
+    if c == "P":
+        return PURE_RL_TERMS
+    raise ValueError(f"unknown condition {cond!r}: expected one of A, M, B, C, D, P (pure RL)")
 
 
 def compute_rewards(b: StepBatch, terms: tuple[RewardTerm, ...] = DEFAULT_TERMS

@@ -42,6 +42,12 @@ class Clip:
     name: str
     motion: str       # RobotMotion .npz
     spec: str         # TaskSpec .npz
+    command: dict | None = field(default=None, hash=False)   # roofopt_rl.reference.command_reference kwargs
+
+    def entry(self) -> dict:
+        """The clip as a ``config["motions"]`` entry (roofopt_rl.reference.reference_from_entry)."""
+        e = {"name": self.name, "motion": self.motion, "spec": self.spec}
+        return {**e, "command": self.command} if self.command else e
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,8 @@ class Job:
     ppo: dict = field(default_factory=dict, hash=False, compare=False)   # PPOSettings overrides
     episodes: int = 1
     num_envs: int | None = None                # overrides the budget's
+    prior: Clip | None = None                  # compare the first episode against this recorded prior
+    prior_d_w: float | None = None             # the prior's work clearance (m), for the work-gap error
 
     def digest(self) -> str:
         blob = json.dumps(dataclasses.asdict(self), sort_keys=True, default=str)
@@ -105,8 +113,8 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     """Train and evaluate one job (or return its stored result). Pure of global state."""
     from roofopt_rl import learning
     from roofopt_rl.env import EnvConfig
-    from roofopt_rl.evaluation import evaluate
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.evaluation import evaluate, reference_motion, rollout_policy
+    from roofopt_rl.reference import reference_from_entry
 
     out = job_dir(Path(runs), job)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,7 +131,7 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
         _seed_from_base(out, Path(job.base))
     settings = dataclasses.replace(learning.PAPER_PPO, **{k: tuple(v) if isinstance(v, list) else v
                                                           for k, v in job.ppo.items()})
-    config = {"motions": [{"motion": c.motion, "spec": c.spec} for c in job.train_clips],
+    config = {"motions": [c.entry() for c in job.train_clips],
               "condition": job.condition, "env": dict(job.env)}
     tr = learning.train(config, _budget(job, base_wall), seed=job.seed, out_dir=out, resume=True,
                         progress=progress, settings=settings)
@@ -132,14 +140,23 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     eval_cfg = EnvConfig(**{k: v for k, v in job.env.items() if k != "assist"})
     evals = []
     for c in job.eval_clips:
-        ref = load_reference(c.motion, c.spec, name=c.name)
+        ref = reference_from_entry(c.entry())
         ev = evaluate(act, ref, episodes=job.episodes, cfg=eval_cfg, seed=job.seed)
         evals.append({"clip": c.name, "fps": ref.fps, "clip_frames": ref.num_frames, **ev})
+    comparison = None
+    if job.prior is not None:
+        from roofopt.metrics import prior_comparison
+
+        ref = reference_from_entry(job.eval_clips[0].entry())
+        (executed,), _ = rollout_policy(act, ref, 1, eval_cfg, job.seed)
+        prior = reference_motion(reference_from_entry(job.prior.entry()))
+        hand = "right" if ref.task_hand[1] or not ref.task_hand[0] else "left"
+        comparison = prior_comparison(executed, prior, ref.roof(), job.prior_d_w, hand)
     result = {"job": dataclasses.asdict(job), "job_digest": job.digest(), "status": "done",
               "train_steps": tr.num_timesteps - base_steps, "train_wall_s": round(tr.wall_clock_s - base_wall, 1),
               "fine_tuned_from": job.base, "base_steps": base_steps, "stopped_by": tr.stopped_by,
               "machine": f"{platform.machine()} {os.cpu_count()} cpus", "job_wall_s": round(time.time() - t0, 1),
-              "evaluations": evals}
+              "evaluations": evals, "prior_comparison": comparison}
     _write_json(res_path, result)
     return result
 

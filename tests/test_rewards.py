@@ -258,3 +258,27 @@ def test_condition_c_tracks_only_and_d_adds_clearance_and_penetration():
     total_d, _ = compute_rewards(b, d)
     np.testing.assert_allclose(total_c, 5.0 * DT)                    # tracking only
     np.testing.assert_allclose(total_d, 5.0 * DT + 1.0 * DT - 0.02)  # + clearance - penetration
+
+
+def test_pure_rl_terms_by_hand():
+    from roofopt_rl.rewards import base_velocity, terms_for_condition, upright
+
+    b = _batch_for_pure_rl()
+    # pelvis moves 0.1 m/s off the command in x: exp(-0.01 / 0.25^2)
+    assert base_velocity(b, {"sigma": 0.25}) == pytest.approx(np.exp(-0.01 / 0.0625))
+    assert upright(b, {"sigma": 0.3}) == pytest.approx(1.0)
+    names = [t.name for t in terms_for_condition("P")]
+    assert "base_velocity" in names and "work_clearance" in names
+    assert not any(n.startswith("body_") for n in names)      # no motion prior
+
+
+def _batch_for_pure_rl():
+    from types import SimpleNamespace
+
+    L = 14
+    quat = np.tile([1.0, 0, 0, 0], (1, L, 1))
+    v = np.zeros((1, L, 3))
+    v[:, 0] = [0.1, 0.25, 0.0]
+    v_ref = np.zeros((1, L, 3))
+    v_ref[:, 0] = [0.0, 0.25, 0.0]
+    return SimpleNamespace(body_lin_vel_w=v, ref_body_lin_vel_w=v_ref, body_quat_w=quat)

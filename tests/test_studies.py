@@ -135,11 +135,18 @@ def test_ray_backend_runs_a_job(runs):
 def test_baselines_smoke(runs, tmp_path):
     import baselines
 
-    assert baselines.main(["--budget", "smoke", "--train-types", "uphill", "--seeds", "1", "--backend", "serial",
-                           "--runs", str(runs), "--out", str(tmp_path)]) == 0
+    assert baselines.main(["--budget", "smoke", "--train-types", "uphill", "--seeds", "1", "--episodes", "2",
+                           "--backend", "serial", "--runs", str(runs), "--out", str(tmp_path)]) == 0
     df, md = _table(tmp_path / "baselines_smoke.csv",
                     ["baseline", "seed", "train_steps", "eval_clip", "stable_completion", "falls", "survived_s",
                      "local_link_error_mm"])
     zs = df[df["baseline"].str.startswith("zero-shot")].iloc[0]
     assert zs["stable_completion"].endswith("/2") and zs["local_link_error_mm"] > 0
-    assert "STANDS IN FOR SONIC" in md and "NOT IMPLEMENTED" in md
+    assert "STANDS IN FOR SONIC" in md
+    p, _ = _table(tmp_path / "baselines_smoke_pure_rl.csv",
+                  ["baseline", "seed", "train_steps", "eval_clip", "nominal_completion", "task_success", "survived_s",
+                   "window_s", "core_link_error_cm", "work_gap_error_cm", "lower_body_joint_acc_rms",
+                   "prior_lower_body_joint_acc_rms"])
+    row = p.iloc[0]
+    assert row["nominal_completion"].endswith("/2") and row["prior_lower_body_joint_acc_rms"] > 0
+    assert " +- " in row["core_link_error_cm"]
