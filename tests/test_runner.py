@@ -70,10 +70,11 @@ def make_system(clip, actor, deploy, tmp_path, **safety_overrides):
     bridge.start()
     io = DdsIO(1)
     io.wait_for_state(3.0)
-    # a loaded CI machine may delay a tick: these tests are not about overruns (the
-    # safety unit tests are), so the watchdog allows 5 periods here
+    # a loaded CI machine may delay a tick or a bridge message: these tests are not about
+    # overruns or staleness (the safety unit tests are), so the watchdog allows 5 periods
+    # and a state up to 0.2 s old here (measured: 53 ms under a concurrent training run)
     safety = dataclasses.replace(SafetyConfig.for_g1(), interpolation_s=0.4, overrun_periods=5.0,
-                                 **safety_overrides)
+                                 **{"state_stale_s": 0.2, **safety_overrides})
     log = RunLogWriter(tmp_path / "run.log", {"sim": True, "source": "sim_bridge", "test": True})
     runner = PolicyRunner(actor, ref, deploy, io, log, safety=safety)
     return bridge, io, runner, rec, log
@@ -149,7 +150,9 @@ def test_fault_injection_ends_in_damping(clip, onnx_actor_and_meta, tmp_path, fa
             raise RuntimeError("injected")
         return actor(obs)
 
-    bridge, io, runner, rec, log = make_system(clip, faulty_actor, deploy, tmp_path)
+    # the stale-state fault is judged at the real threshold
+    real = {"state_stale_s": SafetyConfig.for_g1().state_stale_s} if fault == "stale_state" else {}
+    bridge, io, runner, rec, log = make_system(clip, faulty_actor, deploy, tmp_path, **real)
     try:
         bring_to_policy(runner)
         t_fault = time.monotonic()
