@@ -27,6 +27,8 @@ bench: setup
 	$(PY) benchmarks/bench_retarget.py
 	$(PY) benchmarks/bench_refine.py
 	$(PY) benchmarks/bench_env.py
+	$(PY) benchmarks/bench_recipes.py
+	$(PY) benchmarks/bench_warp.py
 
 clean-cache:
 	rm -rf .cache
