@@ -648,6 +648,10 @@ class TrackingVecEnv(VecEnv):
             "default_joint_pos": np.asarray(si.default_joint_pos).tolist(), "kp": np.asarray(si.kp).tolist(),
             "kd": np.asarray(si.kd).tolist(), "observation_layout": layout.describe(),
             "actor_obs_dim": self.actor_obs_dim, "policy_rate_hz": 50,
+            # how actions become targets: "default" = default_joint_pos + action_scale * a;
+            # "reference_residual" = reference joints (+ feedforward) + action_scale * a
+            "action_mode": self.core.cfg.action_mode,
+            "feedforward": bool(self.core.cfg.feedforward and self.core.cfg.action_mode == "reference_residual"),
         }
         self._ep_return = np.zeros(num_envs)
         self._ep_len = np.zeros(num_envs, int)

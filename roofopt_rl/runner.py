@@ -60,6 +60,12 @@ class DeployConfig:
         names = tuple(meta["joint_names"])
         if names != tuple(g1.robot_points().joint_names):
             raise RunnerError("the policy's joint order differs from the G1 SDK motor order")
+        mode = meta.get("action_mode", "default")
+        if isinstance(mode, str) and mode.strip('"') != "default":
+            # a residual policy's targets need the reference joints and the feedforward of the
+            # training env; sending it default-pose targets would be a different controller
+            raise RunnerError(f"the policy was trained with action_mode={mode!r}; the runner implements "
+                              "only 'default' (target = default_joint_pos + action_scale * action)")
         f = lambda k: np.asarray(meta[k], float)
         return cls(names, f("action_scale"), f("default_joint_pos"), f("kp"), f("kd"))
 

@@ -11,7 +11,7 @@ import pytest
 from roofopt.geometry import Roof
 from roofopt_rl import unitree_msgs as um
 from roofopt_rl.runlog import read_log, RunLogWriter
-from roofopt_rl.runner import DdsIO, DeployConfig, PolicyRunner
+from roofopt_rl.runner import DdsIO, DeployConfig, PolicyRunner, RunnerError
 from roofopt_rl.safety import Mode, SafetyConfig
 from roofopt_rl.sim_bridge import SimBridge
 
@@ -210,3 +210,11 @@ def test_targets_are_clamped_to_soft_limits(clip, onnx_actor_and_meta, tmp_path)
         assert np.all(q_cmd <= cfg.q_soft_max_rad + 1e-6) and np.all(q_cmd >= cfg.q_soft_min_rad - 1e-6)
     finally:
         close(bridge, io, log)
+
+
+def test_runner_refuses_a_policy_trained_on_residual_actions(onnx_actor_and_meta):
+    actor, _ = onnx_actor_and_meta
+    meta = {**actor.metadata, "action_mode": "reference_residual"}
+    with pytest.raises(RunnerError, match="action_mode"):
+        DeployConfig.from_metadata(meta)
+    assert DeployConfig.from_metadata({**actor.metadata, "action_mode": "default"}).kp.shape == (29,)
