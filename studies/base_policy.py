@@ -198,6 +198,37 @@ def _append_curve(runs: Path, committed: Path, wall0: float) -> None:
     tmp.replace(path)
 
 
+def plot_curve(committed: Path = COMMITTED) -> Path | None:
+    """curve.png beside curve.csv: mean episode length and hoist scale against steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    path = committed / "curve.csv"
+    if not path.exists():
+        return None
+    c = pd.read_csv(path)
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    steps = c["time/total_timesteps"] / 1e6
+    ax.plot(steps, c["episode/length_mean"] / 50.0, lw=0.8, label="mean episode length (s), training")
+    ax.set_xlabel("environment steps (millions)")
+    ax.set_ylabel("s")
+    if "curriculum/assist_scale" in c:
+        ax2 = ax.twinx()
+        ax2.plot(steps, c["curriculum/assist_scale"], color="tab:red", lw=0.8, label="hoist scale")
+        ax2.set_ylabel("hoist scale", color="tab:red")
+        ax2.set_ylim(0, 1.05)
+    ax.set_title("base policy, synthetic multi-slope library (training episodes include the hoist)", fontsize=9)
+    ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    out = committed / "curve.png"
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out
+
+
 def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips: int | None = 9,
           runs: Path = RUNS, committed: Path = COMMITTED, names: list[str] | None = None) -> dict:
     """One training segment of ``minutes`` from the committed state (or from scratch), then
@@ -236,6 +267,7 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
     record["segments"].append(seg)
     record["latest"] = {k: seg[k] for k in ("total_steps", "total_wall_clock_s", "assist_scale", "criterion")}
     _append_curve(runs, committed, wall0)
+    plot_curve(committed)
     tmp = committed / "record.json.tmp"
     tmp.write_text(json.dumps(record, indent=2))
     tmp.replace(committed / "record.json")
