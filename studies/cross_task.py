@@ -19,7 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import grid  # noqa: E402
-from nailgun_ablation import BASE, METRICS, jobs, rows  # noqa: E402
+from nailgun_ablation import BASE, COLUMNS, base_line, jobs, rows  # noqa: E402
 
 PAPER_TASK = {"hammering": "hammer_12cm", "pushing": "pushing_18.5cm"}
 
@@ -41,13 +41,13 @@ def main(argv=None) -> int:
         js += jobs("cross_task", task, args.conditions, args.seeds, args.budget, args.minutes, base, runs,
                    prefix=f"{task}_")
     results = grid.run_grid(js, runs, backend=args.backend, address=args.address, retries=args.retries)
-    df = pd.DataFrame(rows(results), columns=["clip", "method", "seed", "train_steps", "train_wall_s", "completed",
-                                               "survived_s", *METRICS, "success"])
+    df = pd.DataFrame(rows(results, runs), columns=COLUMNS)
     header = grid.common_header("Table 4: cross-task C vs D (SYNTHETIC data)", args.budget, args.minutes,
                                 args.seeds, time.time() - t0,
                                 "synthetic hammering (12 cm) and pushing (18.5 cm) task clips at 17 deg, generator seed 0",
                                 base=base and "models/base_policy/")
-    header.append(grid.missing_note(results))
+    header += [base_line(base), f"- Training wall-clock of the jobs: {df['train_wall_s'].sum():.0f} s in all "
+               f"({df['train_steps'].sum():,} steps).", grid.missing_note(results)]
     p = grid.paper_numbers()["cross_task"]
     c = p["columns"]
     header.append("- Paper: " + "; ".join(f"{r[0]} {r[1]} E_work {r[c.index('e_work')]} cm, success "

@@ -83,11 +83,12 @@ def _write_json(path: Path, obj) -> None:
     tmp.replace(path)
 
 
-def _budget(job: Job, base_wall_s: float):
+def _budget(job: Job, base_wall_s: float, base_iterations: int = 0):
+    """The job's budget; a fine-tune's iterations and wall-clock cap count from the base's."""
     from roofopt_rl import learning
 
     b = learning.get_budget(job.budget)
-    kw = {}
+    kw = {"iterations": base_iterations + b.iterations} if base_iterations else {}
     if job.num_envs is not None:
         kw["num_envs"] = job.num_envs
     if job.minutes is not None:
@@ -124,16 +125,16 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
         if stored.get("job_digest") == job.digest():
             return stored
     t0 = time.time()
-    base_steps, base_wall = 0, 0.0
+    base_steps, base_wall, base_it = 0, 0.0, 0
     if job.base is not None:
         st = learning.read_state(Path(job.base))
-        base_steps, base_wall = int(st["num_timesteps"]), float(st["wall_clock_s"])
+        base_steps, base_wall, base_it = int(st["num_timesteps"]), float(st["wall_clock_s"]), int(st["iterations"])
         _seed_from_base(out, Path(job.base))
     settings = dataclasses.replace(learning.PAPER_PPO, **{k: tuple(v) if isinstance(v, list) else v
                                                           for k, v in job.ppo.items()})
     config = {"motions": [c.entry() for c in job.train_clips],
               "condition": job.condition, "env": dict(job.env)}
-    tr = learning.train(config, _budget(job, base_wall), seed=job.seed, out_dir=out, resume=True,
+    tr = learning.train(config, _budget(job, base_wall, base_it), seed=job.seed, out_dir=out, resume=True,
                         progress=progress, settings=settings)
     model, vecnorm = learning.load(out)
     act = learning.policy_fn(model, vecnorm)
@@ -152,7 +153,9 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
         prior = reference_motion(reference_from_entry(job.prior.entry()))
         hand = "right" if ref.task_hand[1] or not ref.task_hand[0] else "left"
         comparison = prior_comparison(executed, prior, ref.roof(), job.prior_d_w, hand)
+    end_state = learning.read_state(learning.latest_checkpoint(out))
     result = {"job": dataclasses.asdict(job), "job_digest": job.digest(), "status": "done",
+              "assist_scale_end": end_state.get("assist_scale"),
               "train_steps": tr.num_timesteps - base_steps, "train_wall_s": round(tr.wall_clock_s - base_wall, 1),
               "fine_tuned_from": job.base, "base_steps": base_steps, "stopped_by": tr.stopped_by,
               "machine": f"{platform.machine()} {os.cpu_count()} cpus", "job_wall_s": round(time.time() - t0, 1),
@@ -199,6 +202,16 @@ def run_grid(jobs: list[Job], runs: str | Path, backend: str = "serial", address
     finally:
         if started:
             ray.shutdown()
+
+
+def assist_scale_end(result: dict, runs: str | Path) -> float | None:
+    """The training hoist's scale when the job's training stopped (None: no hoist)."""
+    if "assist_scale_end" in result:
+        return result["assist_scale_end"]
+    from roofopt_rl.learning import latest_checkpoint, read_state
+
+    ck = latest_checkpoint(Path(runs) / result["job"]["table"] / result["job"]["name"])
+    return read_state(ck).get("assist_scale") if ck else None
 
 
 def completed(results: list[dict]) -> list[dict]:

@@ -26,6 +26,8 @@ from grid import ROOT  # noqa: E402
 
 METHODS = {"A": "A-Raw", "M": "M-Manual", "B": "B-Support", "C": "C-Reference", "D": "D-Complete"}
 METRICS = ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm")
+COLUMNS = ["clip", "method", "seed", "train_steps", "train_wall_s", "hoist_at_end", "completed", "survived_s",
+           *METRICS, "success"]
 BASE = ROOT / "models" / "base_policy" / "checkpoint"
 
 
@@ -46,26 +48,46 @@ def jobs(table: str, task: str, conditions, seeds, budget: str, minutes, base: s
 
     env, ppo = recipe(base)
     ref_c = task_clip(task, runs)
+    num_envs = None
+    if base is not None:
+        # a fine-tune continues the base's learner, whose rollout shape is fixed (envs x steps)
+        from roofopt_rl.learning import get_budget, read_state
+
+        base_envs = int(read_state(Path(base))["budget"]["num_envs"])
+        num_envs = None if base_envs == get_budget(budget).num_envs else base_envs
     out = []
     for cond in conditions:
         train = ref_c if cond in ("C", "D") else task_clip(task, runs, cond)
         for seed in seeds:
             out.append(grid.Job(table=table, name=f"{prefix}{cond}_seed{seed}", condition=cond, seed=seed, budget=budget,
                                 train_clips=(train,), eval_clips=(ref_c,), minutes=minutes, base=base,
-                                env=env, ppo=ppo))
+                                env=env, ppo=ppo, num_envs=num_envs))
     return out
 
 
-def rows(results: list[dict]) -> list[dict]:
+def rows(results: list[dict], runs: Path) -> list[dict]:
     out = []
     for r in grid.completed(results):
         ev = r["evaluations"][0]
         ep = ev["per_episode"][0]
         out.append({"clip": ev["clip"], "method": METHODS[r["job"]["condition"]], "seed": r["job"]["seed"],
                     "train_steps": r["train_steps"], "train_wall_s": r["train_wall_s"],
+                    "hoist_at_end": grid.assist_scale_end(r, runs),
                     "completed": ep["completed"], "survived_s": round(ep["frames"] / ev["fps"], 2),
                     **{k: ep.get(k) for k in METRICS}, "success": ep["success"]})
     return out
+
+
+def base_line(base: str | None) -> str:
+    """What the fine-tunes started from, and what 'hoist_at_end' means."""
+    if base is None:
+        return "- Trained from scratch (--base none)."
+    from roofopt_rl.learning import read_state
+
+    st = read_state(Path(base))
+    return (f"- Base policy at the start of every fine-tune: {int(st['num_timesteps']):,} steps, "
+            f"{float(st['wall_clock_s']) / 60:.0f} min of training, hoist scale {st.get('assist_scale') or 0:.2f}. "
+            "hoist_at_end: the training hoist's scale when the fine-tune stopped (0: gone); evaluation never has it.")
 
 
 def paper_line(table_key: str, methods) -> str:
@@ -89,13 +111,13 @@ def main(argv=None) -> int:
     base = None if args.base == "none" else args.base
     js = jobs("nailgun_ablation", "nailgun", args.conditions, args.seeds, args.budget, args.minutes, base, runs)
     results = grid.run_grid(js, runs, backend=args.backend, address=args.address, retries=args.retries)
-    df = pd.DataFrame(rows(results), columns=["clip", "method", "seed", "train_steps", "train_wall_s", "completed",
-                                               "survived_s", *METRICS, "success"])
+    df = pd.DataFrame(rows(results, runs), columns=COLUMNS)
     header = grid.common_header("Table 3: nailgun ablation, policy level (SYNTHETIC data)", args.budget,
                                 args.minutes, args.seeds, time.time() - t0,
                                 "the synthetic nailgun clip (17 deg platform, 25 cm clearance), generator seed 0",
                                 base=base and "models/base_policy/")
-    header += [grid.missing_note(results), paper_line("nailgun_ablation", [METHODS[c] for c in args.conditions]),
+    header += [base_line(base), f"- Training wall-clock of the jobs: {df['train_wall_s'].sum():.0f} s in all "
+               f"({df['train_steps'].sum():,} steps).", grid.missing_note(results), paper_line("nailgun_ablation", [METHODS[c] for c in args.conditions]),
                "- Success: completed, E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0; metrics over the frames "
                "survived ('-' when the work phase was never reached)."]
     for m, g in df.groupby("method", sort=False):

@@ -35,8 +35,7 @@ def test_nailgun_ablation_smoke_and_idempotence(runs, tmp_path, capsys):
     assert nailgun_ablation.main(args) == 0
     first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     df, md = _table(tmp_path / "nailgun_ablation_smoke.csv",
-                    ["clip", "method", "seed", "train_steps", "train_wall_s", "completed", "survived_s",
-                     *nailgun_ablation.METRICS, "success"])
+                    nailgun_ablation.COLUMNS)
     assert set(df["method"]) == {"A-Raw", "D-Complete"}
     assert "E_work 0.531" in md            # the paper's D beside ours
     # a finished job is not retrained: the second run returns the stored results
@@ -53,8 +52,8 @@ def test_cross_task_smoke(runs, tmp_path):
     assert cross_task.main(["--budget", "smoke", "--tasks", "pushing", "--conditions", "D", "--seeds", "1",
                             "--backend", "serial", "--base", "none", "--runs", str(runs), "--out", str(tmp_path)]) == 0
     df, md = _table(tmp_path / "cross_task_smoke.csv",
-                    ["clip", "method", "seed", "train_steps", "train_wall_s", "completed", "survived_s",
-                     "e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success"])
+                    ["clip", "method", "seed", "train_steps", "train_wall_s", "hoist_at_end", "completed",
+                     "survived_s", "e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success"])
     assert list(df["clip"]) == ["pushing_17deg"]
     assert "pushing_18.5cm D-Complete" in md
 
@@ -150,3 +149,20 @@ def test_baselines_smoke(runs, tmp_path):
     row = p.iloc[0]
     assert row["nominal_completion"].endswith("/2") and row["prior_lower_body_joint_acc_rms"] > 0
     assert " +- " in row["core_link_error_cm"]
+
+
+def test_fine_tune_from_the_committed_base(runs, tmp_path):
+    import nailgun_ablation
+
+    base = ROOT / "models" / "base_policy" / "checkpoint"
+    if not (base / "state.json").exists():
+        pytest.skip("no committed base policy")
+    assert nailgun_ablation.main(["--budget", "smoke", "--conditions", "D", "--seeds", "7", "--backend", "serial",
+                                  "--base", str(base), "--runs", str(runs / "ft"), "--out", str(tmp_path)]) == 0
+    df = pd.read_csv(tmp_path / "nailgun_ablation_smoke.csv")
+    res = json.loads((runs / "ft" / "nailgun_ablation" / "D_seed7" / "result.json").read_text())
+    from roofopt_rl.learning import read_state
+
+    assert res["base_steps"] == read_state(base)["num_timesteps"] and res["train_steps"] > 0
+    assert 0.0 <= df["hoist_at_end"][0] <= 1.0
+    assert "FINE-TUNED" in (tmp_path / "nailgun_ablation_smoke.md").read_text()
