@@ -38,7 +38,7 @@ from .safety import Mode
 
 LOWER_BODY = slice(0, 12)     # legs, SDK order
 UPPER_BODY = slice(12, 29)    # waist + arms
-PAPER_NUMBERS = Path("/work/shared/paper/paper_numbers.json")
+PAPER_NUMBERS = None          # None: roofopt.paper's lookup (shared folder, then data/paper/)
 
 SOURCE_LABELS = {
     "real": "a real (physical) Unitree G1",
@@ -230,6 +230,13 @@ def physical_table(logs_by_motion: dict[str, list]) -> list[dict]:
 
 def load_paper_physical(path=PAPER_NUMBERS) -> dict | None:
     """The paper's "physical" entry as {motion: row dict}, or None if the file is absent."""
+    if path is None:
+        from roofopt.paper import paper_numbers_path
+
+        try:
+            path = paper_numbers_path()
+        except FileNotFoundError:
+            return None
     path = Path(path)
     if not path.is_file():
         return None
@@ -275,7 +282,7 @@ def physical_table_markdown(rows: list[dict], paper: dict | None | str = "defaul
                      if p else " - | - | - |")
         lines.append(line)
     if paper:
-        lines += ["", f"Paper numbers: {PAPER_NUMBERS.name} ('physical'), from the paper's physical-G1 table."]
+        lines += ["", "Paper numbers: paper_numbers.json ('physical'), from the paper's physical-G1 table."]
     return "\n".join(lines) + "\n"
 
 

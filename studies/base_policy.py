@@ -212,7 +212,8 @@ def plot_curve(committed: Path = COMMITTED) -> Path | None:
     c = pd.read_csv(path)
     fig, ax = plt.subplots(figsize=(8, 3.5))
     steps = c["time/total_timesteps"] / 1e6
-    ax.plot(steps, c["episode/length_mean"] / 50.0, lw=0.8, label="mean episode length (s), training")
+    if "episode/length_mean" in c:      # absent while no episode has ended (a very short segment)
+        ax.plot(steps, c["episode/length_mean"] / 50.0, lw=0.8, label="mean episode length (s), training")
     ax.set_xlabel("environment steps (millions)")
     ax.set_ylabel("s")
     if "curriculum/assist_scale" in c:

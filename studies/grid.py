@@ -249,7 +249,9 @@ def write_table(out_dir: Path, stem: str, header: list[str], df) -> Path:
 
 
 def paper_numbers() -> dict:
-    return json.loads((ROOT.parent / "shared" / "paper" / "paper_numbers.json").read_text())
+    from roofopt.paper import paper_numbers as load
+
+    return load()
 
 
 def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s: float, data: str,

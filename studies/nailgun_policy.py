@@ -91,7 +91,9 @@ def main(argv=None) -> int:
             if not args.json:
                 print(rows[-1])
     df = pd.DataFrame(rows)
-    paper = json.loads((ROOT.parent / "shared" / "paper" / "paper_numbers.json").read_text())["nailgun_ablation"]
+    from roofopt.paper import paper_numbers
+
+    paper = paper_numbers()["nailgun_ablation"]
     paper_rows = {r[0]: r for r in paper["rows"]}
     header = [
         "# Nailgun C vs D, policy level (SYNTHETIC data, small CPU budget)",

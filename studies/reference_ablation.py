@@ -73,8 +73,9 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     df = run(args.tasks, args.seed, args.solver, progress=(lambda *a: None) if args.json else print)
     wall = time.perf_counter() - t0
-    paper = json.loads((ROOT.parent / "shared" / "paper" / "paper_numbers.json").read_text()) \
-        if (ROOT.parent / "shared" / "paper" / "paper_numbers.json").exists() else None
+    from roofopt.paper import paper_numbers
+
+    paper = paper_numbers()
     header = [
         "# Reference-level ablation A/M/B/C (SYNTHETIC data)",
         "",
