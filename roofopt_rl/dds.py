@@ -345,6 +345,8 @@ class _Endpoint:
         self._probe_alive = None
 
     def _data_available(self, reader) -> None:
+        if reader is None:        # a callback racing the reader's deletion at close
+            return
         for sample in reader.take(N=16):
             if not isinstance(sample, InvalidSample):   # disposals when a writer goes away
                 self._on_sample(sample)

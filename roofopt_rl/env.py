@@ -422,12 +422,19 @@ class TrackingCore:
     def set_assist(self, scale: float) -> None:
         self.assist_scale = float(np.clip(scale, 0.0, 1.0))
 
-    def update_assist(self) -> float:
-        """Apply the curriculum to the falls since the last call; returns the new hoist scale."""
-        if self.cfg.assist is not None and self._steps_since_update:
-            rate = self._falls_since_update / (self._steps_since_update * POLICY_DT)
-            self.assist_scale = next_scale(self.assist_scale, rate, self.cfg.assist)
+    def pop_fall_counts(self) -> tuple[int, int]:
+        """(failed episodes, env steps) since the last call."""
+        out = (self._falls_since_update, self._steps_since_update)
         self._falls_since_update, self._steps_since_update = 0, 0
+        return out
+
+    def update_assist(self, falls: int | None = None, steps: int | None = None) -> float:
+        """Apply the curriculum to the falls since the last call (or to the given counts, e.g.
+        summed over several cores); returns the new hoist scale."""
+        own = self.pop_fall_counts()
+        falls, steps = own if falls is None else (falls, steps)
+        if self.cfg.assist is not None and steps:
+            self.assist_scale = next_scale(self.assist_scale, falls / (steps * POLICY_DT), self.cfg.assist)
         return self.assist_scale
 
     def _apply_pushes(self):
@@ -710,9 +717,9 @@ class TrackingVecEnv(VecEnv):
         if method_name == "set_eval":
             self.core.set_evaluation(*method_args)
             return [None] * n
-        if method_name in ("update_assist", "set_assist"):
-            return [getattr(self.core, method_name)(*method_args, **method_kwargs)] * n
-        return [getattr(self, method_name)(*method_args, **method_kwargs)] * n
+        # one batched core serves every env: its methods answer for all of them
+        target = self if hasattr(self, method_name) else self.core
+        return [getattr(target, method_name)(*method_args, **method_kwargs)] * n
 
     def env_is_wrapped(self, wrapper_class, indices=None):
         return [False] * len(self._get_indices(indices))
@@ -809,14 +816,10 @@ class MultiRoofVecEnv(VecEnv):
         idx = self._get_indices(indices)
         if method_name == "update_assist":   # one hoist for all roofs, from the falls of all of them
             cores = [g.core for g in self.groups]
-            falls = sum(c._falls_since_update for c in cores)
-            steps = sum(c._steps_since_update for c in cores)
-            scale = cores[0].assist_scale
-            if cores[0].cfg.assist is not None and steps:
-                scale = next_scale(scale, falls / (steps * POLICY_DT), cores[0].cfg.assist)
-            for c in cores:
+            falls, steps = map(sum, zip(*(c.pop_fall_counts() for c in cores)))
+            scale = cores[0].update_assist(falls, steps)
+            for c in cores[1:]:
                 c.set_assist(scale)
-                c._falls_since_update, c._steps_since_update = 0, 0
             return [scale] * len(idx)
         out = []
         for g in self.groups:

@@ -78,7 +78,12 @@ def rollout_policy(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvC
 
 
 def evaluate(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvConfig | None = None, seed: int = 0) -> dict:
-    motions, completed = rollout_policy(policy_fn, ref, episodes, cfg, seed)
+    return score_rollouts(ref, *rollout_policy(policy_fn, ref, episodes, cfg, seed))
+
+
+def score_rollouts(ref: PolicyReference, motions: list[RobotMotion], completed: np.ndarray) -> dict:
+    """The metrics of :func:`evaluate` for rollouts already run (:func:`rollout_policy`'s output)."""
+    episodes = len(motions)
     spec = reference_task_spec(ref)
     roof = ref.roof()
     refm = reference_motion(ref)

@@ -2,10 +2,11 @@
 
 The position actuators are soft (kp = J w^2 at 10 Hz: 28.5 N m/rad at the ankles and
 the waist pitch, 14.3 at the shoulders), so a target equal to the reference joint angle
-sags under gravity: replayed open loop, the synthetic nailgun reference's torso tilts
-until the gravity termination trips within about a second. A policy must first learn
-these static offsets before it can learn balance. This module computes them from the
-model instead, per reference frame, by inverse dynamics with the reference's contacts:
+sags under gravity: replayed open loop, the synthetic nailgun reference falls within
+0.3-1.4 s depending on the start frame (measured with zero residual actions). A policy
+must first learn these static offsets before it can learn balance. This module computes
+them from the model instead, per reference frame, by inverse dynamics with the
+reference's contacts:
 
     tau = M(q) qdd + c(q, qd)                          (mj_rne, all nv dofs)
     f   = argmin |f|  s.t.  J_c,base^T f = tau_base     (the 6 floating-base rows)

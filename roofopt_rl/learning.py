@@ -474,6 +474,27 @@ def latest_checkpoint(out_dir: str | Path) -> Path | None:
     return complete[-1] if complete else None
 
 
+def start_from_checkpoint(out_dir: str | Path, checkpoint: str | Path) -> bool:
+    """Make ``checkpoint`` (another run's, or a committed one) the newest of ``out_dir`` so that
+    :func:`train` resumes from it; nothing happens when ``out_dir`` already holds one at least
+    as far along. True when it was copied."""
+    checkpoint = Path(checkpoint)
+    state = read_state(checkpoint)
+    have = latest_checkpoint(out_dir)
+    if have is not None and read_state(have)["iterations"] >= state["iterations"]:
+        return False
+    ck_root = Path(out_dir) / CHECKPOINT_DIR
+    name = f"iter_{int(state['iterations']):06d}"
+    tmp = ck_root / (name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    ck_root.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(checkpoint, tmp)
+    shutil.rmtree(ck_root / name, ignore_errors=True)
+    tmp.rename(ck_root / name)
+    _atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2))
+    return True
+
+
 def read_state(checkpoint: str | Path) -> dict:
     return json.loads((Path(checkpoint) / STATE_FILE).read_text())
 

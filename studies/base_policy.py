@@ -78,8 +78,9 @@ def prepare_library(runs: Path = RUNS, progress: bool = True, names: list[str] |
     SKIPPED.update(skipped)
     held = library_clip(HELD_OUT.name, runs)
     for c in clips + [held]:
-        if unmet_requests(c):
-            UNMET[c.name] = unmet_requests(c)
+        unmet = unmet_requests(c)
+        if unmet:
+            UNMET[c.name] = unmet
     as_dict = lambda c: {"name": c.name, "motion": c.motion, "spec": c.spec}   # noqa: E731
     return [as_dict(c) for c in clips], as_dict(held)
 
@@ -106,21 +107,12 @@ def _atomic_copytree(src: Path, dst: Path) -> None:
 
 
 def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> bool:
-    """Put the committed checkpoint where roofopt_rl.learning resumes from, unless the run
-    directory already holds a newer one. True when a committed state was used."""
-    from roofopt_rl.learning import latest_checkpoint, read_state
+    """Resume from the committed checkpoint unless the run folder holds one at least as far
+    along. True when the committed state was used."""
+    from roofopt_rl.learning import start_from_checkpoint
 
     ck = committed / "checkpoint"
-    if not (ck / "state.json").exists():
-        return False
-    have = latest_checkpoint(runs)
-    c_state = read_state(ck)
-    if have is not None and read_state(have)["iterations"] >= c_state["iterations"]:
-        return False
-    dst = runs / "checkpoints" / f"iter_{int(c_state['iterations']):06d}"
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_copytree(ck, dst)
-    return True
+    return (ck / "state.json").exists() and start_from_checkpoint(runs, ck)
 
 
 def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:

@@ -23,7 +23,6 @@ import hashlib
 import json
 import os
 import platform
-import shutil
 import sys
 import time
 import traceback
@@ -98,23 +97,11 @@ def _budget(job: Job, base_wall_s: float, base_iterations: int = 0):
     return dataclasses.replace(b, **kw) if kw else b
 
 
-def _seed_from_base(out: Path, base: Path) -> None:
-    from roofopt_rl.learning import latest_checkpoint, read_state
-
-    if latest_checkpoint(out) is not None:
-        return
-    dst = out / "checkpoints" / f"iter_{int(read_state(base)['iterations']):06d}"
-    tmp = dst.with_name(dst.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(base, tmp)
-    tmp.rename(dst)
-
-
 def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     """Train and evaluate one job (or return its stored result). Pure of global state."""
     from roofopt_rl import learning
     from roofopt_rl.env import EnvConfig
-    from roofopt_rl.evaluation import evaluate, reference_motion, rollout_policy
+    from roofopt_rl.evaluation import reference_motion, rollout_policy, score_rollouts
     from roofopt_rl.reference import reference_from_entry
 
     out = job_dir(Path(runs), job)
@@ -129,7 +116,8 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     if job.base is not None:
         st = learning.read_state(Path(job.base))
         base_steps, base_wall, base_it = int(st["num_timesteps"]), float(st["wall_clock_s"]), int(st["iterations"])
-        _seed_from_base(out, Path(job.base))
+        if learning.latest_checkpoint(out) is None:   # a started fine-tune resumes itself
+            learning.start_from_checkpoint(out, job.base)
     settings = dataclasses.replace(learning.PAPER_PPO, **{k: tuple(v) if isinstance(v, list) else v
                                                           for k, v in job.ppo.items()})
     config = {"motions": [c.entry() for c in job.train_clips],
@@ -139,20 +127,18 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     model, vecnorm = learning.load(out)
     act = learning.policy_fn(model, vecnorm)
     eval_cfg = EnvConfig(**{k: v for k, v in job.env.items() if k != "assist"})
-    evals = []
-    for c in job.eval_clips:
+    evals, comparison = [], None
+    for k, c in enumerate(job.eval_clips):
         ref = reference_from_entry(c.entry())
-        ev = evaluate(act, ref, episodes=job.episodes, cfg=eval_cfg, seed=job.seed)
-        evals.append({"clip": c.name, "fps": ref.fps, "clip_frames": ref.num_frames, **ev})
-    comparison = None
-    if job.prior is not None:
-        from roofopt.metrics import prior_comparison
+        motions, done = rollout_policy(act, ref, job.episodes, eval_cfg, job.seed)
+        evals.append({"clip": c.name, "fps": ref.fps, "clip_frames": ref.num_frames,
+                      **score_rollouts(ref, motions, done)})
+        if k == 0 and job.prior is not None:
+            from roofopt.metrics import prior_comparison
 
-        ref = reference_from_entry(job.eval_clips[0].entry())
-        (executed,), _ = rollout_policy(act, ref, 1, eval_cfg, job.seed)
-        prior = reference_motion(reference_from_entry(job.prior.entry()))
-        hand = "right" if ref.task_hand[1] or not ref.task_hand[0] else "left"
-        comparison = prior_comparison(executed, prior, ref.roof(), job.prior_d_w, hand)
+            prior = reference_motion(reference_from_entry(job.prior.entry()))
+            hand = "right" if ref.task_hand[1] or not ref.task_hand[0] else "left"
+            comparison = prior_comparison(motions[0], prior, ref.roof(), job.prior_d_w, hand)
     end_state = learning.read_state(learning.latest_checkpoint(out))
     result = {"job": dataclasses.asdict(job), "job_digest": job.digest(), "status": "done",
               "assist_scale_end": end_state.get("assist_scale"),

@@ -22,28 +22,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-CLIP = ROOT / "data" / "synthetic" / "nailgun_17deg"
 
 
 def prepare_variants(runs: Path) -> tuple[dict[str, Path], Path]:
     """The refined references A/M/B/C of the shipped clip and its task spec (cached in ``runs``)."""
-    from roofopt.motion import RobotMotion
-    from roofopt.pipeline import ground_clip, load_annotation, run_clip
+    from clips import task_clip
 
-    out = runs / "reference"
-    paths = {v: out / f"nailgun_17deg.ref_{v}.npz" for v in "AMBC"}
-    spec = out / "nailgun_17deg.taskspec.npz"
-    if not (all(p.exists() for p in paths.values()) and spec.exists()):
-        outs, _ = run_clip(f"{CLIP}.txt.gz", out)
-        refs, task_spec, _ = ground_clip(RobotMotion.load(outs.registered), load_annotation(f"{CLIP}.annotation.json"))
-        for v, p in paths.items():
-            refs[v].save(p)
-        task_spec.save(spec)
-    return paths, spec
+    clips = {v: task_clip("nailgun", runs, v) for v in "AMBC"}
+    return {v: Path(c.motion) for v, c in clips.items()}, Path(clips["C"].spec)
 
 
 def prepare_reference(runs: Path) -> tuple[Path, Path]:
