@@ -1,8 +1,9 @@
 """Tracking-environment throughput against raw physics of the same scene.
 
 Measures, in one run: policy steps/s of TrackingVecEnv at 1, 16 and 64 environments
-(random actions), raw MuJoCo throughput of the same compiled scene (mujoco.rollout,
-same threads, same N, no Python terms) as substeps/s, the ratio (policy steps x
+(random actions), raw MuJoCo throughput of the same scene on the same states (the
+initial states and controls of 60 env steps replayed through mujoco.rollout alone, same
+models, threads and N, no Python terms) as substeps/s, the ratio (policy steps x
 decimation) / raw substeps, and SB3 PPO end to end at 64 environments.
 
 Usage: python benchmarks/bench_env.py [--seconds 5] [--no-ppo] [--json]
@@ -53,28 +54,40 @@ def env_rate(ref, n, seconds, nthread):
     return steps * n / dt, env
 
 
-def raw_rate(env, n, seconds, nthread, decimation=4):
-    """The same scene, models and states through mujoco.rollout alone."""
-    import mujoco
-    from mujoco import rollout
+class _RecordingRunner:
+    """Stands in for the env's ``rollout.Rollout`` and keeps copies of what each step gave it."""
 
+    def __init__(self, runner, keep: int):
+        self.runner, self.keep, self.calls = runner, keep, []
+
+    def rollout(self, models, datas, initial_state, control, **kw):
+        if len(self.calls) < self.keep:
+            self.calls.append((initial_state.copy(), control.copy(), kw.get("control_spec"), kw.get("nstep")))
+        return self.runner.rollout(models, datas, initial_state, control, **kw)
+
+
+def raw_rate(env, seconds, steps=60):
+    """Raw physics of the same scene on the same states: records the initial states and
+    controls of ``steps`` env steps (random actions, resets included), then times
+    mujoco.rollout alone on exactly those inputs, same models and threads."""
     core = env.core
-    runner = rollout.Rollout(nthread=nthread)
-    datas = [mujoco.MjData(core.model) for _ in range(max(1, nthread))]
-    state = core.state.copy()
-    ctrl = np.tile(core.info.default_joint_pos, (n, decimation, 1))
-    out = np.zeros((n, decimation, state.shape[1]))
+    rec = _RecordingRunner(core.runner, steps)
+    core.runner = rec
+    act = np.random.default_rng(1).normal(scale=0.3, size=(env.num_envs, 29)).astype(np.float32)
+    for _ in range(steps):
+        env.step(act)
+    core.runner = rec.runner
+    n, decimation = env.num_envs, rec.calls[0][3]
+    out = np.zeros((n, decimation, core.nstate))
     sens = np.zeros((n, decimation, core.model.nsensordata))
-    run = lambda: runner.rollout(core.models, datas, state, ctrl, nstep=decimation, skip_checks=True,
-                                 state=out, sensordata=sens)
-    run()
-    steps, t0 = 0, time.perf_counter()
+    substeps, k, t0 = 0, 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        run()
-        state = out[:, -1].copy()
-        steps += 1
-    dt = time.perf_counter() - t0
-    return steps * n * decimation / dt
+        state, control, spec, nstep = rec.calls[k % len(rec.calls)]
+        core.runner.rollout(core.models, core.scratch, state, control, control_spec=spec, nstep=nstep,
+                            skip_checks=True, state=out, sensordata=sens)
+        substeps += n * nstep
+        k += 1
+    return substeps / (time.perf_counter() - t0)
 
 
 def ppo_rate(ref, n, seconds, nthread):
@@ -83,17 +96,17 @@ def ppo_rate(ref, n, seconds, nthread):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from roofopt_rl.env import EnvConfig, TrackingVecEnv
-    from roofopt_rl.learning import PAPER_PPO, RslPPO, wrap_env
+    from roofopt_rl.learning import CPU, PAPER_PPO, RslPPO, wrap_env
     from roofopt_rl.policy import AsymmetricActorCriticPolicy
 
-    torch.set_num_threads(1)  # as the cpu budget runs it
+    torch.set_num_threads(CPU.torch_threads)  # as the cpu budget runs it
     venv = wrap_env(TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0))
     env = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=PAPER_PPO.clip_obs)
     s = PAPER_PPO
     model = RslPPO(AsymmetricActorCriticPolicy, env, learning_rate=s.learning_rate, n_steps=24,
                    batch_size=n * 24 // s.n_minibatches, n_epochs=s.n_epochs, gamma=s.gamma, gae_lambda=s.gae_lambda,
                    clip_range=s.clip_range, clip_range_vf=s.clip_range_vf, ent_coef=s.ent_coef, vf_coef=s.vf_coef,
-                   max_grad_norm=s.max_grad_norm, device="cpu", verbose=0,
+                   max_grad_norm=s.max_grad_norm, device="cpu", verbose=0, update_threads=CPU.update_threads,
                    policy_kwargs=dict(actor_obs_dim=venv.get_attr("actor_obs_dim")[0]))
     model.learn(n * 24)  # warm-up
     t0, done = time.perf_counter(), 0
@@ -115,7 +128,7 @@ def main(argv=None):
     result = {"benchmark": "env", "synthetic": True, "nthread": args.nthread, "decimation": 4, "envs": {}}
     for n in (1, 16, 64):
         rate, env = env_rate(ref, n, args.seconds, args.nthread)
-        raw = raw_rate(env, n, args.seconds, args.nthread)
+        raw = raw_rate(env, args.seconds)
         ratio = rate * 4 / raw
         result["envs"][str(n)] = {"policy_steps_per_s": rate, "raw_substeps_per_s": raw, "ratio_to_raw": ratio}
         say(f"{n:3d} envs: {rate:8.0f} policy steps/s, raw physics {raw:8.0f} substeps/s, ratio {ratio:.2f}")

@@ -74,3 +74,26 @@ class StepBatch:
     @property
     def num_envs(self) -> int:
         return self.joint_pos.shape[0]
+
+
+# fields every env shares (not indexed by env; J may equal N, so named, not guessed by shape)
+SHARED_FIELDS = frozenset({"default_joint_pos", "joint_lo", "joint_hi", "dt"})
+
+
+def replace_rows(b: StepBatch, env_ids: np.ndarray, rows: StepBatch) -> StepBatch:
+    """A new batch equal to ``b`` except that envs ``env_ids`` hold ``rows`` (a batch of
+    ``len(env_ids)`` envs, e.g. those just reset). ``b`` is not modified."""
+    out = {}
+    for name in b.__dataclass_fields__:
+        value = getattr(b, name)
+        if name not in SHARED_FIELDS:
+            value = np.array(value, copy=True)
+            value[env_ids] = getattr(rows, name)
+        out[name] = value
+    return StepBatch(**out)
+
+
+def take_rows(b: StepBatch, env_ids: np.ndarray) -> StepBatch:
+    """The batch of envs ``env_ids`` only."""
+    return StepBatch(**{name: getattr(b, name) if name in SHARED_FIELDS else getattr(b, name)[env_ids]
+                        for name in b.__dataclass_fields__})

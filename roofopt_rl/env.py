@@ -30,7 +30,7 @@ from . import rewards as reward_terms
 from . import scene as scene_mod
 from . import terminations as term_mod
 from .assist import AssistConfig, hoist_wrench, next_scale
-from .batch import TRACKED_LINKS, StepBatch
+from .batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
 from .reference import PolicyReference
 from .rotations import cross, quat_apply, quat_apply_inverse, quat_mul
 
@@ -254,10 +254,12 @@ class TrackingCore:
                 frames[k] = self.rng.integers(0, max(1, ref.num_frames - 2))
         return clip, frames
 
-    def reset(self, env_ids):
+    def reset(self, env_ids) -> StepBatch | None:
+        """Start new episodes in ``env_ids``; returns their batch (what :meth:`observe` needs
+        with the same ``env_ids``), or None for no ids."""
         env_ids = np.asarray(env_ids, int)
         if len(env_ids) == 0:
-            return
+            return None
         clip, frames = self._sample_start(env_ids)
         noise = self.cfg.reset_noise
         ev = self.cfg.evaluation
@@ -299,34 +301,35 @@ class TrackingCore:
             self.prev_body[k][env_ids] = v
         b = self._batch(body_now=None, env_ids=env_ids)
         self.history.reset(env_ids, obs_terms.proprio(b))
+        return b
 
     # ------------------------------------------------------------------ kinematics
     def _kinematics(self, env_ids=None):
         """Link poses, sites and hand poses of the given envs from their qpos (mj_kinematics)."""
         ids = np.arange(self.N) if env_ids is None else np.asarray(env_ids)
         info, d, m = self.info, self.kin_data, self.model
-        L = len(TRACKED_LINKS)
         depth = self.camera_id is not None
         if depth:
             rows, cols = self.obs_cfg.depth_shape
             out_depth = np.empty((len(ids), rows * cols), np.float32)
             rng = None if self.cfg.evaluation else self.rng
-        out = {"pos": np.empty((len(ids), L, 3)), "quat": np.empty((len(ids), L, 4)),
-               "sole": np.empty((len(ids), 2, 5, 3)), "palm": np.empty((len(ids), 2, 3)),
-               "knee": np.empty((len(ids), 2, 3)), "hand_R": np.empty((len(ids), 2, 3, 3)),
-               "hand_p": np.empty((len(ids), 2, 3))}
+        # whole per-env arrays first, the tracked rows picked once for all envs: a Python
+        # loop of 4 copies per env instead of 7 (this loop runs every policy step)
+        xpos = np.empty((len(ids), m.nbody, 3))
+        xquat = np.empty((len(ids), m.nbody, 4))
+        xmat = np.empty((len(ids), m.nbody, 9))
+        site = np.empty((len(ids), m.nsite, 3))
         for k, i in enumerate(ids):
             d.qpos[:] = self.state[i, self._qpos]
             mujoco.mj_kinematics(m, d)
-            out["pos"][k] = d.xpos[info.tracked_body_ids]
-            out["quat"][k] = d.xquat[info.tracked_body_ids]
-            out["sole"][k] = d.site_xpos[info.sole_site_ids]
-            out["palm"][k] = d.site_xpos[info.palm_site_ids]
-            out["knee"][k] = d.site_xpos[info.knee_site_ids]
-            out["hand_R"][k] = d.xmat[info.hand_body_ids].reshape(2, 3, 3)
-            out["hand_p"][k] = d.xpos[info.hand_body_ids]
+            xpos[k], xquat[k], xmat[k], site[k] = d.xpos, d.xquat, d.xmat, d.site_xpos
             if depth:   # the torso camera, ray cast (renders ~10x slower on a CPU); noisy in training
                 out_depth[k] = scene_mod.depth_image(m, d, self.camera_id, cols, rows, rng=rng).ravel()
+        out = {"pos": xpos[:, info.tracked_body_ids], "quat": xquat[:, info.tracked_body_ids],
+               "sole": site[:, info.sole_site_ids], "palm": site[:, info.palm_site_ids],
+               "knee": site[:, info.knee_site_ids],
+               "hand_R": xmat[:, info.hand_body_ids].reshape(len(ids), 2, 3, 3),
+               "hand_p": xpos[:, info.hand_body_ids]}
         if depth:
             out["depth"] = out_depth
         return out
@@ -519,7 +522,8 @@ class TrackingCore:
         d_w = self.ref_d_w[self.clip_id[ids]]
         task_hand = self.ref_task_hand[self.clip_id[ids]]
         hull = info.hand_hull_B  # (2, V, 3)
-        hull_W = np.einsum("nhij,hvj->nhvi", body["hand_R"], hull) + body["hand_p"][:, :, None]
+        # matmul, not einsum: 20x faster on these small batched shapes
+        hull_W = np.swapaxes(body["hand_R"] @ np.swapaxes(hull, 1, 2)[None], 2, 3) + body["hand_p"][:, :, None]
         sole = body["sole"]
         return StepBatch(
             body_pos_w=body["pos"], body_quat_w=body["quat"], body_lin_vel_w=lin_vel, body_ang_vel_w=ang_vel,
@@ -665,8 +669,7 @@ class TrackingVecEnv(VecEnv):
 
     # -- VecEnv API
     def reset(self):
-        self.core.reset(np.arange(self.num_envs))
-        b = self.core._batch(body_now=None)
+        b = self.core.reset(np.arange(self.num_envs))
         self._obs, _ = self.core.observe(b)
         self._obs = self._obs.astype(np.float32)
         return self._obs
@@ -677,28 +680,35 @@ class TrackingVecEnv(VecEnv):
     def step_wait(self):
         core = self.core
         b, reward, per_term, failed, truncated, terms = core.step(self._actions)
-        obs, _ = core.observe(b, push=True)
-        obs = obs.astype(np.float32)
         done = failed | truncated
-        infos = [{"reward_terms": {k: float(v[i]) for k, v in per_term.items()}} for i in range(self.num_envs)]
+        names = list(per_term)
+        rows = np.column_stack([per_term[k] for k in names]).tolist() if names else [[]] * self.num_envs
+        infos = [{"reward_terms": dict(zip(names, row))} for row in rows]
         self._ep_return += reward
         self._ep_len += 1
+        # terminal observations for time-outs only: SB3 bootstraps from them and from nothing
+        # else (a failed episode's value target is zero); one observation pass fewer per step
+        trunc_ids = np.flatnonzero(truncated)
+        if len(trunc_ids):
+            final, _ = core.observe(take_rows(b, trunc_ids), env_ids=trunc_ids)
+            for k, i in enumerate(trunc_ids):
+                infos[i]["terminal_observation"] = final[k].astype(np.float32)
         done_ids = np.flatnonzero(done)
         if len(done_ids):
             if core.cfg.adaptive_sampling:
                 core.record_failures(np.flatnonzero(failed))
             for i in done_ids:
-                infos[i]["terminal_observation"] = obs[i].copy()
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i])
                 infos[i]["termination"] = [k for k, v in terms.items() if v[i]]
                 infos[i]["completed"] = bool(truncated[i])
-            core.reset(done_ids)
-            new_obs, _ = core.observe(core._batch(body_now=None, env_ids=done_ids), env_ids=done_ids)
-            obs[done_ids] = new_obs.astype(np.float32)
+            # the reset envs' history now holds only their first frame; pushing it once more
+            # below leaves it so
+            b = replace_rows(b, done_ids, core.reset(done_ids))
             self._ep_return[done_ids] = 0.0
             self._ep_len[done_ids] = 0
-        self._obs = obs
-        return obs, reward.astype(np.float32), done, infos
+        obs, _ = core.observe(b, push=True)
+        self._obs = obs.astype(np.float32)
+        return self._obs, reward.astype(np.float32), done, infos
 
     def close(self):
         self.core.runner.close() if hasattr(self.core.runner, "close") else None
@@ -749,8 +759,7 @@ class TrackingEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self.core.rng = np.random.default_rng(seed)
-        self.core.reset(np.array([0]))
-        obs, _ = self.core.observe(self.core._batch(body_now=None))
+        obs, _ = self.core.observe(self.core.reset(np.array([0])))
         return obs[0].astype(np.float32), {}
 
     def step(self, action):

@@ -121,6 +121,7 @@ class Budget:
     keep_checkpoints: int = 3             # older checkpoint folders are pruned
     device: str = "cpu"                   # torch device of the learner ("auto": CUDA when present)
     torch_threads: int | None = None      # torch.set_num_threads for the learner (None: leave as is)
+    update_threads: int | None = None     # torch threads during the PPO update only (None: torch_threads)
     note: str = ""
 
     @property
@@ -149,11 +150,13 @@ SMOKE = Budget(
 # [512, 256, 128] MLPs, whose 1,045- and 1,357-wide first layers dominate). So 2,000
 # iterations (3.1 M steps) is what an hour holds; the 3,600 s wall-clock cap (cumulative
 # over resumes, env construction included, checked before each iteration against the last
-# iteration's duration) ends the run on time whatever the machine's load. The learner runs
-# on 1 torch thread: with 2 threads on 2 busy cores the update was erratic, 0.4-15 s.
+# iteration's duration) ends the run on time whatever the machine's load. The rollout's
+# forwards run on 1 torch thread (2 threads contend with MuJoCo's: collection 0.45 -> 0.56
+# s per iteration); the update on 2 (0.64-0.74 -> 0.42-0.50 s on a quiet machine, one job
+# per machine: with other jobs on the 2 cores it was erratic, 0.4-15 s).
 CPU = Budget(
     name="cpu", num_envs=64, iterations=2000, time_limit_s=3600.0, checkpoint_every=50,
-    torch_threads=1,
+    torch_threads=1, update_threads=2,
     note="2 CPU cores, at most 60 min (wall-clock capped); about 3 M steps, 0.1% of the paper's budget")
 
 PAPER = Budget(
@@ -193,9 +196,12 @@ class RslPPO(PPO):
     """SB3 PPO with rsl_rl's update rule (see the module docstring)."""
 
     def __init__(self, *args, adaptive_lr: bool = True, desired_kl: float = 0.01, lr_factor: float = 1.5,
-                 lr_min: float = 1e-5, lr_max: float = 1e-2, **kwargs):
+                 lr_min: float = 1e-5, lr_max: float = 1e-2, update_threads: int | None = None, **kwargs):
         kwargs.setdefault("target_kl", None)
         super().__init__(*args, **kwargs)
+        # The update is compute-bound (the wide first layers); the rollout interleaves tiny
+        # forwards with MuJoCo's own threads, where extra torch threads only contend.
+        self.update_threads = update_threads
         self.adaptive_lr = adaptive_lr
         self.desired_kl = desired_kl
         self.lr_factor = lr_factor
@@ -214,6 +220,17 @@ class RslPPO(PPO):
         update_learning_rate(self.policy.optimizer, lr)
 
     def train(self) -> None:
+        threads = getattr(self, "update_threads", None)
+        if not threads:
+            return self._update()
+        prev = th.get_num_threads()
+        th.set_num_threads(threads)
+        try:
+            return self._update()
+        finally:
+            th.set_num_threads(prev)
+
+    def _update(self) -> None:
         # Adapted from stable_baselines3 2.x PPO.train (MIT licence).
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
@@ -660,6 +677,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
                                activation_fn=settings.activation, log_std_init=settings.log_std_init),
             seed=seed, device=budget.device, verbose=verbose)
         model.set_lr(settings.learning_rate)
+    model.update_threads = budget.update_threads
     model.set_logger(_make_logger(out_dir, segment))
     has_assist = config.get("env", {}).get("assist") is not None
     if has_assist and state is not None and state.get("assist_scale") is not None:

@@ -270,13 +270,14 @@ def compute_observations(b: StepBatch, history: History, cfg: ObservationConfig 
     elif depth is not None:
         raise ValueError("a depth image was given but cfg.include_depth is off")
 
-    obs = np.empty((N, layout.total_dim))
+    obs = np.empty((N, layout.total_dim), np.float32)
     for name, s in layout.slices.items():
         value = blocks[name]
         if value.shape != (N, s.stop - s.start):
             raise ValueError(f"observation block {name}: shape {value.shape}, layout wants {(N, s.stop - s.start)}")
         obs[:, s] = value
     if rng is not None:
-        a = actor_noise_halfwidth(layout, J)
-        obs[:, :layout.actor_dim] += rng.uniform(-1.0, 1.0, size=(N, layout.actor_dim)) * a
-    return obs.astype(np.float32), layout.actor_dim
+        a = actor_noise_halfwidth(layout, J).astype(np.float32)
+        u = rng.random((N, layout.actor_dim), dtype=np.float32)   # U(-1, 1) = 2 U(0, 1) - 1
+        obs[:, :layout.actor_dim] += (2.0 * u - 1.0) * a
+    return obs, layout.actor_dim

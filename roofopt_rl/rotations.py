@@ -67,8 +67,12 @@ def quat_to_6d(q: np.ndarray) -> np.ndarray:
     Flattened row by row as BeyondMimic does (``mat[..., :2].reshape(-1, 6)``), i.e.
     (R00, R01, R10, R11, R20, R21), so column 0 is elements 0, 2, 4 and column 1 is 1, 3, 5.
     """
-    m = quat_to_matrix(q)[..., :, :2]
-    return m.reshape(m.shape[:-2] + (6,))
+    w, x, y, z = (np.asarray(q, dtype=float)[..., k] for k in range(4))
+    return np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z),
+        2 * (x * z - w * y), 2 * (y * z + w * x),
+    ], axis=-1)
 
 
 def yaw_quat(q: np.ndarray) -> np.ndarray:

@@ -61,9 +61,39 @@ def test_lifted_robot_terminates_and_resets(reference):
     core.state[0, core._qpos.start + fa + 2] += 0.6      # 0.6 m above its reference
     _, _, done, infos = env.step(np.zeros((2, 29), np.float32))
     assert done[0] and "anchor_height" in infos[0]["termination"] and not infos[0]["TimeLimit.truncated"]
-    assert "terminal_observation" in infos[0]
+    # a failed episode carries no terminal observation (SB3 bootstraps from time-outs only)
+    assert "terminal_observation" not in infos[0]
     # the env was reset to the reference start
     assert np.allclose(core.state[0, core._qpos][fa:fa + 3], reference.root_pos[0])
+
+
+def test_reset_envs_observe_their_start_and_others_are_untouched(reference):
+    """One observation pass after partial resets: the reset env sees exactly its episode
+    start, the other env exactly what an identical env without the reset sees."""
+    lifted, twin = (TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0) for _ in range(2))
+    start = lifted.reset().copy()
+    twin.reset()
+    zero = np.zeros((2, 29), np.float32)
+    twin_obs = [twin.step(zero)[0].copy() for _ in range(2)]
+    fa = lifted.core.info.free_qpos_adr
+    lifted.core.state[0, lifted.core._qpos.start + fa + 2] += 0.6
+    obs1, _, done1, _ = lifted.step(zero)                 # env 0 fails and restarts here
+    obs2, _, done2, _ = lifted.step(zero)
+    assert done1[0] and not done1[1] and not done2.any()
+    assert np.allclose(obs1[0], start[0], atol=1e-6)      # its episode start, history included
+    assert np.allclose(obs2[0], twin_obs[0][0], atol=1e-5)  # one step after its start
+    assert np.allclose(obs1[1], twin_obs[0][1], atol=1e-6) and np.allclose(obs2[1], twin_obs[1][1], atol=1e-6)
+
+
+def test_time_out_carries_its_terminal_observation(reference):
+    env = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0)
+    env.reset()
+    env.core.frame[1] = env.core.ref_len[0] - 2          # the next step exhausts env 1's reference
+    obs, _, done, infos = env.step(np.zeros((2, 29), np.float32))
+    assert done[1] and infos[1]["TimeLimit.truncated"] and not done[0]
+    final = infos[1]["terminal_observation"]
+    assert final.shape == obs[1].shape and final.dtype == np.float32 and np.all(np.isfinite(final))
+    assert not np.allclose(final, obs[1])                # obs[1] is already the new episode's
 
 
 def test_evaluation_is_deterministic(reference):
