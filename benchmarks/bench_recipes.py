@@ -8,11 +8,8 @@ how long the robot stays up. Reported per recipe: environment steps and training
 wall-clock when the episode first lasted >= 10 s (null if never within the budget), and
 the longest survival seen.
 
-Recipes:
-- paper_scratch: the paper's actions (default pose + 0.25 effort/kp x a), std 1;
-- residual: reference joints + a, std 0.3;
-- residual_ff: + model feedforward (roofopt_rl.feedforward);
-- residual_ff_hoist: + the fading training hoist and adaptive phase sampling (the base recipe).
+Recipes: roofopt_rl.recipes. Each recipe's a = 0 survival (its controller without any
+learning) is reported too: the balance layer alone stands the criterion's 10 s.
 
 Usage: python benchmarks/bench_recipes.py [--minutes 0.45] [--recipes ...] [--json]
 (the default budget keeps the whole benchmark under 2 minutes and shows little; the
@@ -33,23 +30,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-RECIPES = {
-    "paper_scratch": ({}, {}),
-    "residual": ({"action_mode": "reference_residual", "feedforward": False}, {"log_std_init": -1.2}),
-    "residual_ff": ({"action_mode": "reference_residual"}, {"log_std_init": -1.2}),
-    "residual_ff_hoist": ({"action_mode": "reference_residual", "assist": {}, "adaptive_sampling": True},
-                          {"log_std_init": -1.2}),
-}
+from roofopt_rl.recipes import RECIPES, evaluation_env, recipe  # noqa: E402
+
 CRITERION_S = 10.0
 
 
-def survival_s(model, vecnorm, ref, env_over) -> float:
-    from roofopt_rl import learning
+def survival_s(policy, ref, env_over) -> float:
     from roofopt_rl.env import EnvConfig
     from roofopt_rl.evaluation import rollout_policy
 
-    cfg = EnvConfig(**{k: v for k, v in env_over.items() if k != "assist"})
-    motions, _ = rollout_policy(learning.policy_fn(model, vecnorm), ref, 1, cfg)
+    cfg = EnvConfig(**evaluation_env(env_over))
+    motions, _ = rollout_policy(policy, ref, 1, cfg)
     return (motions[0].num_frames - 1) / ref.fps
 
 
@@ -57,8 +48,8 @@ def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> d
     from roofopt_rl import learning
     from roofopt_rl.env import EnvConfig, TrackingVecEnv
 
-    env_over, ppo_over = RECIPES[name]
-    settings = dataclasses.replace(learning.PAPER_PPO, **ppo_over)
+    env_over, settings = recipe(name)
+    zero = survival_s(lambda obs: np.zeros((len(obs), 29), np.float32), ref, env_over)
 
     def factory(config, n, s):
         return TrackingVecEnv([ref], n, EnvConfig(**env_over), seed=s)
@@ -76,7 +67,7 @@ def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> d
             break          # the time cap left no room for another segment
         wall = res.wall_clock_s
         model, vecnorm = learning.load(out / name)
-        s = survival_s(model, vecnorm, ref, env_over)
+        s = survival_s(learning.policy_fn(model, vecnorm), ref, env_over)
         curve.append((res.num_timesteps, round(wall, 1), round(s, 2)))
         best = max(best, s)
         if s >= CRITERION_S and hit is None:
@@ -85,7 +76,7 @@ def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> d
         if res.stopped_by == "time_limit":
             break
     return {"recipe": name, "criterion_reached": hit is not None, "steps_to_criterion": hit and hit["steps"],
-            "wall_s_to_criterion": hit and hit["wall_s"], "best_survival_s": round(best, 2),
+            "wall_s_to_criterion": hit and hit["wall_s"], "best_survival_s": round(best, 2), "zero_action_survival_s": round(zero, 2),
             "steps": curve[-1][0] if curve else 0, "train_wall_s": round(wall, 1), "curve": curve}
 
 
@@ -110,7 +101,8 @@ def main(argv=None) -> int:
                 r = rows[-1]
                 print(f"{name:20s} criterion {'yes' if r['criterion_reached'] else 'no ':3s} "
                       f"steps {r['steps_to_criterion']} wall {r['wall_s_to_criterion']} s; best survival "
-                      f"{r['best_survival_s']} s after {r['steps']} steps / {r['train_wall_s']} s")
+                      f"{r['best_survival_s']} s after {r['steps']} steps / {r['train_wall_s']} s (a = 0: "
+                      f"{r['zero_action_survival_s']} s)")
     base = next((r for r in rows if r["recipe"] == "paper_scratch"), None)
     out = {"benchmark": "recipes_to_stand_10s", "synthetic": True, "minutes_per_recipe": args.minutes,
            "num_envs": args.envs, "wall_s": round(time.perf_counter() - t0, 1), "recipes": rows}

@@ -30,6 +30,7 @@ from . import rewards as reward_terms
 from . import scene as scene_mod
 from . import terminations as term_mod
 from .assist import AssistConfig, hoist_wrench, next_scale
+from .balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
 from .batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
 from .reference import PolicyReference
 from .rotations import cross, quat_apply, quat_apply_inverse, quat_mul
@@ -82,6 +83,7 @@ class EnvConfig:
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
                                                # offsets to the reference joints (roofopt_rl.feedforward)
     assist: AssistConfig | dict | None = None  # training-only hoist on the pelvis (roofopt_rl.assist)
+    balance: BalanceConfig | dict | None = None  # reference_residual: ankle CoM feedback (roofopt_rl.balance)
     terminations: dict | None = None           # TerminationConfig overrides (e.g. pure RL: no hand-height term)
     backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.warp_backend)
     warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
@@ -89,6 +91,10 @@ class EnvConfig:
     def __post_init__(self):
         if isinstance(self.assist, dict):
             self.assist = AssistConfig(**self.assist)
+        if isinstance(self.balance, dict):
+            self.balance = BalanceConfig(**self.balance)
+        if self.balance is not None and self.action_mode != "reference_residual":
+            raise ValueError("balance needs action_mode='reference_residual' (it corrects the reference's targets)")
         if self.action_mode not in ("default", "reference_residual"):
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
         if self.backend not in ("cpu", "warp"):
@@ -185,6 +191,13 @@ class TrackingCore:
         self.term_cfg = term_mod.TerminationConfig(**(self.cfg.terminations or {}))
         if self.cfg.action_mode == "reference_residual":
             self._stack_residual_base()
+        if self.cfg.balance is not None:
+            self._stack_reference_com()
+            names = list(g1_joint_names())
+            self._ankle_idx = np.array([names.index(n) for n in ANKLE_JOINTS])
+            posture = self.cfg.balance.posture_joints
+            posture = [n for n in names if n not in ANKLE_JOINTS] if posture is None else list(posture)
+            self._posture_idx = np.array([names.index(n) for n in posture], int)
         self.physics = None
         self._set_models()
         self.runner = rollout.Rollout(nthread=self.cfg.nthread)
@@ -211,6 +224,7 @@ class TrackingCore:
         self.prev_body = None
         self.history = obs_terms.History(self.N, self.obs_cfg.history, obs_terms.proprio_dim(self.J))
         self.bins = [np.ones(max(1, int(np.ceil(r.duration_s)))) for r in references]
+        self.com_vel = np.zeros((self.N, 3))
         self.max_steps = int(round(self.cfg.episode_s / POLICY_DT))
         self.assist_scale = float(self.cfg.assist.initial_scale) if self.cfg.assist else 0.0
         self._falls_since_update, self._steps_since_update = 0, 0
@@ -295,6 +309,8 @@ class TrackingCore:
                                                             self.cfg.dr.action_delay_steps[1] + 1)
             self.next_push[i] = np.inf if ev or not self.cfg.dr.enabled else self.rng.uniform(*self.cfg.dr.push_interval_s)
         body = self._kinematics(env_ids)
+        if self.cfg.balance is not None:
+            self.com_vel[env_ids] = self.ref_com_vel[clip, frames]
         if self.prev_body is None:
             self.prev_body = {k: np.zeros((self.N,) + v.shape[1:]) for k, v in body.items()}
         for k, v in body.items():
@@ -319,10 +335,15 @@ class TrackingCore:
         xquat = np.empty((len(ids), m.nbody, 4))
         xmat = np.empty((len(ids), m.nbody, 9))
         site = np.empty((len(ids), m.nsite, 3))
+        com = np.empty((len(ids), 3)) if self.cfg.balance is not None else None
+        pelvis = int(info.tracked_body_ids[0])
         for k, i in enumerate(ids):
             d.qpos[:] = self.state[i, self._qpos]
             mujoco.mj_kinematics(m, d)
             xpos[k], xquat[k], xmat[k], site[k] = d.xpos, d.xquat, d.xmat, d.site_xpos
+            if com is not None:
+                mujoco.mj_comPos(m, d)
+                com[k] = d.subtree_com[pelvis]
             if depth:   # the torso camera, ray cast (renders ~10x slower on a CPU); noisy in training
                 out_depth[k] = scene_mod.depth_image(m, d, self.camera_id, cols, rows, rng=rng).ravel()
         out = {"pos": xpos[:, info.tracked_body_ids], "quat": xquat[:, info.tracked_body_ids],
@@ -332,6 +353,8 @@ class TrackingCore:
                "hand_p": xpos[:, info.hand_body_ids]}
         if depth:
             out["depth"] = out_depth
+        if com is not None:
+            out["com"] = com
         return out
 
     def _poses_from_warp(self, p: dict) -> dict:
@@ -352,6 +375,11 @@ class TrackingCore:
             base = self.residual_base[self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)]
         else:   # the paper's: offsets on the default pose
             base = info.default_joint_pos
+        if cfg.balance is not None:
+            base = base.copy()
+            base[:, self._ankle_idx] += self._balance_offsets()
+            if len(self._posture_idx):
+                base[:, self._posture_idx] += self._posture_offsets()
         target = base + info.action_scale * self.action
         control = np.empty((self.N, DECIMATION, self.model.nu))
         # An action delay of one policy step applies the previous target first.
@@ -380,6 +408,8 @@ class TrackingCore:
         body = self._kinematics() if self._warp_poses is None else self._poses_from_warp(self._warp_poses)
         self._warp_poses = None
         b = self._batch(body)
+        if "com" in body:
+            self.com_vel = (body["com"] - self.prev_body["com"]) / POLICY_DT
         for k, v in body.items():
             self.prev_body[k] = v
         total, per_term = reward_terms.compute_rewards(b, self.reward_terms)
@@ -400,6 +430,33 @@ class TrackingCore:
         self._falls_since_update += int(failed.sum())
         self._steps_since_update += self.N
         return b, total, per_term, failed, truncated, terms
+
+    # ------------------------------------------------------------------ balance layer
+    def _stack_reference_com(self):
+        T = self.ref_arrays["joint_pos"].shape[1]
+        self.ref_com = np.zeros((len(self.refs), T, 3))
+        self.ref_com_vel = np.zeros((len(self.refs), T, 3))
+        self.ref_support = np.ones((len(self.refs), T, 2), bool)
+        for c, r in enumerate(self.refs):
+            com, vel = reference_com(self.model, r, self.info)
+            n = len(com)
+            self.ref_com[c, :n], self.ref_com[c, n:] = com, com[-1]
+            self.ref_com_vel[c, :n] = vel      # zero after the clip's end
+            self.ref_support[c, :n], self.ref_support[c, n:] = r.support, r.support[-1]
+
+    def _balance_offsets(self) -> np.ndarray:
+        """(N, 4) ankle target offsets of the balance layer, from the state at the start of this step."""
+        c, idx = self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)
+        return ankle_offsets(self.prev_body["com"], self.com_vel, self.ref_com[c, idx], self.ref_com_vel[c, idx],
+                             self.ref_arrays["body_quat_w"][c, idx, 0], self.ref_support[c, idx], self.cfg.balance)
+
+    def _posture_offsets(self) -> np.ndarray:
+        c, idx = self.clip_id, np.minimum(self.frame, self.ref_len[self.clip_id] - 1)
+        j, info = self._posture_idx, self.info
+        q = self.state[:, self._qpos][:, info.joint_qpos_adr[j]]
+        qdot = self.state[:, self._qvel][:, info.joint_dof_adr[j]]
+        return posture_offsets(q, qdot, self.ref_arrays["joint_pos"][c, idx][:, j],
+                               self.ref_arrays["joint_vel"][c, idx][:, j], self.cfg.balance)
 
     # ------------------------------------------------------------------ hoist (training aid)
     @property
@@ -596,6 +653,8 @@ class TrackingCore:
 def _check_backend_options(cfg: EnvConfig) -> None:
     if cfg.backend == "warp" and cfg.obs is not None and getattr(cfg.obs, "include_depth", False):
         raise ValueError("the warp backend does not render depth images; use backend='cpu'")
+    if cfg.backend == "warp" and cfg.balance is not None:
+        raise ValueError("the warp backend has no CoM kinematics for the balance layer; use backend='cpu'")
 
 
 class _HistoryView:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -120,6 +121,17 @@ def _truncate(spec: TaskSpec, n: int) -> TaskSpec:
                     spec.safety_mask, spec.d_w_m, spec.task_hands, spec.safe_hands, spec.config)
 
 
+def run_env_config(run_dir) -> EnvConfig:
+    """The env a training run's policy is evaluated in: its condition and controller options
+    (action mode, feedforward, balance layer) from the run's config.json, without the
+    training-only hoist; evaluation mode is set by :func:`rollout_policy`."""
+    from .recipes import evaluation_env
+
+    path = Path(run_dir) / "config.json"
+    config = json.loads(path.read_text()) if path.exists() else {}
+    return EnvConfig(condition=config.get("condition", "C"), **evaluation_env(config.get("env", {})))
+
+
 def main(argv=None) -> int:
     import argparse
 
@@ -136,7 +148,7 @@ def main(argv=None) -> int:
 
     model, vecnorm = load(args.run)
     ref = load_reference(args.motion, args.spec)
-    res = evaluate(policy_fn(model, vecnorm), ref, args.episodes)
+    res = evaluate(policy_fn(model, vecnorm), ref, args.episodes, cfg=run_env_config(args.run))
     print(json.dumps(res) if args.json else json.dumps({k: v for k, v in res.items() if k != "per_episode"}, indent=2))
     return 0
 

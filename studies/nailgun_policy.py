@@ -7,7 +7,11 @@ CSV into paper_tables/ with the budget, the wall-clock, the machine, and the pap
 numbers beside ours. Runs are resumable: a finished run is not retrained.
 
 Usage: python studies/nailgun_policy.py [--budget cpu] [--minutes 6] [--seeds 42 123 456]
-       [--conditions C D] [--runs runs/nailgun_policy] [--json]
+       [--conditions C D] [--recipe paper_scratch] [--runs runs/nailgun_policy] [--json]
+
+``--recipe`` (roofopt_rl.recipes) picks the learning recipe; the paper's is the default.
+A recipe's controller options (residual actions, feedforward, balance layer) stay on in
+evaluation; its training hoist does not.
 """
 
 from __future__ import annotations
@@ -49,15 +53,20 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=None, help="wall-clock cap per run (overrides the budget's)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[42, 123, 456])
     ap.add_argument("--conditions", nargs="+", default=["C", "D"])
+    ap.add_argument("--recipe", default="paper_scratch")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "nailgun_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
     from roofopt_rl import learning
+    from roofopt_rl.env import EnvConfig
     from roofopt_rl.evaluation import evaluate
+    from roofopt_rl.recipes import evaluation_env, recipe
     from roofopt_rl.reference import load_reference
 
+    env_over, settings = recipe(args.recipe)
+    tag = "" if args.recipe == "paper_scratch" else f"{args.recipe}_"
     runs = Path(args.runs)
     motion, spec = prepare_reference(runs)
     budget = learning.get_budget(args.budget)
@@ -67,11 +76,13 @@ def main(argv=None) -> int:
     rows, t0 = [], time.perf_counter()
     for cond in args.conditions:
         for seed in args.seeds:
-            out = runs / f"{cond}_seed{seed}"
-            config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": cond}
-            res = learning.train(config, budget, seed=seed, out_dir=out, resume=True, progress=not args.json)
+            out = runs / f"{tag}{cond}_seed{seed}"
+            config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": cond, "env": env_over}
+            res = learning.train(config, budget, seed=seed, out_dir=out, resume=True, progress=not args.json,
+                                 settings=settings)
             model, vecnorm = learning.load(out)
-            ev = evaluate(learning.policy_fn(model, vecnorm), ref, episodes=1)
+            ev = evaluate(learning.policy_fn(model, vecnorm), ref, episodes=1,
+                          cfg=EnvConfig(condition=cond, **evaluation_env(env_over)))
             ep = ev["per_episode"][0]
             rows.append({"method": f"{cond}-{'Reference' if cond == 'C' else 'Complete'}", "seed": seed,
                          "steps": res.num_timesteps, "train_wall_s": res.wall_clock_s,
@@ -92,6 +103,8 @@ def main(argv=None) -> int:
         "- Reference: the shipped synthetic nailgun clip (17 deg platform), refined variant C; D adds r_clear and c_pen.",
         f"- Budget: `{budget.name}` preset, {budget.num_envs} envs x {budget.n_steps} steps per iteration, wall-clock cap "
         f"{budget.time_limit_s / 60:.0f} min per run (the paper: 4096 envs x 30,000 iterations = 2.95e9 steps per policy).",
+        f"- Recipe `{args.recipe}` (roofopt_rl.recipes; env options {json.dumps(env_over)}, initial action std "
+        f"{np.exp(settings.log_std_init):.2f}).",
         f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
         f"({platform.processor() or 'cpu'}), 2 cores shared with other work; training wall-clock "
         f"{df['train_wall_s'].sum():.0f} s in all (this script's own run: {time.perf_counter() - t0:.0f} s, "
@@ -114,18 +127,20 @@ def main(argv=None) -> int:
     lines += ["| " + " | ".join(fmt(r[c]) for c in df.columns) + " |" for _, r in df.iterrows()]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"nailgun_policy_{budget.name}_{int(budget.time_limit_s // 60)}min"
+    stem = f"nailgun_policy_{tag}{budget.name}_{int(budget.time_limit_s // 60)}min"
     for path, text in ((out / f"{stem}.md", "\n".join(lines) + "\n"), (out / f"{stem}.csv", df.to_csv(index=False))):
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(text)
         tmp.replace(path)
-    plot_curves(runs, args.conditions, args.seeds, out / f"{stem}_curves.png", budget)
+    plot_curves(runs, args.conditions, args.seeds, out / f"{stem}_curves.png", budget, tag, args.recipe)
     print(json.dumps({"rows": rows}) if args.json else "\n".join(lines))
     return 0
 
 
-def plot_curves(runs: Path, conditions, seeds, path: Path, budget) -> Path:
-    """Mean episode length and return against environment steps, one line per run."""
+def plot_curves(runs: Path, conditions, seeds, path: Path, budget, tag: str = "", recipe_name: str = "paper_scratch"
+                ) -> Path:
+    """Mean episode length and return against environment steps, one line per run
+    (run folders ``runs/{tag}{condition}_seed{seed}``)."""
     import csv
 
     import matplotlib
@@ -134,25 +149,30 @@ def plot_curves(runs: Path, conditions, seeds, path: Path, budget) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (ax_len, ax_ret) = plt.subplots(1, 2, figsize=(11, 4))
+    plotted = 0
     for cond in conditions:
         for seed in seeds:
             rows = []
-            for f in sorted((runs / f"{cond}_seed{seed}" / "logs").glob("progress_*.csv")):
+            for f in sorted((runs / f"{tag}{cond}_seed{seed}" / "logs").glob("progress_*.csv")):
                 rows += [r for r in csv.DictReader(open(f)) if r.get("time/total_timesteps")]
             if not rows:
                 continue
+            plotted += 1
             steps = [float(r["time/total_timesteps"]) for r in rows]
             ax_len.plot(steps, [float(r["episode/length_mean"] or "nan") / 50.0 for r in rows],
                         ls="-" if cond == "D" else "--", label=f"{cond} seed {seed}")
             ax_ret.plot(steps, [float(r["episode/return_mean"] or "nan") for r in rows],
                         ls="-" if cond == "D" else "--", label=f"{cond} seed {seed}")
+    if not plotted:
+        plt.close(fig)
+        raise FileNotFoundError(f"no training logs under {runs}/{tag}<condition>_seed<seed>/logs to plot")
     ax_len.set_xlabel("environment steps")
     ax_len.set_ylabel("mean episode length (s)")
     ax_ret.set_xlabel("environment steps")
     ax_ret.set_ylabel("mean episode return")
     ax_len.legend(fontsize=7)
-    fig.suptitle(f"nailgun C/D from scratch, budget {budget.name} capped at {budget.time_limit_s / 60:.0f} min "
-                 "per run (synthetic data)")
+    fig.suptitle(f"nailgun C/D from scratch, recipe {recipe_name}, budget {budget.name} capped at "
+                 f"{budget.time_limit_s / 60:.0f} min per run (synthetic data)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -166,3 +166,22 @@ def test_fine_tune_from_the_committed_base(runs, tmp_path):
     assert res["base_steps"] == read_state(base)["num_timesteps"] and res["train_steps"] > 0
     assert 0.0 <= df["hoist_at_end"][0] <= 1.0
     assert "FINE-TUNED" in (tmp_path / "nailgun_ablation_smoke.md").read_text()
+
+
+def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
+    """From scratch with a named recipe: the table names it, the controller options reach the
+    run's config (and so its evaluation), the curves come from the recipe's own run folders."""
+    import nailgun_policy
+
+    assert nailgun_policy.main(["--budget", "smoke", "--recipe", "residual_ff_balance", "--conditions", "D",
+                                "--seeds", "3", "--runs", str(runs / "np"), "--out", str(tmp_path), "--json"]) == 0
+    stem = tmp_path / "nailgun_policy_residual_ff_balance_smoke_2min"
+    md = stem.with_suffix(".md").read_text()
+    assert "Recipe `residual_ff_balance`" in md and "SYNTHETIC" in md
+    assert len(pd.read_csv(stem.with_suffix(".csv"))) == 1
+    assert Path(str(stem) + "_curves.png").stat().st_size > 0
+    config = json.loads((runs / "np" / "residual_ff_balance_D_seed3" / "config.json").read_text())
+    assert config["env"]["balance"] == {} and config["env"]["action_mode"] == "reference_residual"
+    with pytest.raises(ValueError, match="unknown recipe"):
+        nailgun_policy.main(["--budget", "smoke", "--recipe", "nope", "--runs", str(runs / "np"),
+                             "--out", str(tmp_path)])
