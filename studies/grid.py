@@ -249,8 +249,10 @@ def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s:
         f"{b.time_limit_s / 60:g} min cap per job" if b.time_limit_s else "no wall-clock cap")
     lines = [f"# {title}", "",
              f"- Data: {data}.",
-             f"- Budget: `{b.name}` preset ({b.num_envs} envs x {b.n_steps} steps per iteration, {cap}); "
-             f"{b.note}.",
+             # the preset's note describes its own cap; with --minutes it would misstate the budget
+             f"- Budget: `{b.name}` preset ({b.num_envs} envs x {b.n_steps} steps per iteration, {cap})"
+             + (f"; {b.note}." if minutes is None else
+                f"; the paper: 4096 envs x 30,000 iterations = 2.95e9 steps per policy."),
              f"- Seeds {list(seeds)}; machine {platform.machine()}, {os.cpu_count()} CPU cores; "
              f"wall-clock of this script {wall_s:.0f} s (finished jobs are reused, not rerun)."]
     if base:
