@@ -30,17 +30,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from roofopt_rl.recipes import RECIPES, evaluation_env, recipe  # noqa: E402
+from roofopt_rl.recipes import RECIPES, evaluation_config, recipe  # noqa: E402
 
 CRITERION_S = 10.0
 
 
 def survival_s(policy, ref, env_over) -> float:
-    from roofopt_rl.env import EnvConfig
     from roofopt_rl.evaluation import rollout_policy
 
-    cfg = EnvConfig(**evaluation_env(env_over))
-    motions, _ = rollout_policy(policy, ref, 1, cfg)
+    motions, _ = rollout_policy(policy, ref, 1, evaluation_config(env_over))
     return (motions[0].num_frames - 1) / ref.fps
 
 

@@ -310,7 +310,7 @@ class TrackingCore:
             self.next_push[i] = np.inf if ev or not self.cfg.dr.enabled else self.rng.uniform(*self.cfg.dr.push_interval_s)
         body = self._kinematics(env_ids)
         if self.cfg.balance is not None:
-            self.com_vel[env_ids] = self.ref_com_vel[clip, frames]
+            self.com_vel[env_ids] = self.ref_arrays["com_vel"][clip, frames]
         if self.prev_body is None:
             self.prev_body = {k: np.zeros((self.N,) + v.shape[1:]) for k, v in body.items()}
         for k, v in body.items():
@@ -433,30 +433,24 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ balance layer
     def _stack_reference_com(self):
-        T = self.ref_arrays["joint_pos"].shape[1]
-        self.ref_com = np.zeros((len(self.refs), T, 3))
-        self.ref_com_vel = np.zeros((len(self.refs), T, 3))
-        self.ref_support = np.ones((len(self.refs), T, 2), bool)
-        for c, r in enumerate(self.refs):
-            com, vel = reference_com(self.model, r, self.info)
-            n = len(com)
-            self.ref_com[c, :n], self.ref_com[c, n:] = com, com[-1]
-            self.ref_com_vel[c, :n] = vel      # zero after the clip's end
-            self.ref_support[c, :n], self.ref_support[c, n:] = r.support, r.support[-1]
+        """ref_arrays "com", "com_vel": the reference's whole-body CoM and its velocity per frame."""
+        coms = [reference_com(self.model, r, self.info) for r in self.refs]
+        self.ref_arrays["com"] = self._pad_clips([com for com, _ in coms])
+        self.ref_arrays["com_vel"] = self._pad_clips([vel for _, vel in coms])
 
     def _balance_offsets(self) -> np.ndarray:
         """(N, 4) ankle target offsets of the balance layer, from the state at the start of this step."""
-        c, idx = self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)
-        return ankle_offsets(self.prev_body["com"], self.com_vel, self.ref_com[c, idx], self.ref_com_vel[c, idx],
-                             self.ref_arrays["body_quat_w"][c, idx, 0], self.ref_support[c, idx], self.cfg.balance)
+        ids = np.arange(self.N)
+        return ankle_offsets(self.prev_body["com"], self.com_vel, self._gather(ids, "com", 1),
+                             self._gather(ids, "com_vel", 1), self._gather(ids, "body_quat_w", 1)[:, 0],
+                             self._gather(ids, "support", 1), self.cfg.balance)
 
     def _posture_offsets(self) -> np.ndarray:
-        c, idx = self.clip_id, np.minimum(self.frame, self.ref_len[self.clip_id] - 1)
-        j, info = self._posture_idx, self.info
+        ids, j, info = np.arange(self.N), self._posture_idx, self.info
         q = self.state[:, self._qpos][:, info.joint_qpos_adr[j]]
         qdot = self.state[:, self._qvel][:, info.joint_dof_adr[j]]
-        return posture_offsets(q, qdot, self.ref_arrays["joint_pos"][c, idx][:, j],
-                               self.ref_arrays["joint_vel"][c, idx][:, j], self.cfg.balance)
+        return posture_offsets(q, qdot, self._gather(ids, "joint_pos")[:, j], self._gather(ids, "joint_vel")[:, j],
+                               self.cfg.balance)
 
     # ------------------------------------------------------------------ hoist (training aid)
     @property
@@ -522,20 +516,12 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ batch
     _REF_ARRAYS = ("body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w", "joint_pos", "joint_vel",
-                   "work", "safety", "knee")
+                   "work", "safety", "knee", "support")
 
     def _stack_references(self):
         """Every clip's arrays padded to the longest clip: (C, T_max, ...), gathered by fancy indexing."""
-        T = max(r.num_frames for r in self.refs)
         self.ref_len = np.array([r.num_frames for r in self.refs])
-        self.ref_arrays = {}
-        for a in self._REF_ARRAYS:
-            arrs = [getattr(r, a) for r in self.refs]
-            out = np.zeros((len(arrs), T) + arrs[0].shape[1:], dtype=arrs[0].dtype)
-            for c, x in enumerate(arrs):
-                out[c, :len(x)] = x
-                out[c, len(x):] = x[-1]
-            self.ref_arrays[a] = out
+        self.ref_arrays = {a: self._pad_clips([getattr(r, a) for r in self.refs]) for a in self._REF_ARRAYS}
         self.ref_d_w = np.array([r.d_w for r in self.refs])
         self.ref_task_hand = np.stack([r.task_hand for r in self.refs])
 
@@ -552,6 +538,15 @@ class TrackingCore:
                 base[c, :len(off)] += off
                 base[c, len(off):] += off[-1]
         self.residual_base = base
+
+    def _pad_clips(self, arrs) -> np.ndarray:
+        """(C, T_max, ...) from one (T_c, ...) array per clip, each padded with its last frame."""
+        T = int(self.ref_len.max())
+        out = np.zeros((len(arrs), T) + arrs[0].shape[1:], dtype=arrs[0].dtype)
+        for c, x in enumerate(arrs):
+            out[c, :len(x)] = x
+            out[c, len(x):] = x[-1]
+        return out
 
     def _gather(self, env_ids, attr, offset=0):
         c = self.clip_id[env_ids]

@@ -125,11 +125,11 @@ def run_env_config(run_dir) -> EnvConfig:
     """The env a training run's policy is evaluated in: its condition and controller options
     (action mode, feedforward, balance layer) from the run's config.json, without the
     training-only hoist; evaluation mode is set by :func:`rollout_policy`."""
-    from .recipes import evaluation_env
+    from .recipes import evaluation_config
 
     path = Path(run_dir) / "config.json"
     config = json.loads(path.read_text()) if path.exists() else {}
-    return EnvConfig(condition=config.get("condition", "C"), **evaluation_env(config.get("env", {})))
+    return evaluation_config(config.get("env", {}), config.get("condition", "C"))
 
 
 def main(argv=None) -> int:

@@ -132,6 +132,11 @@ class Budget:
     def total_timesteps(self) -> int:
         return self.iterations * self.steps_per_iteration
 
+    def describe(self) -> str:
+        """e.g. '4096 envs x 30,000 iterations = 2.95e9 steps' (for table headers)."""
+        e = int(np.floor(np.log10(self.total_timesteps)))
+        return f"{self.num_envs} envs x {self.iterations:,} iterations = {self.total_timesteps / 10 ** e:.2f}e{e} steps"
+
     def batch_size(self, n_minibatches: int = 4) -> int:
         if self.steps_per_iteration % n_minibatches:
             raise ValueError(f"{self.steps_per_iteration} rollout steps do not split into {n_minibatches} minibatches")

@@ -49,3 +49,11 @@ def recipe(name: str, base_settings=None):
 def evaluation_env(env_over: dict) -> dict:
     """The env options a recipe's policy is evaluated with: all but the training-only hoist."""
     return {k: v for k, v in env_over.items() if k != "assist"}
+
+
+def evaluation_config(env_over: dict, condition: str = "C"):
+    """The ``EnvConfig`` a policy trained with ``env_over`` is evaluated in (evaluation mode
+    itself is set by ``roofopt_rl.evaluation.rollout_policy``)."""
+    from .env import EnvConfig
+
+    return EnvConfig(condition=condition, **evaluation_env(env_over))

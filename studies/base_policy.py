@@ -142,13 +142,13 @@ def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
 def evaluate_base(train: list[dict], held_out: dict, checkpoint_dir: Path, max_clips: int | None = None) -> dict:
     """Deterministic evaluation from frame 0 (no hoist, noise or pushes) on training clips and the held-out clip."""
     from roofopt_rl import learning
-    from roofopt_rl.env import EnvConfig
     from roofopt_rl.evaluation import evaluate
+    from roofopt_rl.recipes import evaluation_config
     from roofopt_rl.reference import load_reference
 
     model, vecnorm = learning.load(checkpoint_dir.parent.parent, checkpoint=checkpoint_dir)
     act = learning.policy_fn(model, vecnorm)
-    cfg = EnvConfig(**{k: v for k, v in RECIPE.items() if k != "assist"})
+    cfg = evaluation_config(RECIPE)
     clips = train if max_clips is None else train[:: max(1, len(train) // max_clips)][:max_clips]
     rows = []
     for c in clips + [held_out]:

@@ -100,8 +100,8 @@ def _budget(job: Job, base_wall_s: float, base_iterations: int = 0):
 def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     """Train and evaluate one job (or return its stored result). Pure of global state."""
     from roofopt_rl import learning
-    from roofopt_rl.env import EnvConfig
     from roofopt_rl.evaluation import reference_motion, rollout_policy, score_rollouts
+    from roofopt_rl.recipes import evaluation_config
     from roofopt_rl.reference import reference_from_entry
 
     out = job_dir(Path(runs), job)
@@ -126,7 +126,7 @@ def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
                         progress=progress, settings=settings)
     model, vecnorm = learning.load(out)
     act = learning.policy_fn(model, vecnorm)
-    eval_cfg = EnvConfig(**{k: v for k, v in job.env.items() if k != "assist"})
+    eval_cfg = evaluation_config(job.env, job.condition)
     evals, comparison = [], None
     for k, c in enumerate(job.eval_clips):
         ref = reference_from_entry(c.entry())
@@ -252,7 +252,7 @@ def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s:
              # the preset's note describes its own cap; with --minutes it would misstate the budget
              f"- Budget: `{b.name}` preset ({b.num_envs} envs x {b.n_steps} steps per iteration, {cap})"
              + (f"; {b.note}." if minutes is None else
-                f"; the paper: 4096 envs x 30,000 iterations = 2.95e9 steps per policy."),
+                f"; the paper: {learning.PAPER.describe()} per policy."),
              f"- Seeds {list(seeds)}; machine {platform.machine()}, {os.cpu_count()} CPU cores; "
              f"wall-clock of this script {wall_s:.0f} s (finished jobs are reused, not rerun)."]
     if base:

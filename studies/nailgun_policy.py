@@ -60,9 +60,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from roofopt_rl import learning
-    from roofopt_rl.env import EnvConfig
     from roofopt_rl.evaluation import evaluate
-    from roofopt_rl.recipes import evaluation_env, recipe
+    from roofopt_rl.recipes import evaluation_config, recipe
     from roofopt_rl.reference import load_reference
 
     env_over, settings = recipe(args.recipe)
@@ -82,7 +81,7 @@ def main(argv=None) -> int:
                                  settings=settings)
             model, vecnorm = learning.load(out)
             ev = evaluate(learning.policy_fn(model, vecnorm), ref, episodes=1,
-                          cfg=EnvConfig(condition=cond, **evaluation_env(env_over)))
+                          cfg=evaluation_config(env_over, cond))
             ep = ev["per_episode"][0]
             rows.append({"method": f"{cond}-{'Reference' if cond == 'C' else 'Complete'}", "seed": seed,
                          "steps": res.num_timesteps, "train_wall_s": res.wall_clock_s,
@@ -102,7 +101,7 @@ def main(argv=None) -> int:
         "",
         "- Reference: the shipped synthetic nailgun clip (17 deg platform), refined variant C; D adds r_clear and c_pen.",
         f"- Budget: `{budget.name}` preset, {budget.num_envs} envs x {budget.n_steps} steps per iteration, wall-clock cap "
-        f"{budget.time_limit_s / 60:.0f} min per run (the paper: 4096 envs x 30,000 iterations = 2.95e9 steps per policy).",
+        f"{budget.time_limit_s / 60:.0f} min per run (the paper: {learning.PAPER.describe()} per policy).",
         f"- Recipe `{args.recipe}` (roofopt_rl.recipes; env options {json.dumps(env_over)}, initial action std "
         f"{np.exp(settings.log_std_init):.2f}).",
         f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
