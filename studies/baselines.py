@@ -142,7 +142,7 @@ def main(argv=None) -> int:
     header = grid.common_header("Table 5: baselines (SYNTHETIC data)", args.budget, args.minutes, args.seeds,
                                 time.time() - t0, f"synthetic library, variant A of {', '.join(args.train_types)} "
                                 f"at {FLAT_PITCH} deg for training, uphill at {ROOF_PITCH} deg for evaluation")
-    header += [grid.missing_note(results),
+    header += [grid.missing_note(results), grid.cost_note(results),
                "- The zero-shot tracker STANDS IN FOR SONIC (whose weights are not available): trained from "
                "scratch by this toolkit on unrefined near-flat-ground motions; two deterministic episodes "
                "(identical by construction).",

@@ -47,7 +47,8 @@ def main(argv=None) -> int:
                                 "synthetic hammering (12 cm) and pushing (18.5 cm) task clips at 17 deg, generator seed 0",
                                 base=base and "models/base_policy/")
     header += [base_line(base), f"- Training wall-clock of the jobs: {df['train_wall_s'].sum():.0f} s in all "
-               f"({df['train_steps'].sum():,} steps).", grid.missing_note(results)]
+               f"({df['train_steps'].sum():,} steps).", grid.missing_note(results),
+               grid.cost_note(results)]
     p = grid.paper_numbers()["cross_task"]
     c = p["columns"]
     header.append("- Paper: " + "; ".join(f"{r[0]} {r[1]} E_work {r[c.index('e_work')]} cm, success "

@@ -260,6 +260,26 @@ def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s:
     return lines
 
 
+def cost_note(results: list[dict]) -> str:
+    """What a full run of this table costs: its jobs at the `cpu` preset (serial, one job holds
+    both cores) and at the paper's budget, converted to days here at the PPO rate these jobs
+    trained at (not quoted for `smoke` jobs: 2 envs run far below the machine's rate)."""
+    from roofopt_rl import learning
+
+    n = len(results)
+    cpu_h = n * learning.CPU.time_limit_s / 3600.0
+    paper = learning.PAPER.total_timesteps
+    text = (f"- A full run of this table: {n} jobs; `cpu` preset {n} x {learning.CPU.time_limit_s / 60:g} min = "
+            f"{cpu_h:.1f} h on this machine (serial); `paper` preset {n} x {paper:.2e} = {n * paper:.2e} steps "
+            "(a GPU cluster)")
+    done = [r for r in completed(results) if r["job"]["budget"] != "smoke" and r.get("train_wall_s")]
+    if done:
+        rate = sum(r["train_steps"] for r in done) / sum(r["train_wall_s"] for r in done)
+        text += (f"; at the {rate:,.0f} steps/s these jobs trained at here, {paper / rate / 86400:,.0f} days "
+                 "per policy")
+    return text + "."
+
+
 def add_common_args(ap) -> None:
     ap.add_argument("--budget", default="smoke", help="smoke | cpu | paper (roofopt_rl.learning presets)")
     ap.add_argument("--minutes", type=float, default=None, help="training wall-clock per job (overrides the budget's)")

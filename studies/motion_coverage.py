@@ -137,7 +137,7 @@ def main(argv=None) -> int:
             "uphill repetition 2 for the slope matrix; generator seed 0")
     common = grid.common_header("", args.budget, args.minutes, args.seeds, time.time() - t0, data)[2:]
     common.append("- Trained from scratch (not from the base policy, which saw every pitch).")
-    common.append(grid.missing_note(results))
+    common += [grid.missing_note(results), grid.cost_note(results)]
     common.append("- Paper: its numbers are the paper_* columns (measured on its recordings, not on this data).")
     if skipped:
         common.append("- Clips left out because their refinement failed: " + "; ".join(

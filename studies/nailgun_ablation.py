@@ -117,7 +117,8 @@ def main(argv=None) -> int:
                                 "the synthetic nailgun clip (17 deg platform, 25 cm clearance), generator seed 0",
                                 base=base and "models/base_policy/")
     header += [base_line(base), f"- Training wall-clock of the jobs: {df['train_wall_s'].sum():.0f} s in all "
-               f"({df['train_steps'].sum():,} steps).", grid.missing_note(results), paper_line("nailgun_ablation", [METHODS[c] for c in args.conditions]),
+               f"({df['train_steps'].sum():,} steps).", grid.missing_note(results), grid.cost_note(results),
+               paper_line("nailgun_ablation", [METHODS[c] for c in args.conditions]),
                "- Success: completed, E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0; metrics over the frames "
                "survived ('-' when the work phase was never reached)."]
     for m, g in df.groupby("method", sort=False):
