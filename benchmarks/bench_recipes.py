@@ -11,7 +11,13 @@ the longest survival seen.
 Recipes: roofopt_rl.recipes. Each recipe's a = 0 survival (its controller without any
 learning) is reported too: the balance layer alone stands the criterion's 10 s.
 
-Usage: python benchmarks/bench_recipes.py [--minutes 0.45] [--recipes ...] [--json]
+Learners (``--learners``): ppo (the paper's settings, roofopt_rl.learning) and the
+off-policy sac / tqc of roofopt_rl.offpolicy (16 envs, one gradient step of 256 per 16
+transitions, actor observation only, actions in +-1 action scales), each on the recipe's
+env options (the PPO settings of a recipe apply to PPO only). All learners are evaluated
+after the same number of transitions (``--eval-every`` PPO iterations' worth).
+
+Usage: python benchmarks/bench_recipes.py [--minutes 0.45] [--recipes ...] [--learners ppo sac tqc] [--json]
 (the default budget keeps the whole benchmark under 2 minutes and shows little; the
 figures quoted in the issue notes come from --minutes 5).
 """
@@ -73,9 +79,44 @@ def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> d
             break
         if res.stopped_by == "time_limit":
             break
-    return {"recipe": name, "criterion_reached": hit is not None, "steps_to_criterion": hit and hit["steps"],
-            "wall_s_to_criterion": hit and hit["wall_s"], "best_survival_s": round(best, 2), "zero_action_survival_s": round(zero, 2),
+    return summary(name, "ppo", curve, hit, best, zero, wall)
+
+
+def summary(name, learner, curve, hit, best, zero, wall) -> dict:
+    return {"recipe": name, "learner": learner, "criterion_reached": hit is not None,
+            "steps_to_criterion": hit and hit["steps"], "wall_s_to_criterion": hit and hit["wall_s"],
+            "best_survival_s": round(best, 2), "zero_action_survival_s": round(zero, 2),
             "steps": curve[-1][0] if curve else 0, "train_wall_s": round(wall, 1), "curve": curve}
+
+
+def run_offpolicy(name, learner, ref, minutes, eval_steps, seed=0) -> dict:
+    """SAC / TQC on recipe ``name``'s env options: train ``eval_steps`` transitions (or until
+    the wall-clock budget is spent), evaluate, repeat."""
+    from roofopt_rl import offpolicy
+    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+
+    env_over, _ = recipe(name)
+    zero = survival_s(lambda obs: np.zeros((len(obs), 29), np.float32), ref, env_over)
+    settings = offpolicy.settings_for(learner)
+    budget_s = 60.0 * minutes
+    t0 = time.monotonic()   # the budget counts env construction and setup, as PPO's does
+    run = offpolicy.start(TrackingVecEnv([ref], settings.num_envs, EnvConfig(**env_over), seed=seed),
+                          settings, seed)
+    setup_s = time.monotonic() - t0
+    best, hit, curve = 0.0, None, []
+    try:
+        while setup_s + run.wall_clock_s < budget_s:      # evaluation time is not training time
+            offpolicy.train_for(run, budget_s - setup_s - run.wall_clock_s, max_steps=eval_steps)
+            wall = setup_s + run.wall_clock_s
+            s = survival_s(offpolicy.policy_fn(run.model, run.vecnorm), ref, env_over)
+            curve.append((run.num_timesteps, round(wall, 1), round(s, 2)))
+            best = max(best, s)
+            if s >= CRITERION_S:
+                hit = {"steps": run.num_timesteps, "wall_s": round(wall, 1)}
+                break
+    finally:
+        run.vecnorm.close()
+    return summary(name, learner, curve, hit, best, zero, curve[-1][1] if curve else 0.0)
 
 
 def main(argv=None) -> int:
@@ -87,6 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-every", type=int, default=10, help="iterations between evaluations")
     ap.add_argument("--envs", type=int, default=64)
     ap.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
+    ap.add_argument("--learners", nargs="+", default=["ppo"], choices=["ppo", "sac", "tqc"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     ref = standing_reference(demo_reference(), 12.0)
@@ -94,19 +136,25 @@ def main(argv=None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.recipes:
-            rows.append(run_recipe(name, ref, args.minutes, args.eval_every, args.envs, Path(tmp)))
-            if not args.json:
+            for learner in args.learners:
+                if learner == "ppo":
+                    rows.append(run_recipe(name, ref, args.minutes, args.eval_every, args.envs, Path(tmp)))
+                else:
+                    rows.append(run_offpolicy(name, learner, ref, args.minutes, args.eval_every * args.envs * 24))
+                if args.json:
+                    continue
                 r = rows[-1]
-                print(f"{name:20s} criterion {'yes' if r['criterion_reached'] else 'no ':3s} "
+                print(f"{name:20s} {learner:4s} criterion {'yes' if r['criterion_reached'] else 'no ':3s} "
                       f"steps {r['steps_to_criterion']} wall {r['wall_s_to_criterion']} s; best survival "
                       f"{r['best_survival_s']} s after {r['steps']} steps / {r['train_wall_s']} s (a = 0: "
                       f"{r['zero_action_survival_s']} s)")
-    base = next((r for r in rows if r["recipe"] == "paper_scratch"), None)
+    base = next((r for r in rows if r["recipe"] == "paper_scratch" and r["learner"] == "ppo"), None)
     out = {"benchmark": "recipes_to_stand_10s", "synthetic": True, "minutes_per_recipe": args.minutes,
            "num_envs": args.envs, "wall_s": round(time.perf_counter() - t0, 1), "recipes": rows}
     if base:
         out["best_survival_ratio_vs_paper_scratch"] = {
-            r["recipe"]: round(r["best_survival_s"] / max(base["best_survival_s"], 1e-9), 2) for r in rows}
+            f"{r['recipe']}/{r['learner']}": round(r["best_survival_s"] / max(base["best_survival_s"], 1e-9), 2)
+            for r in rows}
     print(json.dumps(out))
     return 0
 
