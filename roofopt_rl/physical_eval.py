@@ -97,10 +97,15 @@ class TrialMetrics:
 
 
 def log_source(meta: dict) -> str:
-    """Where a log came from, from its metadata; never "real" unless the log says so."""
+    """Where a log came from, from its metadata; never "real" unless the log says so.
+
+    ``synthetic: true`` marks a fabricated log and wins over everything else (a fabricated
+    log must never pass for a robot's); then the recorded source ("real", "sim" or the
+    runner's "sim_bridge", "synthetic"), then the runner's ``sim`` flag. A run that tracks a
+    synthetic REFERENCE says so in ``synthetic_reference``: it is still a robot or sim log."""
     if meta.get("synthetic"):
         return "synthetic"
-    src = meta.get("source")
+    src = {"sim_bridge": "sim"}.get(meta.get("source"), meta.get("source"))
     if src in ("real", "sim", "synthetic"):
         return src
     if "sim" in meta:
@@ -223,6 +228,7 @@ def physical_table(logs_by_motion: dict[str, list]) -> list[dict]:
             "joint_rmse_rad": {k: float(np.mean([tr.joint_rmse_rad[k] for tr in usable])) if usable else math.nan
                                for k in ("all", "lower", "upper")},
             "sources": sorted({tr.source for tr in trials}),
+            "synthetic_reference": any(tr.meta.get("synthetic_reference") for tr in trials),
             "paths": [str(p) for p in paths],
         })
     return rows
@@ -265,6 +271,8 @@ def physical_table_markdown(rows: list[dict], paper: dict | None | str = "defaul
         lines.append("**These logs are mixed: " + "; ".join(SOURCE_LABELS[s] for s in sources) + ".**")
     if sources != ["real"]:
         lines.append("They are not measurements of the physical robot and are no evidence for the paper's numbers.")
+    if any(r.get("synthetic_reference") for r in rows):
+        lines.append("The references tracked are SYNTHETIC (generated demonstrations, not the paper's recordings).")
     lines += ["", "MPJPE_B: mean ± sample std (ddof 1) over trials of each trial's mean e_t, "
               "14 links in the pelvis frame, valid POLICY samples only.", ""]
     head = "| Motion | Trials | Duration (s) | MPJPE_B (mm) | Source |"

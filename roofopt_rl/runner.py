@@ -263,7 +263,8 @@ def main(argv=None) -> int:
             raise RunnerError("another process already publishes rt/lowcmd: stop it first")
         io.wait_for_state(2.0)
         meta = {"policy": str(args.onnx), "reference": ref.name, "sim": bool(args.sim),
-                "source": "sim_bridge" if args.sim else "real", "synthetic": ref.meta.get("synthetic", False)}
+                "source": "sim_bridge" if args.sim else "real",
+                "synthetic_reference": bool(ref.meta.get("synthetic", False))}
         with RunLogWriter(args.log, meta) as log:
             runner = PolicyRunner(actor, ref, deploy, io, log)
             print("zero torque. remote: start = go to default pose, A = start policy, B = stop, "

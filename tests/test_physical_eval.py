@@ -169,6 +169,9 @@ def test_source_from_meta():
     assert pe.log_source({"sim": False}) == "real"
     assert pe.log_source({}) == "unknown"         # never claim a real robot by default
     assert pe.log_source({"sim": False, "synthetic": True}) == "synthetic"
+    # what the runner and studies/sim_trials.py write on the sim bridge with a synthetic reference
+    assert pe.log_source({"source": "sim_bridge", "sim": True, "synthetic_reference": True}) == "sim"
+    assert pe.log_source({"source": "real", "synthetic_reference": True}) == "real"
     rows = [{"motion": "nailgun", "trials": 1, "duration_s": 1.0, "mpjpe_b_mm": 10.0, "mpjpe_b_std": None,
              "sources": ["sim"]}]
     assert "simulation bridge" in pe.physical_table_markdown(rows, paper=None)

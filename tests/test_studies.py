@@ -46,6 +46,29 @@ def test_nailgun_ablation_smoke_and_idempotence(runs, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"] == first["rows"]
 
 
+def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, tmp_path):
+    """A trained run (the smoke ablation's D, paper actions) through export, the sim bridge and
+    the hardware runner's operator sequence; the table is labelled a simulation."""
+    import sim_trials
+
+    run = runs / "nailgun_ablation" / "D_seed1"
+    if not (run / "config.json").exists():
+        pytest.skip("needs the smoke ablation run of test_nailgun_ablation_smoke_and_idempotence")
+    assert sim_trials.main(["--run", str(run), "--motions", "nailgun", "--trials", "1", "--runs", str(runs),
+                            "--logs", str(tmp_path / "logs"), "--out", str(tmp_path), "--json"]) == 0
+    df = pd.read_csv(tmp_path / "physical_sim_bridge.csv")
+    assert list(df["motion"]) == ["nailgun"] and df["sources"][0] == "sim"
+    md = (tmp_path / "physical_sim_bridge.md").read_text()
+    assert "simulation bridge" in md and "SYNTHETIC" in md and "How each trial ended: nailgun 0:" in md
+    from roofopt_rl.runlog import read_log
+    from roofopt_rl.safety import Mode
+
+    meta, arrays = read_log(tmp_path / "logs" / "nailgun_trial0.log")
+    assert meta["source"] == "sim_bridge" and (arrays["state"] == int(Mode.POLICY)).sum() > 0
+    with pytest.raises(SystemExit):
+        sim_trials.main(["--run", str(run), "--trials", "0"])
+
+
 def test_cross_task_smoke(runs, tmp_path):
     import cross_task
 

@@ -1,0 +1,167 @@
+"""Table 6 rehearsed on the MuJoCo sim bridge: the physical protocol, run logs, the table.
+
+The paper's Table 6 comes from trials on a real G1 (hoisted, on the lab platform). This
+script runs the same chain in simulation so that every link before the robot is
+exercised with a trained policy: export the run's actor to ONNX, start the sim bridge
+(DDS over loopback, hoisted like the physical tests) at each reference's first pose, and
+drive the hardware runner (roofopt_rl.runner.PolicyRunner, the default safety layer)
+through the operator's sequence (interpolate to the default pose -> HOLD -> start the
+policy -> stop when the reference ends); one run log per trial; then the table by
+``studies/physical_table.py`` from those logs. Its numbers are SIMULATED on SYNTHETIC
+references: a rehearsal of the protocol, never evidence for the paper's physical figures.
+
+Motions (the paper's four, mapped to the synthetic clips): uphill walking -> the library
+uphill clip at 17 deg, nailgun / hammering -> the task clips, bending -> the library
+stooping clip at 17 deg; all refined (C).
+
+Usage: python studies/sim_trials.py --run RUN_DIR [--motions nailgun ...] [--trials N]
+       [--out paper_tables] [--json]
+(the paper's trial counts by default: uphill 1, the others 5.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import grid  # noqa: E402
+
+# paper motion -> (how to build its synthetic clip, trials in the paper)
+MOTIONS = {
+    "uphill_walking": (("library", "uphill_17deg_rep1"), 1),
+    "nailgun": (("task", "nailgun"), 5),
+    "hammering": (("task", "hammering"), 5),
+    "bending": (("library", "stooping_17deg_rep1"), 5),
+}
+SETTLE_TICKS = 3          # state flowing before the operator asks for the default pose
+STOP_TICKS = 10           # HOLD after the policy is stopped, logged
+
+
+def motion_clip(motion: str, runs: Path):
+    from clips import library_clip, task_clip
+
+    kind, name = MOTIONS[motion][0]
+    return library_clip(name, runs) if kind == "library" else task_clip(name, runs)
+
+
+def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: bool = True) -> dict:
+    """One trial on a fresh sim bridge; returns how it ended. The operator: interpolate after
+    SETTLE_TICKS, start the policy once HOLD is reached, stop it when the reference ends."""
+    from roofopt.geometry import Roof
+    from roofopt_rl.runlog import RunLogWriter
+    from roofopt_rl.runner import DdsIO, PolicyRunner
+    from roofopt_rl.safety import Mode, SafetyConfig
+    from roofopt_rl.sim_bridge import SimBridge
+
+    safety = SafetyConfig.for_g1()
+    bridge = SimBridge(Roof.from_spec(ref.roof_spec), hoist=hoist, seed=seed)
+    bridge.set_base_pose(ref.root_pos[0], ref.root_quat[0], ref.joint_pos[0])
+    bridge.start()
+    io = DdsIO(1)
+    script = {"ticks": 0, "started": False, "stopped_at": None, "end": None}
+
+    def operator(runner, report):
+        script["ticks"] += 1
+        mode = runner.monitor.mode
+        if script["ticks"] == SETTLE_TICKS:
+            runner.operator("interpolate")
+        elif mode is Mode.HOLD and not script["started"]:
+            script["started"] = runner.operator("start")
+        elif mode is Mode.POLICY and runner.k >= ref.num_frames - 1:
+            runner.operator("stop")
+            script["stopped_at"], script["end"] = script["ticks"], "reference completed"
+        elif script["started"] and mode not in (Mode.POLICY, Mode.HOLD) and script["end"] is None:
+            script["stopped_at"], script["end"] = script["ticks"], f"safety: {mode.name}"
+        if script["stopped_at"] is not None and script["ticks"] >= script["stopped_at"] + STOP_TICKS:
+            raise StopIteration
+
+    seconds = safety.interpolation_s + ref.num_frames / ref.fps + 3.0
+    try:
+        io.wait_for_state(3.0)
+        with RunLogWriter(log_path, meta) as log:
+            runner = PolicyRunner(actor, ref, deploy, io, log, safety=safety)
+            try:
+                runner.run(seconds, on_tick=operator)
+            except StopIteration:
+                pass
+            finally:
+                runner.shutdown(seconds=0.2)
+            transitions = [str(t) for t in runner.monitor.transitions][-6:]
+    finally:
+        io.close()
+        bridge.close()
+    return {"log": str(log_path), "end": script["end"] or "time limit", "transitions": transitions}
+
+
+def main(argv=None) -> int:
+    import physical_table
+
+    from roofopt_rl.export import export_run, onnx_actor
+    from roofopt_rl.reference import reference_from_entry
+    from roofopt_rl.runner import DeployConfig
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", required=True, help="a training run folder (paper actions: the runner refuses residual ones)")
+    ap.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=list(MOTIONS))
+    ap.add_argument("--trials", type=int, default=None, help="trials per motion (default: the paper's)")
+    ap.add_argument("--no-hoist", action="store_true", help="free-standing instead of hoisted")
+    ap.add_argument("--runs", default=str(grid.ROOT / "runs" / "studies"))
+    ap.add_argument("--logs", default=None, help="where the run logs go (default <runs>/sim_trials)")
+    ap.add_argument("--out", default=str(grid.ROOT / "paper_tables"))
+    ap.add_argument("--stem", default="physical_sim_bridge")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if args.trials is not None and args.trials < 1:
+        ap.error("--trials must be at least 1")
+    t0 = time.time()
+    runs, logs = Path(args.runs), Path(args.logs or Path(args.runs) / "sim_trials")
+    logs.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        actor = onnx_actor(export_run(args.run, Path(tmp) / "actor.onnx"))
+    deploy = DeployConfig.from_metadata(actor.metadata)
+    trials, groups = [], []
+    for motion in args.motions:
+        clip = motion_clip(motion, runs)
+        ref = reference_from_entry(clip.entry())
+        paths = []
+        for k in range(args.trials or MOTIONS[motion][1]):
+            path = logs / f"{motion}_trial{k}.log"
+            path.unlink(missing_ok=True)
+            meta = {"motion": motion, "reference": clip.name, "policy": str(args.run), "sim": True,
+                    "source": "sim_bridge", "synthetic_reference": True, "hoisted": not args.no_hoist, "trial": k}
+            trials.append({"motion": motion, "trial": k,
+                           **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=not args.no_hoist)})
+            paths.append(str(path))
+        groups.append(f"{motion}={','.join(paths)}")
+    argv_table = [a for g in groups for a in ("--motion", g)] + ["--out", args.out, "--stem", args.stem, "--json"]
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        physical_table.main(argv_table)
+    table = json.loads(buf.getvalue().strip().splitlines()[-1])
+    md = Path(table["table"])
+    header = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
+              f"policy {args.run}, {'hoisted' if not args.no_hoist else 'free-standing'}; "
+              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
+              f"(`python studies/sim_trials.py --run {args.run}`).",
+              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + "."]
+    text = md.read_text().splitlines()
+    cut = next((i for i, line in enumerate(text) if line.startswith("|")), len(text))
+    tmp_md = md.with_name(md.name + ".tmp")
+    tmp_md.write_text("\n".join(text[:cut] + header + [""] + text[cut:]) + "\n")
+    tmp_md.replace(md)
+    print(json.dumps({"table": str(md), "rows": table["rows"], "trials": trials}, default=float)
+          if args.json else md.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
