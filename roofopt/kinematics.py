@@ -110,6 +110,17 @@ class G1Kinematics:
             quat[t] = self.data.xquat[1:]
         return pos, quat
 
+    def com_W(self, qpos: np.ndarray) -> np.ndarray:
+        """(T, 3) whole-body centre of mass in W (m), from the model's body masses."""
+        qpos = np.atleast_2d(qpos)
+        mass = self.model.body_mass[1:]
+        out = np.empty((len(qpos), 3))
+        for t in range(len(qpos)):
+            self.data.qpos[:] = qpos[t]
+            self._mj.mj_kinematics(self.model, self.data)
+            out[t] = mass @ self.data.xipos[1:] / mass.sum()
+        return out
+
     def points_W(self, qpos: np.ndarray, points_by_body: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """World positions (T, P, 3) of points given in their body frames (P, 3)."""
         qpos = np.atleast_2d(qpos)

@@ -7,6 +7,9 @@ d_handmesh  minimum signed distance over hand-hull vertices in the work phase
 success     E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0, whole work phase covered
 MPJPE_b/w   mean per-link position error of the 14 tracked links, base frame (root
             translation and yaw removed) and world frame
+force line  a dynamic-feasibility check of a motion (not in the paper): where the line of
+            the total contact force through the CoM meets the support, against the
+            support polygon (:func:`force_line_margins`)
 
 Distances are computed in metres; :func:`task_metrics` reports them in cm under the
 keys of ``roofopt metrics --json``.
@@ -84,6 +87,65 @@ def task_metrics(motion: RobotMotion, roof, spec: TaskSpec, completed_frames: in
           and covered)
     out["work_phase_covered"] = covered
     out["success"] = bool(ok)
+    return out
+
+
+GRAVITY_W = np.array([0.0, 0.0, -9.81])
+
+
+def force_line_margin(p_com_W: np.ndarray, a_com_W: np.ndarray, support_W: np.ndarray) -> float:
+    """Signed distance (m; positive inside) from the support polygon's edge of the point where
+    the total contact force's line of action through the CoM meets the support.
+
+    The contact force a motion needs is m (a_com - g); its line through the CoM is intersected
+    with the horizontal plane at the support points' mean height, and that point compared
+    with the xy convex hull of the support points (sole points of the supporting feet, W).
+    Negative: the motion needs the feet to pull or the robot to tip about the polygon's edge.
+    This is the ZMP without the centroidal angular momentum term, and the horizontal plane
+    approximates a pitched sole plane (on a 17 deg roof the five sole points of a foot span
+    ~6 cm in height): a check of the CoM motion, not a full dynamics test."""
+    from scipy.spatial import ConvexHull
+
+    support_W = np.asarray(support_W, float)
+    f = np.asarray(a_com_W, float) - GRAVITY_W
+    if f[2] <= 0:
+        return -np.inf                      # needs a downward pull: no unilateral contact can
+    z0 = support_W[:, 2].mean()
+    point = np.asarray(p_com_W, float) + (z0 - p_com_W[2]) / f[2] * f
+    hull = ConvexHull(support_W[:, :2])
+    return float(np.min(-(hull.equations[:, :2] @ point[:2] + hull.equations[:, 2])))
+
+
+def force_line_margins(motion: RobotMotion, spec: TaskSpec, smooth_s: float = 0.3) -> np.ndarray:
+    """(T,) :func:`force_line_margin` per frame of ``motion`` with its support plan: the supporting
+    feet and kneeling knees (NaN where nothing supports; a hand's contact, as in pushing, is not
+    a support here). The CoM acceleration is a Savitzky-Golay second derivative (cubic, a
+    window of ``smooth_s``): raw second differences of a 30 Hz kinematic motion are mostly
+    noise."""
+    from scipy.signal import savgol_filter
+
+    kin, pts = shared_kinematics(), g1.robot_points()
+    q = motion.qpos()
+    T = motion.num_frames
+    win = int(round(smooth_s * motion.fps)) | 1
+    if win < 5 or T < win:
+        raise ValueError(f"a smoothing window of {win} frames needs at least 5 frames and at most the "
+                         f"motion's {T}")
+    com_raw = kin.com_W(q)
+    com = savgol_filter(com_raw, win, 3, axis=0)
+    acc = savgol_filter(com_raw, win, 3, deriv=2, delta=1.0 / motion.fps, axis=0)
+    # every contact the support plan names: the feet's sole points and, while kneeling, the knee patches
+    contacts, masks = {}, {}
+    for side in ("left", "right"):
+        foot, knee = pts.foot_bodies[side], pts.knee_bodies[side]
+        contacts[side] = kin.points_W(q, {foot: pts.sole_points[foot]})[foot]
+        contacts[side + "_knee"] = kin.points_W(q, {knee: pts.knee_patch_vertices[side]})[knee]
+        masks[side], masks[side + "_knee"] = spec.support_mask(side), spec.knee_mask(side)
+    out = np.full(T, np.nan)
+    for t in range(min(T, spec.num_frames)):
+        sup = [contacts[c][t] for c in contacts if masks[c][t]]
+        if sup:
+            out[t] = force_line_margin(com[t], acc[t], np.concatenate(sup))
     return out
 
 

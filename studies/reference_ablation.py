@@ -23,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from roofopt import demonstrations  # noqa: E402
@@ -32,6 +33,19 @@ from roofopt.pipeline import ground_clip, load_annotation, run_clip  # noqa: E40
 COLUMNS = {"e_foot_cm": "E_foot (cm)", "e_work_cm": "E_work (cm)", "mean_hand_gap_cm": "mean hand gap (cm)",
            "d_handmesh_cm": "d_handmesh (cm)", "success": "success", "mpjpe_b_mm": "MPJPE_b vs A (mm)",
            "upper_body_non_task_mpjpe_b_mm": "non-task upper body MPJPE_b vs A (mm)"}
+FORCE_LINE = {"force_line_outside_pct": "force line outside support (% frames)",
+              "force_line_p5_cm": "force line margin p5 (cm)"}
+
+
+def force_line_columns(motion, spec) -> dict:
+    """How often the CoM motion needs its contact force outside the support polygon
+    (roofopt.metrics.force_line_margins; not a paper metric)."""
+    from roofopt.metrics import force_line_margins
+
+    m = force_line_margins(motion, spec)
+    m = m[np.isfinite(m) | np.isneginf(m)]
+    return {"force_line_outside_pct": 100.0 * float(np.mean(m < 0)) if len(m) else None,
+            "force_line_p5_cm": 100.0 * float(np.percentile(np.maximum(m, -1.0), 5)) if len(m) else None}
 
 
 def run(tasks, seed: int, solver: str = "banded", progress=print) -> pd.DataFrame:
@@ -42,17 +56,18 @@ def run(tasks, seed: int, solver: str = "banded", progress=print) -> pd.DataFram
             demo = demonstrations.generate_task_clip(task, seed=seed)
             log, ann_path = demo.write(tmp)
             outs, _ = run_clip(log, tmp)
-            _, spec, table = ground_clip(RobotMotion.load(outs.registered), load_annotation(ann_path), solver=solver)
+            refs, spec, table = ground_clip(RobotMotion.load(outs.registered), load_annotation(ann_path),
+                                            solver=solver)
             for variant, m in table.items():
                 rows.append({"task": task, "variant": variant,
                              "target_clearance_cm": None if spec.d_w_m is None else 100 * spec.d_w_m,
-                             **{k: m.get(k) for k in COLUMNS}})
+                             **{k: m.get(k) for k in COLUMNS}, **force_line_columns(refs[variant], spec)})
             progress(f"{task}: {time.perf_counter() - t0:.1f} s")
     return pd.DataFrame(rows)
 
 
 def to_markdown(df: pd.DataFrame, header: list[str]) -> str:
-    shown = df.rename(columns={**COLUMNS, "target_clearance_cm": "d_w (cm)"})
+    shown = df.rename(columns={**COLUMNS, **FORCE_LINE, "target_clearance_cm": "d_w (cm)"})
     fmt = lambda v: "-" if v is None or (isinstance(v, float) and pd.isna(v)) else (
         ("yes" if v else "no") if isinstance(v, bool) else (f"{v:.3f}" if isinstance(v, float) else str(v)))
     cols = list(shown.columns)
@@ -87,6 +102,11 @@ def main(argv=None) -> int:
         f"{platform.python_version()}; wall-clock {wall:.1f} s for the whole table.",
         "- Bending and kneeling have no work relation (E_work and hand gap '-'); their d_handmesh is over the "
         "safety interval.",
+        "- Force line (not a paper metric; roofopt.metrics.force_line_margins): where the contact force the CoM "
+        "motion needs, m (a_com - g), meets the support, against the supporting feet's sole polygon (CoM "
+        "acceleration smoothed over 0.3 s; no angular-momentum term; kneeling knees count as support, the pushing "
+        "hand's contact does not). Outside = the motion cannot be followed kinematically without tipping; p5 = the "
+        "5th percentile of the signed margin (negative outside).",
     ]
     if paper:
         rows = {r[0]: r for r in paper["nailgun_ablation"]["rows"]}
