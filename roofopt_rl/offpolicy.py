@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
 ALGOS = ("sac", "tqc")
@@ -149,20 +150,29 @@ def start(venv: VecEnv, settings: OffPolicySettings, seed: int) -> OffPolicyRun:
     return OffPolicyRun(make_learner(vecnorm, settings, seed), vecnorm, settings)
 
 
-def train_for(run: OffPolicyRun, seconds: float, max_steps: int | None = None,
-              chunk_steps: int | None = None) -> OffPolicyRun:
-    """Continue ``run`` for about ``seconds`` of wall-clock or ``max_steps`` more transitions,
-    whichever comes first (checked every ``chunk_steps`` transitions, default 64 vector
-    steps), on ``settings.torch_threads`` torch threads."""
-    chunk = chunk_steps or 64 * run.settings.num_envs
-    target = None if max_steps is None else run.model.num_timesteps + int(max_steps)
+class _Deadline(BaseCallback):
+    """Ends ``learn`` at the first env step past a monotonic-clock deadline."""
+
+    def __init__(self, deadline: float):
+        super().__init__()
+        self.deadline = deadline
+
+    def _on_step(self) -> bool:
+        return time.monotonic() < self.deadline
+
+
+def train_for(run: OffPolicyRun, seconds: float, max_steps: int | None = None) -> OffPolicyRun:
+    """Continue ``run`` for ``seconds`` of wall-clock or ``max_steps`` more transitions,
+    whichever comes first, on ``settings.torch_threads`` torch threads. The clock is checked
+    at every vector step (a gradient step overshoots it by at most its own duration)."""
     prev = th.get_num_threads()
     th.set_num_threads(run.settings.torch_threads)
     t0 = time.monotonic()
     try:
-        while time.monotonic() - t0 < seconds and (target is None or run.model.num_timesteps < target):
-            n = chunk if target is None else min(chunk, target - run.model.num_timesteps)
-            run.model.learn(total_timesteps=n, reset_num_timesteps=False, progress_bar=False)
+        n = int(max_steps) if max_steps is not None else 10**12
+        if n > 0 and seconds > 0:
+            run.model.learn(total_timesteps=n, callback=_Deadline(t0 + seconds), reset_num_timesteps=False,
+                            progress_bar=False)
     finally:
         th.set_num_threads(prev)
         run.wall_clock_s += time.monotonic() - t0

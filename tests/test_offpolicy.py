@@ -62,8 +62,10 @@ def test_learner_trains_on_the_tracking_env_and_acts_on_full_observations(nailgu
     env = TrackingVecEnv([ref], 2, EnvConfig(action_mode="reference_residual"), seed=0)
     run = offpolicy.start(env, settings, seed=0)
     try:
-        offpolicy.train_for(run, 60.0, max_steps=24, chunk_steps=8)
+        offpolicy.train_for(run, 60.0, max_steps=24)
         assert run.num_timesteps == 24 and run.wall_clock_s > 0
+        offpolicy.train_for(run, 0.0, max_steps=24)             # no time left: nothing happens
+        assert run.num_timesteps == 24
         assert run.model.replay_buffer.observations.shape[-1] == env.actor_obs_dim   # never the privileged part
         assert run.model._n_updates > 0                    # it learned, not only collected
         full = np.zeros((3, env.observation_space.shape[0]), np.float32)
