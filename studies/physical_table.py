@@ -41,11 +41,36 @@ def group_logs(logs, overrides) -> dict[str, list[str]]:
     return groups
 
 
-def main(argv=None) -> int:
+def write_table(groups: dict[str, list[str]], out: Path, stem: str | None = None,
+                notes: list[str] = ()) -> tuple[Path, "pd.DataFrame"]:
+    """Table 6 of the logs grouped by motion: ``<stem>.md`` (``notes`` added as header lines
+    above the table) and ``<stem>.csv``, written atomically; returns (md path, rows)."""
     import pandas as pd
 
     from roofopt_rl.physical_eval import physical_table, physical_table_markdown
 
+    rows = physical_table(groups)
+    sources = sorted({s for r in rows for s in r["sources"]})
+    stem = stem or f"physical_{'_'.join(sources)}"
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / f"{stem}.md"
+    df = pd.DataFrame([{"motion": r["motion"], "trials": r["trials"], "trials_empty": r["trials_empty"],
+                        "duration_s": r["duration_s"], "mpjpe_b_mm": r["mpjpe_b_mm"], "mpjpe_b_std": r["mpjpe_b_std"],
+                        "joint_rmse_all_rad": r["joint_rmse_rad"]["all"], "sources": "+".join(r["sources"])}
+                       for r in rows])
+    text = physical_table_markdown(rows).splitlines()
+    if notes:
+        cut = next((i for i, line in enumerate(text) if line.startswith("|")), len(text))
+        text = text[:cut] + list(notes) + [""] + text[cut:]
+    for path, body in ((md, "\n".join(text) + "\n"), (out / f"{stem}.csv", df.to_csv(index=False))):
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(body)
+        tmp.replace(path)
+    return md, df
+
+
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("logs", nargs="*")
     ap.add_argument("--motion", action="append", default=[], help="NAME=LOG[,LOG...]")
@@ -53,20 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--stem", default=None, help="output file stem (default physical_<source>)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    rows = physical_table(group_logs(args.logs, args.motion))
-    sources = sorted({s for r in rows for s in r["sources"]})
-    stem = args.stem or f"physical_{'_'.join(sources)}"
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    md = out / f"{stem}.md"
-    df = pd.DataFrame([{"motion": r["motion"], "trials": r["trials"], "trials_empty": r["trials_empty"],
-                        "duration_s": r["duration_s"], "mpjpe_b_mm": r["mpjpe_b_mm"], "mpjpe_b_std": r["mpjpe_b_std"],
-                        "joint_rmse_all_rad": r["joint_rmse_rad"]["all"], "sources": "+".join(r["sources"])}
-                       for r in rows])
-    for path, text in ((md, physical_table_markdown(rows)), (out / f"{stem}.csv", df.to_csv(index=False))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+    md, df = write_table(group_logs(args.logs, args.motion), Path(args.out), args.stem)
     print(json.dumps({"table": str(md), "rows": df.to_dict("records")}, default=float) if args.json else md.read_text())
     return 0
 

@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         actor = onnx_actor(export_run(args.run, Path(tmp) / "actor.onnx"))
     deploy = DeployConfig.from_metadata(actor.metadata)
-    trials, groups = [], []
+    trials, groups = [], {}
     for motion in args.motions:
         clip = motion_clip(motion, runs)
         ref = reference_from_entry(clip.entry())
@@ -138,27 +138,14 @@ def main(argv=None) -> int:
             trials.append({"motion": motion, "trial": k,
                            **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=not args.no_hoist)})
             paths.append(str(path))
-        groups.append(f"{motion}={','.join(paths)}")
-    argv_table = [a for g in groups for a in ("--motion", g)] + ["--out", args.out, "--stem", args.stem, "--json"]
-    import contextlib
-    import io
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        physical_table.main(argv_table)
-    table = json.loads(buf.getvalue().strip().splitlines()[-1])
-    md = Path(table["table"])
-    header = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
-              f"policy {args.run}, {'hoisted' if not args.no_hoist else 'free-standing'}; "
-              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
-              f"(`python studies/sim_trials.py --run {args.run}`).",
-              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + "."]
-    text = md.read_text().splitlines()
-    cut = next((i for i, line in enumerate(text) if line.startswith("|")), len(text))
-    tmp_md = md.with_name(md.name + ".tmp")
-    tmp_md.write_text("\n".join(text[:cut] + header + [""] + text[cut:]) + "\n")
-    tmp_md.replace(md)
-    print(json.dumps({"table": str(md), "rows": table["rows"], "trials": trials}, default=float)
+        groups[motion] = paths
+    notes = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
+             f"policy {args.run}, {'hoisted' if not args.no_hoist else 'free-standing'}; "
+             f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
+             f"(`python studies/sim_trials.py --run {args.run}`).",
+             "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + "."]
+    md, df = physical_table.write_table(groups, Path(args.out), args.stem, notes)
+    print(json.dumps({"table": str(md), "rows": df.to_dict("records"), "trials": trials}, default=float)
           if args.json else md.read_text())
     return 0
 
