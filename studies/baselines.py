@@ -141,7 +141,8 @@ def main(argv=None) -> int:
     df_p = pd.DataFrame(pure_rl_rows(results), columns=cols_p, dtype=object)
     header = grid.common_header("Table 5: baselines (SYNTHETIC data)", args.budget, args.minutes, args.seeds,
                                 time.time() - t0, f"synthetic library, variant A of {', '.join(args.train_types)} "
-                                f"at {FLAT_PITCH} deg for training, uphill at {ROOF_PITCH} deg for evaluation")
+                                f"at {FLAT_PITCH} deg for training, uphill at {ROOF_PITCH} deg for evaluation",
+                                note=args.note)
     header += [grid.missing_note(results), grid.cost_note(results),
                "- The zero-shot tracker STANDS IN FOR SONIC (whose weights are not available): trained from "
                "scratch by this toolkit on unrefined near-flat-ground motions; two deterministic episodes "

@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     header = grid.common_header("Table 4: cross-task C vs D (SYNTHETIC data)", args.budget, args.minutes,
                                 args.seeds, time.time() - t0,
                                 "synthetic hammering (12 cm) and pushing (18.5 cm) task clips at 17 deg, generator seed 0",
-                                base=base and "models/base_policy/")
+                                base=base and "models/base_policy/", note=args.note)
     header += [base_line(base), f"- Training wall-clock of the jobs: {df['train_wall_s'].sum():.0f} s in all "
                f"({df['train_steps'].sum():,} steps).", grid.missing_note(results),
                grid.cost_note(results)]

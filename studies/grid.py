@@ -241,7 +241,7 @@ def paper_numbers() -> dict:
 
 
 def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s: float, data: str,
-                  base: str | None = None) -> list[str]:
+                  base: str | None = None, note: str | None = None) -> list[str]:
     from roofopt_rl import learning
 
     b = learning.get_budget(budget)
@@ -257,6 +257,8 @@ def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s:
              f"wall-clock of this script {wall_s:.0f} s (finished jobs are reused, not rerun)."]
     if base:
         lines.append(f"- Policies FINE-TUNED from the common base policy {base} (the paper trains each from scratch).")
+    if note:
+        lines.append(f"- Note: {note}")
     return lines
 
 
@@ -269,7 +271,7 @@ def cost_note(results: list[dict]) -> str:
     n = len(results)
     cpu_h = n * learning.CPU.time_limit_s / 3600.0
     paper = learning.PAPER.total_timesteps
-    text = (f"- A full run of this table: {n} jobs; `cpu` preset {n} x {learning.CPU.time_limit_s / 60:g} min = "
+    text = (f"- A full run of this table: {n} job{'s' if n != 1 else ''}; `cpu` preset {n} x {learning.CPU.time_limit_s / 60:g} min = "
             f"{cpu_h:.1f} h on this machine (serial); `paper` preset {n} x {paper:.2e} = {n * paper:.2e} steps "
             "(a GPU cluster)")
     done = [r for r in completed(results) if r["job"]["budget"] != "smoke" and r.get("train_wall_s")]
@@ -289,4 +291,5 @@ def add_common_args(ap) -> None:
     ap.add_argument("--retries", type=int, default=1)
     ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
+    ap.add_argument("--note", default=None, help="a line for the table's header (how the jobs were run)")
     ap.add_argument("--json", action="store_true")

@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     results = grid.run_grid(js, runs, backend=args.backend, address=args.address, retries=args.retries)
     data = (f"synthetic multi-slope library, repetition 1 of {', '.join(args.motion_types)} for training, "
             "uphill repetition 2 for the slope matrix; generator seed 0")
-    common = grid.common_header("", args.budget, args.minutes, args.seeds, time.time() - t0, data)[2:]
+    common = grid.common_header("", args.budget, args.minutes, args.seeds, time.time() - t0, data, note=args.note)[2:]
     common.append("- Trained from scratch (not from the base policy, which saw every pitch).")
     common += [grid.missing_note(results), grid.cost_note(results)]
     common.append("- Paper: its numbers are the paper_* columns (measured on its recordings, not on this data).")

@@ -115,7 +115,7 @@ def main(argv=None) -> int:
     header = grid.common_header("Table 3: nailgun ablation, policy level (SYNTHETIC data)", args.budget,
                                 args.minutes, args.seeds, time.time() - t0,
                                 "the synthetic nailgun clip (17 deg platform, 25 cm clearance), generator seed 0",
-                                base=base and "models/base_policy/")
+                                base=base and "models/base_policy/", note=args.note)
     header += [base_line(base), f"- Training wall-clock of the jobs: {df['train_wall_s'].sum():.0f} s in all "
                f"({df['train_steps'].sum():,} steps).", grid.missing_note(results), grid.cost_note(results),
                paper_line("nailgun_ablation", [METHODS[c] for c in args.conditions]),

@@ -73,12 +73,14 @@ def test_cross_task_smoke(runs, tmp_path):
     import cross_task
 
     assert cross_task.main(["--budget", "smoke", "--tasks", "pushing", "--conditions", "D", "--seeds", "1",
-                            "--backend", "serial", "--base", "none", "--runs", str(runs), "--out", str(tmp_path)]) == 0
+                            "--backend", "serial", "--base", "none", "--runs", str(runs), "--out", str(tmp_path),
+                            "--note", "one job, a wiring check"]) == 0
     df, md = _table(tmp_path / "cross_task_smoke.csv",
                     ["clip", "method", "seed", "train_steps", "train_wall_s", "hoist_at_end", "completed",
                      "survived_s", "e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success"])
     assert list(df["clip"]) == ["pushing_17deg"]
     assert "pushing_18.5cm D-Complete" in md
+    assert "- Note: one job, a wiring check" in md and "A full run of this table: 1 job;" in md
 
 
 def test_motion_coverage_and_slope_matrix_smoke(runs, tmp_path):
