@@ -4,7 +4,8 @@ The paper's Table 6 comes from trials on a real G1 (hoisted, on the lab platform
 script runs the same chain in simulation so that every link before the robot is
 exercised with a trained policy: export the run's actor to ONNX, start the sim bridge
 (DDS over loopback, hoisted like the physical tests) at each reference's first pose, and
-drive the hardware runner (roofopt_rl.runner.PolicyRunner, the default safety layer)
+drive the hardware runner (roofopt_rl.runner.PolicyRunner, the default safety layer; the
+bridge in its own process, as the robot is its own computer)
 through the operator's sequence (interpolate to the default pose -> HOLD -> start the
 policy -> stop when the reference ends); one run log per trial; then the table by
 ``studies/physical_table.py`` from those logs. Its numbers are SIMULATED on SYNTHETIC
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -31,6 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import grid  # noqa: E402
+import numpy as np  # noqa: E402
 
 # paper motion -> (how to build its synthetic clip, trials in the paper)
 MOTIONS = {
@@ -50,19 +53,41 @@ def motion_clip(motion: str, runs: Path):
     return library_clip(name, runs) if kind == "library" else task_clip(name, runs)
 
 
-def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: bool = True) -> dict:
-    """One trial on a fresh sim bridge; returns how it ended. The operator: interpolate after
-    SETTLE_TICKS, start the policy once HOLD is reached, stop it when the reference ends."""
+def serve_bridge(roof_spec: dict, pose: tuple, hoist: bool, seed: int, ready, stop) -> None:
+    """The sim bridge in its own process (as on the lab's machine the robot is its own
+    computer): hoisted at ``pose`` = (p_W, quat_W, joints), real time until ``stop`` is set."""
     from roofopt.geometry import Roof
+    from roofopt_rl.sim_bridge import SimBridge
+
+    bridge = SimBridge(Roof.from_spec(roof_spec), hoist=hoist, seed=seed)
+    bridge.set_base_pose(*pose)
+    bridge.start()
+    ready.set()
+    try:
+        stop.wait()
+    finally:
+        bridge.close()
+
+
+def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: bool = True) -> dict:
+    """One trial on a fresh sim bridge (its own process); returns how it ended. The operator:
+    interpolate after SETTLE_TICKS, start the policy once HOLD is reached, stop it when the
+    reference ends."""
+    import multiprocessing as mp
+
     from roofopt_rl.runlog import RunLogWriter
     from roofopt_rl.runner import DdsIO, PolicyRunner
     from roofopt_rl.safety import Mode, SafetyConfig
-    from roofopt_rl.sim_bridge import SimBridge
 
     safety = SafetyConfig.for_g1()
-    bridge = SimBridge(Roof.from_spec(ref.roof_spec), hoist=hoist, seed=seed)
-    bridge.set_base_pose(ref.root_pos[0], ref.root_quat[0], ref.joint_pos[0])
+    ctx = mp.get_context("spawn")
+    ready, stop = ctx.Event(), ctx.Event()
+    pose = (np.asarray(ref.root_pos[0]), np.asarray(ref.root_quat[0]), np.asarray(ref.joint_pos[0]))
+    bridge = ctx.Process(target=serve_bridge, args=(ref.roof_spec, pose, hoist, seed, ready, stop), daemon=True)
     bridge.start()
+    if not ready.wait(60.0):
+        bridge.terminate()
+        raise RuntimeError("the sim bridge process did not start within 60 s")
     io = DdsIO(1)
     script = {"ticks": 0, "started": False, "stopped_at": None, "end": None}
 
@@ -76,8 +101,10 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         elif mode is Mode.POLICY and runner.k >= ref.num_frames - 1:
             runner.operator("stop")
             script["stopped_at"], script["end"] = script["ticks"], "reference completed"
-        elif script["started"] and mode not in (Mode.POLICY, Mode.HOLD) and script["end"] is None:
-            script["stopped_at"], script["end"] = script["ticks"], f"safety: {mode.name}"
+        elif mode is Mode.DAMPING and script["end"] is None:      # latched: the trial is over
+            why = next((tr.reason for tr in reversed(runner.monitor.transitions) if tr.target is mode), "")
+            where = "" if script["started"] else " before the policy started"
+            script["stopped_at"], script["end"] = script["ticks"], f"damping{where} ({why})"
         if script["stopped_at"] is not None and script["ticks"] >= script["stopped_at"] + STOP_TICKS:
             raise StopIteration
 
@@ -92,11 +119,16 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
                 pass
             finally:
                 runner.shutdown(seconds=0.2)
-            transitions = [str(t) for t in runner.monitor.transitions][-6:]
+            transitions = [f"{t.source.name}->{t.target.name}: {t.reason}" for t in runner.monitor.transitions]
     finally:
         io.close()
-        bridge.close()
-    return {"log": str(log_path), "end": script["end"] or "time limit", "transitions": transitions}
+        stop.set()
+        bridge.join(10.0)
+        if bridge.is_alive():
+            bridge.terminate()
+    if script["end"] is None:
+        script["end"] = "policy never started" if not script["started"] else "time limit"
+    return {"log": str(log_path), "end": script["end"], "transitions": transitions}
 
 
 def main(argv=None) -> int:
@@ -143,7 +175,9 @@ def main(argv=None) -> int:
              f"policy {args.run}, {'hoisted' if not args.no_hoist else 'free-standing'}; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
              f"(`python studies/sim_trials.py --run {args.run}`).",
-             "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + "."]
+             "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + ".",
+             "- The sim bridge runs in its own process, DDS over loopback, on the same "
+             f"{os.cpu_count()}-core machine as the runner; the safety layer is the robot's, unrelaxed."]
     md, df = physical_table.write_table(groups, Path(args.out), args.stem, notes)
     print(json.dumps({"table": str(md), "rows": df.to_dict("records"), "trials": trials}, default=float)
           if args.json else md.read_text())
