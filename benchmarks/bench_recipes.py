@@ -19,7 +19,7 @@ after the same number of transitions (``--eval-every`` PPO iterations' worth).
 
 Usage: python benchmarks/bench_recipes.py [--minutes 0.45] [--recipes ...] [--learners ppo sac tqc] [--json]
 (the default budget keeps the whole benchmark under 2 minutes and shows little; the
-figures quoted in the issue notes come from --minutes 5).
+figures quoted in the README and issue notes come from --minutes 2 and 3).
 """
 
 import argparse
