@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from roofopt_rl.recipes import RECIPES, evaluation_config, recipe  # noqa: E402
 
 CRITERION_S = 10.0
+DEFAULT_RECIPES = ("paper_scratch", "residual_ff", "residual_ff_balance")
 
 
 def survival_s(policy, ref, env_over) -> float:
@@ -127,7 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=0.45, help="training wall-clock per recipe")
     ap.add_argument("--eval-every", type=int, default=10, help="iterations between evaluations")
     ap.add_argument("--envs", type=int, default=64)
-    ap.add_argument("--recipes", nargs="+", default=list(RECIPES), choices=list(RECIPES))
+    # the default three keep the benchmark under 2 minutes; --recipes lists any of RECIPES
+    ap.add_argument("--recipes", nargs="+", default=list(DEFAULT_RECIPES), choices=list(RECIPES))
     ap.add_argument("--learners", nargs="+", default=["ppo"], choices=["ppo", "sac", "tqc"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
