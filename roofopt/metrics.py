@@ -135,12 +135,13 @@ def force_line_margins(motion: RobotMotion, spec: TaskSpec, smooth_s: float = 0.
     com = savgol_filter(com_raw, win, 3, axis=0)
     acc = savgol_filter(com_raw, win, 3, deriv=2, delta=1.0 / motion.fps, axis=0)
     # every contact the support plan names: the feet's sole points and, while kneeling, the knee patches
-    contacts, masks = {}, {}
-    for side in ("left", "right"):
-        foot, knee = pts.foot_bodies[side], pts.knee_bodies[side]
-        contacts[side] = kin.points_W(q, {foot: pts.sole_points[foot]})[foot]
-        contacts[side + "_knee"] = kin.points_W(q, {knee: pts.knee_patch_vertices[side]})[knee]
-        masks[side], masks[side + "_knee"] = spec.support_mask(side), spec.knee_mask(side)
+    bodies = {side: pts.foot_bodies[side] for side in ("left", "right")}
+    bodies.update({side + "_knee": pts.knee_bodies[side] for side in ("left", "right")})
+    p_W = kin.points_W(q, {pts.foot_bodies[s]: pts.sole_points[pts.foot_bodies[s]] for s in ("left", "right")}
+                       | {pts.knee_bodies[s]: pts.knee_patch_vertices[s] for s in ("left", "right")})
+    contacts = {c: p_W[b] for c, b in bodies.items()}
+    masks = {**{s: spec.support_mask(s) for s in ("left", "right")},
+             **{s + "_knee": spec.knee_mask(s) for s in ("left", "right")}}
     out = np.full(T, np.nan)
     for t in range(min(T, spec.num_frames)):
         sup = [contacts[c][t] for c in contacts if masks[c][t]]

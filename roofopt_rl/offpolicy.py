@@ -42,9 +42,10 @@ class OffPolicySettings:
     learning_rate: float = 3e-4
     buffer_size: int = 200_000         # transitions (~1.7 GB of float32 actor observations, obs + next)
     batch_size: int = 256
-    # One gradient step (actor + two critics, 1,045-wide inputs, batch 256) took 0.05-0.2 s on
-    # the 2 cores (measured; the higher figure with other jobs running), so update-to-data is
-    # what wall-clock buys: 1/16 already costs ~5x PPO's compute per sample.
+    # One gradient step (actor + two critics, 1,045-wide inputs, batch 256) took 0.19 s on the
+    # 2 cores with another training job running (measured; not measured on a quiet machine), and
+    # 4 steps per 16 transitions ran 8 transitions/s there, so update-to-data is what wall-clock
+    # buys: at 1/16 the benchmark measured 450-560 transitions/s against PPO's 1,800-2,080.
     train_freq: int = 1                # vector steps between updates
     gradient_steps: int = 1            # per update: 1 gradient step (batch 256) per 16 transitions
     learning_starts: int = 2_000       # transitions of random actions before the first update
@@ -141,8 +142,11 @@ class OffPolicyRun:
     model: object
     vecnorm: VecNormalize
     settings: OffPolicySettings
-    num_timesteps: int = 0
-    wall_clock_s: float = 0.0
+    wall_clock_s: float = 0.0          # training time so far (setup not counted)
+
+    @property
+    def num_timesteps(self) -> int:
+        return int(self.model.num_timesteps)
 
 
 def start(venv: VecEnv, settings: OffPolicySettings, seed: int) -> OffPolicyRun:
@@ -176,7 +180,6 @@ def train_for(run: OffPolicyRun, seconds: float, max_steps: int | None = None) -
     finally:
         th.set_num_threads(prev)
         run.wall_clock_s += time.monotonic() - t0
-        run.num_timesteps = int(run.model.num_timesteps)
     return run
 
 

@@ -43,7 +43,7 @@ def force_line_columns(motion, spec) -> dict:
     from roofopt.metrics import force_line_margins
 
     m = force_line_margins(motion, spec)
-    m = m[np.isfinite(m) | np.isneginf(m)]
+    m = m[~np.isnan(m)]                  # frames with a support (-inf: a pull is needed)
     return {"force_line_outside_pct": 100.0 * float(np.mean(m < 0)) if len(m) else None,
             "force_line_p5_cm": 100.0 * float(np.percentile(np.maximum(m, -1.0), 5)) if len(m) else None}
 
