@@ -1,0 +1,158 @@
+"""Contacts of the whole-body QP: the surface pushes on a body at a set of points.
+
+Each contact point carries a force f_i in W (3 QP variables). Hard constraints:
+- the contact does not move: J qdd + Jdot qdot = -kd v (a planar foot: its 6-D body
+  acceleration; a point contact: the point's 3-D acceleration);
+- friction: a linearized (inner) pyramid about the surface normal n,
+  |f . t_k| <= mu / sqrt(2) f . n for the two tangents t_k;
+- unilateral and bounded normal force: f_min <= f . n <= f_max * ramp, where ``ramp``
+  (0..1) lets the planner unload a contact before lift-off and load it after touch-down.
+
+A planar foot uses the four corners of its sole (the G1's four foot spheres, as the
+simulation collides them), so its centre of pressure can move anywhere in the sole
+rectangle and no further.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from .plant import Dynamics
+from .tasks import orientation_error_W
+
+
+def skew(r: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+
+
+def tangent_basis(n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = n_W / np.linalg.norm(n_W)
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(n, t1)
+
+
+class Contact:
+    """Common part: normal, friction, force bounds and the ramp. Subclasses give the points
+    and the no-motion constraint rows."""
+
+    name = "contact"
+    num_points = 0
+
+    def __init__(self, mu: float, f_min_n: float = 0.0, f_max_n: float = 1000.0, kd: float = 20.0):
+        self.mu, self.f_min_n, self.f_max_n, self.kd = mu, f_min_n, f_max_n, kd
+        self.n_W = np.array([0.0, 0.0, 1.0])
+        self.ramp = 1.0
+
+    def set_normal(self, n_W) -> None:
+        self.n_W = np.asarray(n_W, float) / np.linalg.norm(n_W)
+
+    def point_jacobians(self, dyn: Dynamics) -> np.ndarray:
+        """(P, 3, nv) translational Jacobians of the contact points."""
+        raise NotImplementedError
+
+    def motion_rows(self, dyn: Dynamics) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b): A qdd = b keeps the contact still."""
+        raise NotImplementedError
+
+    def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(C (R, 3P), lo (R,), hi (R,)): friction pyramid and normal bounds on this
+        contact's stacked point forces."""
+        t1, t2 = tangent_basis(self.n_W)
+        mu = self.mu / np.sqrt(2.0)
+        P = self.num_points
+        C = np.zeros((5 * P, 3 * P))
+        lo = np.full(5 * P, -np.inf)
+        hi = np.zeros(5 * P)
+        for i in range(P):
+            s = slice(3 * i, 3 * i + 3)
+            C[5 * i + 0, s] = t1 - mu * self.n_W
+            C[5 * i + 1, s] = -t1 - mu * self.n_W
+            C[5 * i + 2, s] = t2 - mu * self.n_W
+            C[5 * i + 3, s] = -t2 - mu * self.n_W
+            C[5 * i + 4, s] = self.n_W
+            lo[5 * i + 4] = self.f_min_n * self.ramp
+            hi[5 * i + 4] = self.f_max_n * self.ramp / P
+        return C, lo, hi
+
+    def friction_usage(self, f: np.ndarray) -> float:
+        """Largest |f_t| / (mu f_n) over the points (1: on the cone's edge)."""
+        f = f.reshape(-1, 3)
+        fn = f @ self.n_W
+        ft = np.linalg.norm(f - fn[:, None] * self.n_W, axis=1)
+        return float(np.max(ft / np.maximum(self.mu * fn, 1e-6))) if len(f) else 0.0
+
+
+class PlanarContact(Contact):
+    """A foot flat on a surface: four sole corners in the body frame.
+
+    The QP's corners are the sole's shrunk by ``corner_scale`` toward its centre: with the
+    full rectangle the optimum puts the centre of pressure on the sole's edge, where the
+    simulated foot starts to roll. The contact holds the foot at its anchor (where it
+    touched down, its sole turned flat on the surface) with a stiff PD, so a foot that
+    rolled or slid a little is brought back instead of only stopped."""
+
+    def __init__(self, body: int, name: str, corners_B: np.ndarray, mu: float, corner_scale: float = 0.8,
+                 kp: float = 100.0, **kw):
+        super().__init__(mu, **kw)
+        self.body, self.name, self.kp = body, name, kp
+        corners_B = np.asarray(corners_B, float)
+        c = corners_B.mean(axis=0)
+        self.corners_B = c + corner_scale * (corners_B - c)
+        self.num_points = len(self.corners_B)
+        self.p_anchor, self.R_anchor = None, None
+
+    def anchor(self, dyn: Dynamics, flat: bool = True) -> None:
+        """Anchor the contact at the foot's current place, flat on the surface (normal n_W)
+        unless ``flat`` is False."""
+        p, R = dyn.pose(self.body)
+        if not flat:
+            self.p_anchor, self.R_anchor = p, R
+            return
+        z = self.n_W
+        x = R[:, 0] - (R[:, 0] @ z) * z
+        x /= np.linalg.norm(x)
+        self.p_anchor, self.R_anchor = p, np.column_stack([x, np.cross(z, x), z])
+
+    def corners_W(self, dyn: Dynamics) -> np.ndarray:
+        p, R = dyn.pose(self.body)
+        return p + self.corners_B @ R.T
+
+    def point_jacobians(self, dyn):
+        Jv, Jw = dyn.body_jacobian(self.body)
+        p, _ = dyn.pose(self.body)
+        return np.stack([Jv - skew(c - p) @ Jw for c in self.corners_W(dyn)])
+
+    def motion_rows(self, dyn):
+        Jv, Jw = dyn.body_jacobian(self.body)
+        J = np.vstack([Jv, Jw])
+        b = -dyn.body_drift(self.body) - self.kd * (J @ dyn.qvel)
+        if self.p_anchor is not None:
+            p, R = dyn.pose(self.body)
+            b[:3] += self.kp * (self.p_anchor - p)
+            b[3:] += self.kp * orientation_error_W(self.R_anchor, R)
+        return J, b
+
+
+class PointContact(Contact):
+    """A single point on a surface (a knee patch, a bracing hand): a site of the model."""
+
+    num_points = 1
+
+    def __init__(self, site: int, name: str, mu: float, **kw):
+        super().__init__(mu, **kw)
+        self.site, self.name = site, name
+
+    def point_jacobians(self, dyn):
+        J = np.zeros((3, dyn.nv))
+        mujoco.mj_jacSite(dyn.model, dyn.data, J, None, self.site)
+        return J[None]
+
+    def motion_rows(self, dyn):
+        J = self.point_jacobians(dyn)[0]
+        body = int(dyn.model.site_bodyid[self.site])
+        jp = np.zeros((3, dyn.nv))
+        mujoco.mj_jacDot(dyn.model, dyn.data, jp, None, dyn.data.site_xpos[self.site], body)
+        return J, -jp @ dyn.qvel - self.kd * (J @ dyn.qvel)

@@ -1,0 +1,488 @@
+"""Execute a reference in MuJoCo physics with the whole-body QP: no learning.
+
+:func:`execute` runs one reference from its first frame: the robot starts in the
+reference's first pose with its support feet on their surfaces, holds it for
+``settle_s`` (MuJoCo's soft contacts carry no load on the first step), then follows the
+reference in real time at the control rate. Each tick:
+
+1. the controller reads the (optionally delayed) measured state into its own model;
+2. contacts are those the schedule plans *and* the simulation confirms (a foot becomes a
+   contact at touch-down, not at the planned instant); forces ramp down before lift-off;
+3. tasks get their targets: CoM from the balance planner, pelvis and torso orientation,
+   swing feet and hands along the reference, posture toward the reference joints;
+4. the QP gives joint accelerations, contact forces and torques; the command is written
+   as the SDK's (q, dq, kp, kd, tau) per motor and applied through the motor model.
+
+Every 50 Hz frame the env's own termination rules (:mod:`roofopt_rl.terminations`)
+decide a fall. The result (:class:`ExecutionResult`) keeps states at 50 Hz, per-tick
+torques, contact forces and QP status, the paper's metrics of what was executed, and
+where it failed, the first failing time and its cause.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import mujoco
+import numpy as np
+
+from roofopt import g1
+from roofopt.geometry import Roof
+from roofopt.motion import RobotMotion, atomic_savez
+from roofopt_rl.batch import TRACKED_LINKS
+from roofopt_rl.reference import PolicyReference
+from roofopt_rl.terminations import TerminationConfig, terminations
+
+from .contacts import Contact, PlanarContact, PointContact
+from .planner import ComPlan, ContactSchedule, ReferenceTrack, plan_com
+from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
+from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, WholeBodyQP
+from .tasks import ComTask, FrameTask, OrientationTask, PositionTask, PostureTask
+
+SIDES = ("left", "right")
+STATUS_CODES = {STATUS_OK: 0, STATUS_SOFT_CONTACTS: 1, STATUS_INFEASIBLE: 2}
+# contact slots of the per-tick force record: 4 corners per foot, then one point per knee
+FORCE_SLOTS = ("left_foot",) * 4 + ("right_foot",) * 4 + ("left_knee", "right_knee")
+
+CONTACT_NAMES = ("left_foot", "right_foot", "left_knee", "right_knee")
+FAILURE_CAUSES = ("qp_infeasible", "torque_limit_saturated", "friction_cone_saturated",
+                  "com_task_residual_growing", "fall")
+
+
+@dataclass(frozen=True)
+class Push:
+    """A force on the pelvis: ``force_W`` (N) from ``t_s`` for ``duration_s``."""
+
+    t_s: float
+    force_W: tuple[float, float, float]
+    duration_s: float = 0.1
+
+
+@dataclass(frozen=True)
+class PlantPerturbation:
+    """How the simulated robot differs from the controller's model."""
+
+    friction: float | None = None   # terrain sliding friction (the scene's default 1.0)
+    mass_scale: float = 1.0         # every robot link's mass and inertia
+    latency_s: float = 0.0          # command latency (applied that much later)
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    control_dt_s: float = CONTROL_DT_S
+    noslip_iterations: int = 3        # see plant.torque_plant: soft contacts creep without it
+    settle_s: float = 0.5
+    mu: float = 0.6                   # friction the controller plans with (below the scene's)
+    contact_ramp_s: float = 0.06
+    contact_kp: float = 100.0          # foot contacts held at their touch-down anchor
+    contact_kd: float = 20.0
+    sole_scale: float = 0.8            # the QP's sole rectangle relative to the real one
+    flatten_anchor: bool = True        # the anchor's sole flat on the surface
+    com_kp: float = 100.0
+    com_kd: float = 20.0
+    w_com: float = 10.0
+    w_orientation: float = 1.0
+    orientation_kp: float = 100.0
+    orientation_kd: float = 20.0
+    w_swing_foot: float = 1.0
+    foot_kp: float = 400.0
+    foot_kd: float = 40.0
+    w_task_hand: float = 1.0
+    w_other_hand: float = 0.05
+    hand_kp: float = 200.0
+    hand_kd: float = 30.0
+    w_posture: float = 1e-2
+    w_force: float = 1e-5             # contact-force regularization (spreads the load)
+    posture_kp: float = 100.0
+    posture_kd: float = 20.0
+    balance_planner: bool = True      # False: the CoM task follows the reference's own CoM
+    planner_margin_m: float = 0.015
+    planner_transfer_s: float = 0.25
+    touchdown_confirm: bool = True    # a planned contact starts when the sim reports contact
+    touchdown_reach_m: float = 0.02   # a late foot reaches this far below its reference...
+    touchdown_reach_mps: float = 0.3  # ...and further at this speed until it touches
+    max_infeasible_ticks: int = 25    # consecutive infeasible QPs that end the run (50 ms)
+    terminations: TerminationConfig = field(default_factory=TerminationConfig)
+
+
+@dataclass
+class ExecutionResult:
+    """One execution of a reference: the artifact ``roofopt execute`` writes."""
+
+    name: str
+    fps: float                      # 50 Hz states
+    qpos: np.ndarray                # (F, nq) executed, from the clip's first frame
+    qvel: np.ndarray                # (F, nv)
+    com: np.ndarray                 # (F, 3) executed CoM, W
+    com_ref: np.ndarray             # (F, 3) the reference's CoM
+    com_plan: np.ndarray            # (F, 3) the balance planner's CoM
+    tick_dt_s: float
+    tau: np.ndarray                 # (K, 29) commanded feed-forward torque, SDK order
+    cmd_q: np.ndarray               # (K, 29) the SDK command's q, dq, kp, kd
+    cmd_dq: np.ndarray
+    cmd_kp: np.ndarray
+    cmd_kd: np.ndarray
+    contact_force: np.ndarray       # (K, 10, 3) W, FORCE_SLOTS order (0 where inactive)
+    qp_status: np.ndarray           # (K,) int8 STATUS_CODES
+    contact_active: np.ndarray      # (K, 4) bool, CONTACT_NAMES order
+    completed: bool
+    failure: dict                   # {} or {time_s, frame, cause, term}
+    metrics: dict
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def frames(self) -> int:
+        return len(self.qpos)
+
+    def executed_motion(self, roof_spec: dict, joint_qpos_adr: np.ndarray, free_qpos_adr: int,
+                        synthetic: bool) -> RobotMotion:
+        q = self.qpos
+        fa = free_qpos_adr
+        return RobotMotion(self.fps, q[:, fa:fa + 3], q[:, fa + 3:fa + 7], q[:, joint_qpos_adr],
+                           g1.robot_points().joint_names, {"roof": roof_spec, "synthetic": synthetic,
+                                                           "stage": "executed"})
+
+    def save(self, path) -> Path:
+        arrays = {k: v for k, v in asdict(self).items() if isinstance(v, np.ndarray)}
+        meta = {"name": self.name, "fps": self.fps, "tick_dt_s": self.tick_dt_s, "completed": self.completed,
+                "failure": self.failure, "metrics": self.metrics, "meta": self.meta}
+        return atomic_savez(path, kind=np.array("ExecutionResult"), meta_json=np.array(json.dumps(meta)), **arrays)
+
+    @classmethod
+    def load(cls, path) -> "ExecutionResult":
+        with np.load(path, allow_pickle=False) as z:
+            if "kind" not in z or str(z["kind"]) != "ExecutionResult":
+                raise ValueError(f"{path}: not an ExecutionResult file")
+            meta = json.loads(str(z["meta_json"]))
+            arrays = {k: z[k] for k in z.files if k not in ("kind", "meta_json")}
+        return cls(name=meta["name"], fps=meta["fps"], tick_dt_s=meta["tick_dt_s"], completed=meta["completed"],
+                   failure=meta["failure"], metrics=meta["metrics"], meta=meta["meta"], **arrays)
+
+
+class WholeBodyExecutor:
+    """The closed loop for one reference on its roof. The plant is the env's scene; the
+    controller's model is the nominal copy (before :class:`PlantPerturbation`)."""
+
+    def __init__(self, ref: PolicyReference, cfg: ExecutorConfig = ExecutorConfig(),
+                 perturbation: PlantPerturbation = PlantPerturbation(), pushes: tuple[Push, ...] = ()):
+        self.ref, self.cfg, self.perturbation, self.pushes = ref, cfg, perturbation, tuple(pushes)
+        self.roof = Roof.from_spec(ref.roof_spec)
+        self.model, self.info = torque_plant(self.roof, cfg.control_dt_s, noslip_iterations=cfg.noslip_iterations)
+        self.dyn = Dynamics(self.model, self.info)     # nominal copy, taken before perturbing
+        self._perturb(self.model, perturbation)
+        self.data = mujoco.MjData(self.model)
+        self.track = ReferenceTrack(ref, self.dyn.model, self.info)
+        self.schedule = ContactSchedule.from_reference(ref, cfg.contact_ramp_s)
+        self.plan: ComPlan = (plan_com(self.track, self.schedule, margin_m=cfg.planner_margin_m,
+                                       transfer_s=cfg.planner_transfer_s) if cfg.balance_planner
+                              else ComPlan(self.track.com, self.track.com_vel, self.track.com_acc,
+                                           self.track.com[:, :2], self.track.com[:, :2]))
+        self._build_tasks()
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _perturb(model: mujoco.MjModel, p: PlantPerturbation) -> None:
+        if p.friction is not None:
+            terrain = model.geom_bodyid == 0
+            model.geom_friction[terrain, 0] = p.friction
+            model.geom_friction[~terrain, 0] = p.friction
+        if p.mass_scale != 1.0:
+            robot = np.arange(1, model.nbody)
+            model.body_mass[robot] *= p.mass_scale
+            model.body_inertia[robot] *= p.mass_scale
+
+    def _body(self, name: str) -> int:
+        return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+
+    def _build_tasks(self) -> None:
+        c, info, pts = self.cfg, self.info, g1.robot_points()
+        self.com_task = ComTask(c.com_kp, c.com_kd, c.w_com)
+        self.orient = [OrientationTask(self._body(n), n, c.orientation_kp, c.orientation_kd, c.w_orientation)
+                       for n in ("pelvis", "torso_link")]
+        self.foot_body = {s: self._body(pts.foot_bodies[s]) for s in SIDES}
+        self.foot_task = {s: FrameTask(self.foot_body[s], f"{s}_foot", c.foot_kp, c.foot_kd, c.w_swing_foot)
+                          for s in SIDES}
+        hands = {s: pts.hand_bodies[s] for s in SIDES}
+        self.hand_link = hands
+        task_hand = {s: bool(self.ref.task_hand[k]) for k, s in enumerate(SIDES)}
+        self.hand_task = {s: PositionTask(self._body(hands[s]), f"{s}_hand", c.hand_kp, c.hand_kd,
+                                          c.w_task_hand if task_hand[s] else c.w_other_hand) for s in SIDES}
+        self.posture = PostureTask(info.joint_qpos_adr, info.joint_dof_adr, self.model.nv, c.posture_kp,
+                                   c.posture_kd, c.w_posture)
+        corners = {s: np.asarray(pts.sole_points[pts.foot_bodies[s]][:4], float) for s in SIDES}
+        self.foot_contact = {s: PlanarContact(self.foot_body[s], f"{s}_foot", corners[s], c.mu, c.sole_scale,
+                                              c.contact_kp, kd=c.contact_kd) for s in SIDES}
+        self.knee_contact = {s: PointContact(int(info.knee_site_ids[k]), f"{s}_knee", c.mu)
+                             for k, s in enumerate(SIDES)}
+        self.knee_body = {s: self._body(pts.knee_bodies[s]) for s in SIDES}
+        self.qp = WholeBodyQP(info.joint_dof_adr, info.effort_limit, self.model.nv, w_force=c.w_force)
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The reference's first pose, lowered or raised so its lowest planned contact point
+        touches its surface; at rest."""
+        info, ref = self.info, self.ref
+        qpos = self.model.qpos0.copy()
+        fa = info.free_qpos_adr
+        qpos[fa:fa + 3] = ref.root_pos[0]
+        qpos[fa + 3:fa + 7] = ref.root_quat[0] / np.linalg.norm(ref.root_quat[0])
+        qpos[info.joint_qpos_adr] = ref.joint_pos[0]
+        pts = [self.track.soles[0, k] for k in range(2) if self.schedule.feet[0, k]]
+        pts += [self.track.knee[0, k, None] for k in range(2) if self.schedule.knees[0, k]]
+        if not pts:
+            pts = [self.track.soles[0].reshape(-1, 3)]
+        gaps = self.roof.signed_gap(np.concatenate(pts))
+        qpos[fa + 2] -= float(np.min(gaps))
+        return qpos, np.zeros(self.model.nv)
+
+    # ------------------------------------------------------------------ one tick
+    def _in_contact(self) -> set[int]:
+        d = self.data
+        if d.ncon == 0:
+            return set()
+        geoms = d.contact.geom[:d.ncon]
+        return set(self.model.geom_bodyid[geoms.ravel()].tolist())
+
+    def _update_contacts(self, t_ref: float, touching: set[int]) -> list[Contact]:
+        active = []
+        for k, s in enumerate(SIDES):
+            for kind, contact, body in (("foot", self.foot_contact[s], self.foot_body[s]),
+                                        ("knee", self.knee_contact[s], self.knee_body[s])):
+                planned = self.schedule.planned(kind, k, t_ref)
+                was = self._active.get(contact.name, False)
+                now = planned and (was or not self.cfg.touchdown_confirm or body in touching)
+                if now and not was:
+                    p = (self.dyn.pose(body)[0] if kind == "foot" else self.dyn.site(contact.site))
+                    contact.set_normal(self.roof.surface_normal(p[:2]))
+                    if kind == "foot":
+                        contact.anchor(self.dyn, flat=self.cfg.flatten_anchor)
+                    self._loaded_at[contact.name] = t_ref
+                if now:
+                    up = np.clip((t_ref - self._loaded_at[contact.name]) / self.cfg.contact_ramp_s, 0.2, 1.0)
+                    contact.ramp = float(min(up, self.schedule.unload_ramp(kind, k, t_ref)))
+                    if contact.ramp <= 0.0:
+                        now = False
+                self._active[contact.name] = now
+                if now:
+                    active.append(contact)
+        return active
+
+    def _set_targets(self, t_ref: float, frozen: bool) -> list:
+        tr, c = self.track, self.cfg
+        z3 = np.zeros(3)
+        i, j, a = tr._ia(t_ref)
+        p_com = (1 - a) * self.plan.com[i] + a * self.plan.com[j]
+        p_com[2] = tr.sample(tr.com[:, 2], t_ref)
+        if frozen:
+            self.com_task.set_target(p_com, z3, z3)
+        else:
+            self.com_task.set_target(p_com, tr.sample(self.plan.com_vel, t_ref), tr.sample(self.plan.com_acc, t_ref))
+        tasks = [self.com_task]
+        for ot in self.orient:
+            name = self.model.body(ot.body).name
+            _, R = tr.link_pose(name, t_ref)
+            v, w, acc, dw = tr.link_motion(name, t_ref)
+            ot.set_target(R, z3 if frozen else w, z3 if frozen else dw)
+            tasks.append(ot)
+        for k, s in enumerate(SIDES):
+            if not self._active.get(f"{s}_foot", False):
+                name = g1.robot_points().foot_bodies[s]
+                p, R = tr.link_pose(name, t_ref)
+                v, w, acc, dw = tr.link_motion(name, t_ref)
+                if frozen:
+                    v = w = acc = dw = z3
+                late = self._late_s(k, t_ref)
+                if late > 0.0:
+                    # planned on the surface but not touching yet: reach down along the normal
+                    n = self.roof.surface_normal(p[:2])
+                    p = p - n * (c.touchdown_reach_m + c.touchdown_reach_mps * late)
+                    v = v - n * c.touchdown_reach_mps
+                self.foot_task[s].set_target(p, R, v, w, acc, dw)
+                tasks.append(self.foot_task[s])
+            name = self.hand_link[s]
+            p, _ = tr.link_pose(name, t_ref)
+            v, _, acc, _ = tr.link_motion(name, t_ref)
+            self.hand_task[s].set_target(p, z3 if frozen else v, z3 if frozen else acc)
+            tasks.append(self.hand_task[s])
+        zj = np.zeros(len(self.info.joint_names))
+        self.posture.set_target(tr.sample(tr.joint_pos, t_ref), zj if frozen else tr.sample(tr.joint_vel, t_ref),
+                                zj if frozen else tr.sample(tr.joint_acc, t_ref))
+        tasks.append(self.posture)
+        return tasks
+
+    def _late_s(self, side: int, t_ref: float) -> float:
+        """How long a planned foot contact has waited for its touch-down (0: not late)."""
+        m = self.schedule.feet[:, side]
+        i = self.track.frame(t_ref)
+        if not m[i]:
+            return 0.0
+        start = i
+        while start > 0 and m[start - 1]:
+            start -= 1
+        return max(0.0, t_ref - start / self.schedule.fps)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, max_s: float | None = None) -> ExecutionResult:
+        cfg, info, m, d = self.cfg, self.info, self.model, self.data
+        dt = cfg.control_dt_s
+        qpos0, qvel0 = self.initial_state()
+        d.qpos[:], d.qvel[:] = qpos0, qvel0
+        mujoco.mj_forward(m, d)
+        self._active, self._loaded_at = {}, {}
+        settle = int(round(cfg.settle_s / dt))
+        per_frame = int(round(1.0 / (self.ref.fps * dt)))
+        duration = self.ref.duration_s if max_s is None else min(max_s, self.ref.duration_s)
+        K = settle + int(round(duration / dt)) + 1
+        J = len(info.joint_names)
+        rec = {"tau": np.zeros((K, J), np.float32), "cmd_q": np.zeros((K, J), np.float32),
+               "cmd_dq": np.zeros((K, J), np.float32), "contact_force": np.zeros((K, len(FORCE_SLOTS), 3), np.float32),
+               "qp_status": np.zeros(K, np.int8), "contact_active": np.zeros((K, 4), bool)}
+        friction_use, torque_use, com_err = np.zeros(K), np.zeros(K), np.zeros(K)
+        frames_q, frames_v, frames_com = [], [], []
+        latency = int(round(self.perturbation.latency_s / dt))
+        queue: list[np.ndarray] = []
+        pelvis = self._body("pelvis")
+        failure, term_name = {}, None
+        infeasible_run = 0
+        t_wall = time.perf_counter()
+        k_done = 0
+        for k in range(K):
+            frozen = k < settle
+            t_ref = 0.0 if frozen else (k - settle) * dt
+            # record the 50 Hz state at the start of each reference frame
+            if not frozen and (k - settle) % per_frame == 0:
+                frames_q.append(d.qpos.copy())
+                frames_v.append(d.qvel.copy())
+                frames_com.append(d.subtree_com[pelvis].copy())
+                fell = self._fell(len(frames_q) - 1)
+                if fell:
+                    term_name = fell
+                    break
+            self.dyn.update(d.qpos, d.qvel)
+            contacts = self._update_contacts(t_ref, self._in_contact())
+            tasks = self._set_targets(t_ref, frozen)
+            sol = self.qp.solve(self.dyn, tasks, contacts)
+            rec["qp_status"][k] = STATUS_CODES[sol.status]
+            rec["contact_active"][k] = [self._active.get(n, False) for n in CONTACT_NAMES]
+            if sol.ok:
+                tau = sol.tau
+                infeasible_run = 0
+            else:
+                # no solution: damp the joints rather than replay a stale torque
+                tau = np.clip(-2.0 * d.qvel[info.joint_dof_adr], -info.effort_limit, info.effort_limit)
+                infeasible_run += 1
+            qd = d.qvel[info.joint_dof_adr]
+            qdd = sol.qdd[info.joint_dof_adr]
+            cmd = MotorCommand(q=d.qpos[info.joint_qpos_adr] + qd * dt + 0.5 * qdd * dt * dt, dq=qd + qdd * dt,
+                               kp=np.zeros(J), kd=np.zeros(J), tau=tau)
+            rec["tau"][k], rec["cmd_q"][k], rec["cmd_dq"][k] = cmd.tau, cmd.q, cmd.dq
+            slot = 0
+            for name, n in (("left_foot", 4), ("right_foot", 4), ("left_knee", 1), ("right_knee", 1)):
+                if name in sol.forces:
+                    rec["contact_force"][k, slot:slot + n] = sol.forces[name]
+                slot += n
+            friction_use[k] = max((c.friction_usage(sol.forces[c.name]) for c in contacts), default=0.0)
+            torque_use[k] = float(np.max(np.abs(tau) / self.qp.tau_max))
+            com_err[k] = float(np.linalg.norm(self.com_task.error_m))
+            queue.append(motor_ctrl(cmd))
+            d.ctrl[info.actuator_ids] = queue.pop(0) if len(queue) > latency else 0.0 * queue[0]
+            d.xfrc_applied[pelvis, :3] = self._push_force(t_ref if not frozen else -1.0)
+            mujoco.mj_step(m, d)
+            k_done = k + 1
+            if infeasible_run >= cfg.max_infeasible_ticks:
+                term_name = "qp_infeasible"
+                break
+        wall = time.perf_counter() - t_wall
+        n_frames = len(frames_q)
+        completed = term_name is None and n_frames >= self.ref.num_frames
+        if term_name is not None or not completed:
+            failure = self._diagnose(term_name or "ended_early", k_done, settle, dt, rec["qp_status"][:k_done],
+                                     torque_use[:k_done], friction_use[:k_done], com_err[:k_done])
+        result = ExecutionResult(
+            name=self.ref.name, fps=self.ref.fps, qpos=np.array(frames_q), qvel=np.array(frames_v),
+            com=np.array(frames_com), com_ref=self.track.com[:n_frames].copy(),
+            com_plan=self.plan.com[:n_frames].copy(), tick_dt_s=dt,
+            tau=rec["tau"][:k_done], cmd_q=rec["cmd_q"][:k_done], cmd_dq=rec["cmd_dq"][:k_done],
+            cmd_kp=np.zeros((k_done, J), np.float32), cmd_kd=np.zeros((k_done, J), np.float32),
+            contact_force=rec["contact_force"][:k_done], qp_status=rec["qp_status"][:k_done],
+            contact_active=rec["contact_active"][:k_done],
+            completed=bool(completed), failure=failure, metrics={},
+            meta={"synthetic": bool(self.ref.meta.get("synthetic")), "task": self.ref.meta.get("task"),
+                  "wall_s": wall, "simulated_s": k_done * dt,
+                  "realtime_factor": k_done * dt / max(wall, 1e-9), "settle_s": cfg.settle_s,
+                  "perturbation": asdict(self.perturbation), "pushes": [asdict(p) for p in self.pushes],
+                  "balance_planner": cfg.balance_planner,
+                  "com_departure_m": _departure(np.array(frames_com), self.track.com[:n_frames])})
+        result.metrics = self.score(result)
+        return result
+
+    def _push_force(self, t_ref: float) -> np.ndarray:
+        f = np.zeros(3)
+        for p in self.pushes:
+            if p.t_s <= t_ref < p.t_s + p.duration_s:
+                f += p.force_W
+        return f
+
+    def _fell(self, frame: int) -> str | None:
+        """The first of the env's failure terms that holds at this reference frame."""
+        d, info = self.data, self.info
+        ids = info.tracked_body_ids
+        i = min(frame, self.ref.num_frames - 1)
+        b = SimpleNamespace(body_pos_w=d.xpos[ids][None], body_quat_w=d.xquat[ids][None],
+                            ref_body_pos_w=self.ref.body_pos_w[i][None], ref_body_quat_w=self.ref.body_quat_w[i][None])
+        terms = terminations(b, np.zeros(1, bool), np.zeros(1, bool), self.cfg.terminations)
+        for name, hit in terms.items():
+            if name not in self.cfg.terminations.time_out_terms and hit[0]:
+                return name
+        return None
+
+    def _diagnose(self, term: str, k_end: int, settle: int, dt: float, status, torque_use, friction_use,
+                  com_err) -> dict:
+        """The first sign of trouble in the second before the run ended, and what it was."""
+        lo = max(0, k_end - int(round(1.0 / dt)))
+        window = np.arange(lo, k_end)
+        signs = {
+            "qp_infeasible": status[window] == STATUS_CODES[STATUS_INFEASIBLE],
+            "torque_limit_saturated": torque_use[window] >= 0.999,
+            "friction_cone_saturated": friction_use[window] >= 0.99,
+            "com_task_residual_growing": (com_err[window] > 0.05) & (np.gradient(com_err[window]) > 0)
+            if len(window) > 1 else np.zeros(len(window), bool),
+        }
+        first = {name: int(window[np.flatnonzero(s)[0]]) for name, s in signs.items() if s.any()}
+        if first:
+            cause = min(first, key=first.get)
+            k = first[cause]
+        else:
+            cause, k = "fall", k_end - 1
+        t = max(0, k - settle) * dt
+        return {"time_s": round(t, 4), "frame": int(round(t * self.ref.fps)), "cause": cause, "term": term,
+                "ended_s": round(max(0, k_end - settle) * dt, 4), "signs": {n: round(max(0, v - settle) * dt, 4)
+                                                                            for n, v in first.items()}}
+
+    def score(self, result: ExecutionResult) -> dict:
+        """The paper's metrics of the executed motion (:func:`roofopt_rl.evaluation.score_rollouts`)."""
+        from roofopt_rl.evaluation import score_rollouts
+
+        if result.frames < 2:
+            return {"completed": False, "frames": result.frames}
+        motion = result.executed_motion(self.ref.roof_spec, self.info.joint_qpos_adr, self.info.free_qpos_adr,
+                                        bool(self.ref.meta.get("synthetic")))
+        agg = score_rollouts(self.ref, [motion], np.array([result.completed]))
+        row = agg["per_episode"][0]
+        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in row.items()}
+
+
+def _departure(com: np.ndarray, com_ref: np.ndarray) -> dict:
+    if len(com) == 0:
+        return {}
+    d = np.linalg.norm(com[:, :2] - com_ref[:, :2], axis=1)
+    return {"mean": float(d.mean()), "max": float(d.max())}
+
+
+def execute(ref: PolicyReference, cfg: ExecutorConfig = ExecutorConfig(),
+            perturbation: PlantPerturbation = PlantPerturbation(), pushes=(), max_s: float | None = None
+            ) -> ExecutionResult:
+    return WholeBodyExecutor(ref, cfg, perturbation, pushes).run(max_s)

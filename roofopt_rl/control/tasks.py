@@ -1,0 +1,172 @@
+"""Weighted acceleration tasks of the whole-body QP, one small class each.
+
+A task contributes ``weight * ||A qdd - b||^2`` to the QP's cost: ``A`` its Jacobian,
+``b`` the acceleration it asks for (feed-forward + PD on its error) minus the drift
+``Jdot qdot``. Targets are set each tick with :meth:`set_target`; :meth:`rows` reads the
+controller's :class:`~roofopt_rl.control.plant.Dynamics` at the measured state. Gains are
+in 1/s^2 (kp) and 1/s (kd); errors in W (world) coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .plant import Dynamics
+
+
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix (axis * angle, rad)."""
+    c = np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)
+    angle = np.arccos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = np.sin(angle)
+    if s < 1e-6:
+        if c > 0:  # near identity: the skew part is the rotation vector
+            return 0.5 * w
+        # near pi: the axis is the dominant column of R + I
+        A = R + np.eye(3)
+        k = int(np.argmax(np.diag(A)))
+        axis = A[:, k] / np.linalg.norm(A[:, k])
+        return axis * angle
+    return w * (angle / (2.0 * s))
+
+
+def orientation_error_W(R_ref: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rotation vector in W taking R to R_ref (R_ref = exp(e) R)."""
+    return rotation_log(R_ref @ R.T)
+
+
+class Task:
+    name = "task"
+    weight = 1.0
+
+    def rows(self, dyn: Dynamics) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def residual(self, dyn: Dynamics, qdd: np.ndarray) -> float:
+        """||A qdd - b|| of the last :meth:`rows` at the chosen acceleration."""
+        A, b = self._last
+        return float(np.linalg.norm(A @ qdd - b))
+
+
+class ComTask(Task):
+    """Centre of mass: a_CoM = a_ref + kp (p_ref - p) + kd (v_ref - v). Jdot qdot of the CoM
+    is left out (small at walking speeds; TSID's CoM task keeps it, placo's leaves it)."""
+
+    name = "com"
+
+    def __init__(self, kp: float = 100.0, kd: float = 20.0, weight: float = 1.0):
+        self.kp, self.kd, self.weight = kp, kd, weight
+        self.p_ref = self.v_ref = self.a_ref = np.zeros(3)
+        self.error_m = np.zeros(3)
+
+    def set_target(self, p_ref, v_ref, a_ref) -> None:
+        self.p_ref, self.v_ref, self.a_ref = (np.asarray(x, float) for x in (p_ref, v_ref, a_ref))
+
+    def rows(self, dyn):
+        p, v, J = dyn.com()
+        self.error_m = self.p_ref - p
+        b = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - v)
+        self._last = (J, b)
+        return J, b
+
+
+class OrientationTask(Task):
+    """A body's orientation: dw = dw_ref + kp log(R_ref R^T) + kd (w_ref - w)."""
+
+    def __init__(self, body: int, name: str, kp: float = 100.0, kd: float = 20.0, weight: float = 1.0):
+        self.body, self.name, self.kp, self.kd, self.weight = body, name, kp, kd, weight
+        self.R_ref, self.w_ref, self.dw_ref = np.eye(3), np.zeros(3), np.zeros(3)
+
+    def set_target(self, R_ref, w_ref, dw_ref) -> None:
+        self.R_ref, self.w_ref, self.dw_ref = R_ref, np.asarray(w_ref, float), np.asarray(dw_ref, float)
+
+    def rows(self, dyn):
+        _, Jw = dyn.body_jacobian(self.body)
+        _, R = dyn.pose(self.body)
+        drift = dyn.body_drift(self.body)[3:]
+        b = (self.dw_ref + self.kp * orientation_error_W(self.R_ref, R)
+             + self.kd * (self.w_ref - Jw @ dyn.qvel) - drift)
+        self._last = (Jw, b)
+        return Jw, b
+
+
+class FrameTask(Task):
+    """A body's position and orientation (6 rows: linear, angular), e.g. a swing foot; the
+    angular rows are scaled by ``rot_scale`` relative to the linear ones."""
+
+    def __init__(self, body: int, name: str, kp: float = 400.0, kd: float = 40.0, weight: float = 1.0,
+                 rot_scale: float = 0.5, p_offset_B=(0.0, 0.0, 0.0)):
+        self.body, self.name, self.kp, self.kd, self.weight, self.rot_scale = body, name, kp, kd, weight, rot_scale
+        self.p_ref, self.v_ref, self.a_ref = np.zeros(3), np.zeros(3), np.zeros(3)
+        self.R_ref, self.w_ref, self.dw_ref = np.eye(3), np.zeros(3), np.zeros(3)
+        self.error_m = np.zeros(3)
+
+    def set_target(self, p_ref, R_ref, v_ref, w_ref, a_ref=None, dw_ref=None) -> None:
+        self.p_ref, self.R_ref = np.asarray(p_ref, float), R_ref
+        self.v_ref, self.w_ref = np.asarray(v_ref, float), np.asarray(w_ref, float)
+        self.a_ref = np.zeros(3) if a_ref is None else np.asarray(a_ref, float)
+        self.dw_ref = np.zeros(3) if dw_ref is None else np.asarray(dw_ref, float)
+
+    def rows(self, dyn):
+        Jv, Jw = dyn.body_jacobian(self.body)
+        p, R = dyn.pose(self.body)
+        drift = dyn.body_drift(self.body)
+        v, w = Jv @ dyn.qvel, Jw @ dyn.qvel
+        self.error_m = self.p_ref - p
+        b_lin = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - v) - drift[:3]
+        b_ang = (self.dw_ref + self.kp * orientation_error_W(self.R_ref, R) + self.kd * (self.w_ref - w)
+                 - drift[3:])
+        s = self.rot_scale
+        A = np.vstack([Jv, s * Jw])
+        b = np.concatenate([b_lin, s * b_ang])
+        self._last = (A, b)
+        return A, b
+
+
+class PositionTask(Task):
+    """A body origin's position (3 rows), e.g. a hand."""
+
+    def __init__(self, body: int, name: str, kp: float = 200.0, kd: float = 30.0, weight: float = 1.0):
+        self.body, self.name, self.kp, self.kd, self.weight = body, name, kp, kd, weight
+        self.p_ref, self.v_ref, self.a_ref = np.zeros(3), np.zeros(3), np.zeros(3)
+        self.error_m = np.zeros(3)
+
+    def set_target(self, p_ref, v_ref, a_ref=None) -> None:
+        self.p_ref, self.v_ref = np.asarray(p_ref, float), np.asarray(v_ref, float)
+        self.a_ref = np.zeros(3) if a_ref is None else np.asarray(a_ref, float)
+
+    def rows(self, dyn):
+        Jv, _ = dyn.body_jacobian(self.body)
+        p, _ = dyn.pose(self.body)
+        drift = dyn.body_drift(self.body)[:3]
+        self.error_m = self.p_ref - p
+        b = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - Jv @ dyn.qvel) - drift
+        self._last = (Jv, b)
+        return Jv, b
+
+
+class PostureTask(Task):
+    """Joint accelerations toward the reference joints: qdd = qdd_ref + kp (q_ref - q) + kd (dq_ref - dq)."""
+
+    name = "posture"
+
+    def __init__(self, qpos_adr: np.ndarray, dof_adr: np.ndarray, nv: int, kp: float = 100.0, kd: float = 20.0,
+                 weight: float = 1e-2):
+        self.qpos_adr, self.dof_adr = np.asarray(qpos_adr), np.asarray(dof_adr)
+        self.kp, self.kd, self.weight = kp, kd, weight
+        self.A = np.zeros((len(dof_adr), nv))
+        self.A[np.arange(len(dof_adr)), self.dof_adr] = 1.0
+        n = len(dof_adr)
+        self.q_ref, self.dq_ref, self.ddq_ref = np.zeros(n), np.zeros(n), np.zeros(n)
+
+    def set_target(self, q_ref, dq_ref, ddq_ref=None) -> None:
+        self.q_ref, self.dq_ref = np.asarray(q_ref, float), np.asarray(dq_ref, float)
+        self.ddq_ref = np.zeros_like(self.q_ref) if ddq_ref is None else np.asarray(ddq_ref, float)
+
+    def rows(self, dyn):
+        q = dyn.data.qpos[self.qpos_adr]
+        dq = dyn.qvel[self.dof_adr]
+        b = self.ddq_ref + self.kp * (self.q_ref - q) + self.kd * (self.dq_ref - dq)
+        self._last = (self.A, b)
+        return self.A, b
