@@ -100,7 +100,7 @@ class ExecutorConfig:
     posture_kp: float = 100.0
     posture_kd: float = 20.0
     balance_planner: bool = True      # False: the CoM task follows the reference's own CoM
-    planner_margin_m: float = 0.015
+    planner_margin_m: float = 0.02
     planner_transfer_s: float = 0.25
     touchdown_confirm: bool = True    # a planned contact starts when the sim reports contact
     touchdown_reach_m: float = 0.02   # a late foot reaches this far below its reference...
@@ -178,7 +178,8 @@ class WholeBodyExecutor:
         self.track = ReferenceTrack(ref, self.dyn.model, self.info)
         self.schedule = ContactSchedule.from_reference(ref, cfg.contact_ramp_s)
         self.plan: ComPlan = (plan_com(self.track, self.schedule, margin_m=cfg.planner_margin_m,
-                                       transfer_s=cfg.planner_transfer_s) if cfg.balance_planner
+                                       transfer_s=cfg.planner_transfer_s, sole_scale=cfg.sole_scale)
+                              if cfg.balance_planner
                               else ComPlan(self.track.com, self.track.com_vel, self.track.com_acc,
                                            self.track.com[:, :2], self.track.com[:, :2]))
         self._build_tasks()
@@ -219,7 +220,10 @@ class WholeBodyExecutor:
         self.knee_contact = {s: PointContact(int(info.knee_site_ids[k]), f"{s}_knee", c.mu)
                              for k, s in enumerate(SIDES)}
         self.knee_body = {s: self._body(pts.knee_bodies[s]) for s in SIDES}
-        self.qp = WholeBodyQP(info.joint_dof_adr, info.effort_limit, self.model.nv, w_force=c.w_force)
+        jid = self.model.dof_jntid[info.joint_dof_adr]
+        self.qp = WholeBodyQP(info.joint_dof_adr, info.effort_limit, self.model.nv, w_force=c.w_force,
+                              act_qpos=info.joint_qpos_adr, q_lo=self.model.jnt_range[jid, 0],
+                              q_hi=self.model.jnt_range[jid, 1])
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The reference's first pose, lowered or raised so its lowest planned contact point
@@ -246,7 +250,10 @@ class WholeBodyExecutor:
         geoms = d.contact.geom[:d.ncon]
         return set(self.model.geom_bodyid[geoms.ravel()].tolist())
 
-    def _update_contacts(self, t_ref: float, touching: set[int]) -> list[Contact]:
+    def _update_contacts(self, t_ref: float, t_clock: float, touching: set[int]) -> list[Contact]:
+        """The contacts of this tick. ``t_ref``: reference time (the schedule); ``t_clock``:
+        controller time (force ramps after touch-down run on it, also while the settle holds
+        the reference still)."""
         active = []
         for k, s in enumerate(SIDES):
             for kind, contact, body in (("foot", self.foot_contact[s], self.foot_body[s]),
@@ -259,9 +266,9 @@ class WholeBodyExecutor:
                     contact.set_normal(self.roof.surface_normal(p[:2]))
                     if kind == "foot":
                         contact.anchor(self.dyn, flat=self.cfg.flatten_anchor)
-                    self._loaded_at[contact.name] = t_ref
+                    self._loaded_at[contact.name] = t_clock
                 if now:
-                    up = np.clip((t_ref - self._loaded_at[contact.name]) / self.cfg.contact_ramp_s, 0.2, 1.0)
+                    up = np.clip((t_clock - self._loaded_at[contact.name]) / self.cfg.contact_ramp_s, 0.2, 1.0)
                     contact.ramp = float(min(up, self.schedule.unload_ramp(kind, k, t_ref)))
                     if contact.ramp <= 0.0:
                         now = False
@@ -362,7 +369,7 @@ class WholeBodyExecutor:
                     term_name = fell
                     break
             self.dyn.update(d.qpos, d.qvel)
-            contacts = self._update_contacts(t_ref, self._in_contact())
+            contacts = self._update_contacts(t_ref, k * dt, self._in_contact())
             tasks = self._set_targets(t_ref, frozen)
             sol = self.qp.solve(self.dyn, tasks, contacts)
             rec["qp_status"][k] = STATUS_CODES[sol.status]

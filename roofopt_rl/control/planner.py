@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import ConvexHull
 
 from roofopt import g1
@@ -42,6 +43,11 @@ def _gradient(x: np.ndarray, dt: float) -> np.ndarray:
     return np.gradient(x, dt, axis=0) if len(x) > 1 else np.zeros_like(x)
 
 
+def _smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Gaussian low-pass along time (edges held), for derivatives of a jittery capture."""
+    return gaussian_filter1d(x, sigma_frames, axis=0, mode="nearest") if sigma_frames > 0 and len(x) > 1 else x
+
+
 def _quat_mat(q: np.ndarray) -> np.ndarray:
     R = np.empty(9)
     mujoco.mju_quat2Mat(R, q / np.linalg.norm(q))
@@ -51,7 +57,7 @@ def _quat_mat(q: np.ndarray) -> np.ndarray:
 class ReferenceTrack:
     """The reference as functions of time, t in s from the clip's first frame."""
 
-    def __init__(self, ref: PolicyReference, model: mujoco.MjModel, info: SceneInfo):
+    def __init__(self, ref: PolicyReference, model: mujoco.MjModel, info: SceneInfo, smooth_s: float = 0.06):
         self.ref = ref
         self.fps = ref.fps
         self.dt = 1.0 / ref.fps
@@ -61,17 +67,20 @@ class ReferenceTrack:
         self.body_quat = ref.body_quat_w
         self.body_vel = ref.body_lin_vel_w
         self.body_angvel = ref.body_ang_vel_w
-        self.body_acc = _gradient(ref.body_lin_vel_w, self.dt)
-        self.body_angacc = _gradient(ref.body_ang_vel_w, self.dt)
+        # a capture's jitter, differentiated twice, is mostly noise (CoM accelerations of
+        # ~1.2 m/s^2 RMS at rest on the synthetic clips): feed-forward accelerations and the
+        # CoM come from a low-passed reference
+        self.sigma = smooth_s * ref.fps
+        self.body_acc = _gradient(_smooth(ref.body_lin_vel_w, self.sigma), self.dt)
+        self.body_angacc = _gradient(_smooth(ref.body_ang_vel_w, self.sigma), self.dt)
         self.joint_pos = ref.joint_pos
         self.joint_vel = ref.joint_vel
-        self.joint_acc = _gradient(ref.joint_vel, self.dt)
+        self.joint_acc = _gradient(_smooth(ref.joint_vel, self.sigma), self.dt)
         self._fk(model, info)
 
     def _fk(self, model, info) -> None:
         """CoM, sole corners and knee patches of every reference frame."""
         d = mujoco.MjData(model)
-        pts = g1.robot_points()
         root = int(model.jnt_bodyid[0])
         fa = info.free_qpos_adr
         self.com = np.zeros((self.T, 3))
@@ -90,9 +99,9 @@ class ReferenceTrack:
             self.soles[t] = d.site_xpos[corners]
             self.sole_centre[t] = d.site_xpos[centres]
             self.knee[t] = d.site_xpos[info.knee_site_ids]
+        self.com = _smooth(self.com, self.sigma)
         self.com_vel = _gradient(self.com, self.dt)
         self.com_acc = _gradient(self.com_vel, self.dt)
-        del pts
 
     def frame(self, t_s: float) -> int:
         return int(np.clip(np.floor(t_s * self.fps + 1e-9), 0, self.T - 1))
@@ -219,8 +228,9 @@ class ComPlan:
 
 
 def desired_zmp(track: ReferenceTrack, schedule: ContactSchedule, margin_m: float = 0.015,
-                transfer_s: float = 0.25) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(zmp_des (T, 2), zmp_own (T, 2), supported (T,) bool) from the schedule and the reference."""
+                transfer_s: float = 0.25, sole_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(zmp_des (T, 2), zmp_own (T, 2), supported (T,) bool) from the schedule and the reference.
+    ``sole_scale`` shrinks each sole about its centre, as the QP's contacts do."""
     T = track.T
     h = track.com[:, 2] - _support_height(track, schedule)
     own = track.com[:, :2] - (h / (GRAVITY_MPS2 + track.com_acc[:, 2]))[:, None] * track.com_acc[:, :2]
@@ -228,7 +238,8 @@ def desired_zmp(track: ReferenceTrack, schedule: ContactSchedule, margin_m: floa
     supported = np.zeros(T, bool)
     single = np.full(T, -1)
     for t in range(T):
-        pts = [track.soles[t, k, :, :2] for k in range(2) if schedule.feet[t, k]]
+        pts = [track.sole_centre[t, k, :2] + sole_scale * (track.soles[t, k, :, :2] - track.sole_centre[t, k, :2])
+               for k in range(2) if schedule.feet[t, k]]
         pts += [track.knee[t, k, None, :2] for k in range(2) if schedule.knees[t, k]]
         if not pts:
             continue
@@ -276,10 +287,10 @@ def _support_height(track: ReferenceTrack, schedule: ContactSchedule) -> np.ndar
 
 
 def plan_com(track: ReferenceTrack, schedule: ContactSchedule, w_ref: float = 1e-3, w_jerk: float = 1e-8,
-             margin_m: float = 0.015, transfer_s: float = 0.25) -> ComPlan:
+             margin_m: float = 0.015, transfer_s: float = 0.25, sole_scale: float = 1.0) -> ComPlan:
     """The CoM whose LIPM ZMP follows :func:`desired_zmp`; z follows the reference."""
     T, dt = track.T, track.dt
-    zmp, own, supported = desired_zmp(track, schedule, margin_m, transfer_s)
+    zmp, own, supported = desired_zmp(track, schedule, margin_m, transfer_s, sole_scale)
     h = track.com[:, 2] - _support_height(track, schedule)
     k = h / (GRAVITY_MPS2 + track.com_acc[:, 2])
     com = track.com.copy()

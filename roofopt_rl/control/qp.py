@@ -51,12 +51,21 @@ class WholeBodyQP:
     velocity indices of the actuated joints in SDK order; ``tau_max`` their effort limits."""
 
     def __init__(self, act_dof: np.ndarray, tau_max: np.ndarray, nv: int, floating_dof=slice(0, 6),
-                 w_qdd: float = 1e-6, w_force: float = 1e-5, tau_margin: float = 0.98):
+                 w_qdd: float = 1e-6, w_force: float = 1e-5, tau_margin: float = 0.98,
+                 act_qpos: np.ndarray | None = None, q_lo: np.ndarray | None = None, q_hi: np.ndarray | None = None,
+                 limit_horizon_s: float = 0.1, limit_margin_rad: float = 0.01, qdd_max: float = 500.0):
         self.act = np.asarray(act_dof)
         self.tau_max = np.asarray(tau_max, float) * tau_margin
         self.nv = nv
         self.fb = np.arange(nv)[floating_dof]
         self.w_qdd, self.w_force = w_qdd, w_force
+        # joint position limits as acceleration bounds: stopping at full deceleration within
+        # the horizon keeps q inside [q_lo, q_hi] (the plant's limits push back otherwise,
+        # with forces the QP does not know of)
+        self.act_qpos = None if act_qpos is None else np.asarray(act_qpos)
+        self.q_lo = None if q_lo is None else np.asarray(q_lo, float) + limit_margin_rad
+        self.q_hi = None if q_hi is None else np.asarray(q_hi, float) - limit_margin_rad
+        self.h_lim, self.qdd_max = limit_horizon_s, qdd_max
 
     def solve(self, dyn: Dynamics, tasks: list[Task], contacts: list[Contact]) -> QPSolution:
         nv = self.nv
@@ -93,6 +102,15 @@ class WholeBodyQP:
         # motor effort limits
         add(np.hstack([M[self.act], -Jc[:, self.act].T]), -self.tau_max - h[self.act],
             self.tau_max - h[self.act], _INEQ)
+        # joint limits
+        if self.act_qpos is not None:
+            q, qd, hz = dyn.data.qpos[self.act_qpos], dyn.qvel[self.act], self.h_lim
+            lo_acc = np.clip(2.0 * (self.q_lo - q - qd * hz) / hz ** 2, -self.qdd_max, self.qdd_max)
+            hi_acc = np.clip(2.0 * (self.q_hi - q - qd * hz) / hz ** 2, -self.qdd_max, self.qdd_max)
+            hi_acc = np.maximum(hi_acc, lo_acc)
+            A = np.zeros((len(self.act), n))
+            A[np.arange(len(self.act)), self.act] = 1.0
+            add(A, lo_acc, hi_acc, _INEQ)
         # friction cones and normal bounds
         k = 0
         for c in contacts:
