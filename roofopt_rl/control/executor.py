@@ -260,6 +260,10 @@ class WholeBodyExecutor:
                                         ("knee", self.knee_contact[s], self.knee_body[s])):
                 planned = self.schedule.planned(kind, k, t_ref)
                 was = self._active.get(contact.name, False)
+                # the foot carries the leg until its knee has landed
+                hold = (kind == "foot" and was and self.schedule.planned("knee", k, t_ref)
+                        and not self._active.get(f"{s}_knee", False))
+                planned = planned or hold
                 now = planned and (was or not self.cfg.touchdown_confirm or body in touching)
                 if now and not was:
                     p = (self.dyn.pose(body)[0] if kind == "foot" else self.dyn.site(contact.site))
@@ -269,7 +273,7 @@ class WholeBodyExecutor:
                     self._loaded_at[contact.name] = t_clock
                 if now:
                     up = np.clip((t_clock - self._loaded_at[contact.name]) / self.cfg.contact_ramp_s, 0.2, 1.0)
-                    contact.ramp = float(min(up, self.schedule.unload_ramp(kind, k, t_ref)))
+                    contact.ramp = float(up if hold else min(up, self.schedule.unload_ramp(kind, k, t_ref)))
                     if contact.ramp <= 0.0:
                         now = False
                 self._active[contact.name] = now

@@ -142,8 +142,25 @@ class ContactSchedule:
     ramp_s: float = 0.06
 
     @classmethod
-    def from_reference(cls, ref: PolicyReference, ramp_s: float = 0.06) -> "ContactSchedule":
-        return cls(ref.fps, ref.support.astype(bool).copy(), ref.knee.astype(bool).copy(), ramp_s)
+    def from_reference(cls, ref: PolicyReference, ramp_s: float = 0.06, bridge_flight_s: float = 0.06
+                       ) -> "ContactSchedule":
+        """``bridge_flight_s``: a gap with no contact at all up to this long (a quick step's
+        stance foot lifting a frame before the other lands) keeps the earlier stance foot
+        down until the next contact, instead of asking for a flight phase."""
+        feet, knees = ref.support.astype(bool).copy(), ref.knee.astype(bool).copy()
+        none = ~(feet.any(axis=1) | knees.any(axis=1))
+        n_max = int(round(bridge_flight_s * ref.fps))
+        t = 0
+        while t < len(none):
+            if not none[t]:
+                t += 1
+                continue
+            a = t
+            while t < len(none) and none[t]:
+                t += 1
+            if 0 < a and t < len(none) and t - a <= n_max:
+                feet[a:t] = feet[a - 1]
+        return cls(ref.fps, feet, knees, ramp_s)
 
     @property
     def num_frames(self) -> int:
