@@ -67,7 +67,8 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from roofopt_rl.export import export_run, read_metadata
+    from roofopt_rl.deploy.onnx_actor import read_metadata
+    from roofopt_rl.export import export_run
 
     metadata = json.loads(Path(args.metadata).read_text()) if args.metadata else None
     path = export_run(args.run, args.out, metadata)

@@ -24,6 +24,7 @@ from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from roofopt.geometry import Roof
+from roofopt.robot import contract
 
 from . import observations as obs_terms
 from . import rewards as reward_terms
@@ -35,8 +36,8 @@ from .batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
 from .reference import PolicyReference
 from .rotations import cross, quat_apply, quat_apply_inverse, quat_mul
 
-DECIMATION = 4
-POLICY_DT = 0.02
+POLICY_DT = contract.CONTROL_DT_S
+DECIMATION = int(round(POLICY_DT / scene_mod.TIMESTEP_S))   # 4 physics steps per policy step
 
 
 @dataclass
@@ -72,8 +73,8 @@ class EnvConfig:
     reset_noise: ResetNoise = field(default_factory=ResetNoise)
     nthread: int = 2
     action_clip: float = 10.0
-    height_scan_shape: tuple[int, int] = (7, 5)  # points along heading x lateral
-    height_scan_spacing_m: float = 0.1
+    height_scan_shape: tuple[int, int] = contract.HEIGHT_SCAN_SHAPE  # points along heading x lateral
+    height_scan_spacing_m: float = contract.HEIGHT_SCAN_SPACING_M
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
@@ -568,8 +569,7 @@ class TrackingCore:
         # per env; a half-step lag that the velocity kernels tolerate)
         lin_vel = (body["pos"] - prev["pos"]) / POLICY_DT
         ang_vel = _quat_rate(prev["quat"], body["quat"], POLICY_DT)
-        K, step = self.obs_cfg.horizon, int(round(0.1 * 50))
-        offsets = step * (np.arange(K) + 1)
+        offsets = contract.horizon_offsets(self.obs_cfg.horizon)
         roof = self.roof
         d_w = self.ref_d_w[self.clip_id[ids]]
         task_hand = self.ref_task_hand[self.clip_id[ids]]
@@ -712,7 +712,7 @@ class TrackingVecEnv(VecEnv):
             "joint_names": list(g1_joint_names()), "action_scale": np.asarray(si.action_scale).tolist(),
             "default_joint_pos": np.asarray(si.default_joint_pos).tolist(), "kp": np.asarray(si.kp).tolist(),
             "kd": np.asarray(si.kd).tolist(), "observation_layout": layout.describe(),
-            "actor_obs_dim": self.actor_obs_dim, "policy_rate_hz": 50,
+            "actor_obs_dim": self.actor_obs_dim, "policy_rate_hz": contract.POLICY_RATE_HZ,
             # how actions become targets: "default" = default_joint_pos + action_scale * a;
             # "reference_residual" = reference joints (+ feedforward) + action_scale * a
             "action_mode": self.core.cfg.action_mode,

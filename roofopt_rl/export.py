@@ -1,4 +1,4 @@
-"""ONNX export of a trained actor, with the observation normalizer folded in.
+"""ONNX export of a trained actor, with the observation normalizer folded in (torch side).
 
 The exported graph maps the **raw actor observation** ``obs[..., :actor_obs_dim]`` (before
 any normalization; input ``"obs"``, shape (batch, actor_obs_dim), float32) to the
@@ -12,7 +12,8 @@ Metadata (``metadata_props``, all strings): the caller's dict must give ``joint_
 ``actor_obs_dim`` is taken from the policy (a given value must agree) and
 ``policy_rate_hz`` defaults to 50. Lists are written comma-separated (BeyondMimic /
 mjlab's convention; floats with ``repr`` precision), other values with ``str`` (dicts as
-JSON). Extra keys are kept. :func:`read_metadata` parses the known keys back.
+JSON). Extra keys are kept. The schema and the reading side (ONNX Runtime, no torch) are
+:mod:`roofopt_rl.deploy.onnx_actor`.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from roofopt_rl.deploy.onnx_actor import REQUIRED_KEYS, VECTOR_KEYS, read_metadata  # noqa: F401 (the schema)
+
 NUM_JOINTS = 29
-REQUIRED_KEYS = ("joint_names", "action_scale", "default_joint_pos", "kp", "kd", "observation_layout")
-VECTOR_KEYS = ("action_scale", "default_joint_pos", "kp", "kd")
 DEFAULT_POLICY_RATE_HZ = 50.0
 
 
@@ -145,51 +146,3 @@ def export_run(run_dir: str | Path, out_path: str | Path, metadata: Mapping[str,
         metadata = json.loads(meta_file.read_text())
     model, vecnorm = load(run_dir)
     return export_onnx(model, vecnorm, out_path, metadata)
-
-
-_PARSERS = {
-    "joint_names": lambda s: s.split(","),
-    "actor_obs_dim": int,
-    "policy_rate_hz": float,
-    **{k: (lambda s: np.array([float(x) for x in s.split(",")])) for k in VECTOR_KEYS},
-}
-
-
-def read_metadata(path_or_proto, parse: bool = True) -> dict[str, Any]:
-    """An exported model's metadata: raw strings, or with the known keys parsed
-    (joint_names -> list, the four vectors -> arrays, actor_obs_dim -> int, policy_rate_hz -> float)."""
-    import onnx
-
-    proto = onnx.load(str(path_or_proto)) if isinstance(path_or_proto, (str, Path)) else path_or_proto
-    raw = {p.key: p.value for p in proto.metadata_props}
-    if not parse:
-        return raw
-    return {k: (_PARSERS[k](v) if k in _PARSERS else v) for k, v in raw.items()}
-
-
-class OnnxActor:
-    """Callable around an onnxruntime session: raw actor observation (D,) or (N, D) ->
-    action (29,) or (N, 29). ``.metadata`` holds the parsed metadata."""
-
-    def __init__(self, path: str | Path, providers: list[str] | None = None):
-        import onnxruntime as ort
-
-        self.path = Path(path)
-        self.session = ort.InferenceSession(str(self.path), providers=providers or ["CPUExecutionProvider"])
-        self.input_name = self.session.get_inputs()[0].name
-        meta = self.session.get_modelmeta().custom_metadata_map
-        self.metadata = {k: (_PARSERS[k](v) if k in _PARSERS else v) for k, v in meta.items()}
-        self.actor_obs_dim = int(self.metadata.get("actor_obs_dim", self.session.get_inputs()[0].shape[-1]))
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32)
-        single = obs.ndim == 1
-        if obs.shape[-1] != self.actor_obs_dim:
-            raise ValueError(f"expected the {self.actor_obs_dim}-D actor observation, got shape {obs.shape}")
-        out = self.session.run(None, {self.input_name: obs[None] if single else obs})[0]
-        return out[0] if single else out
-
-
-def onnx_actor(path: str | Path) -> OnnxActor:
-    """Load an exported actor with onnxruntime; returns a callable obs -> action."""
-    return OnnxActor(path)

@@ -48,6 +48,8 @@ from typing import Mapping
 
 import numpy as np
 
+from roofopt.robot import contract
+
 from .batch import ANCHOR, StepBatch
 from .rotations import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
 
@@ -73,8 +75,8 @@ N_TASK = 13
 
 @dataclass(frozen=True)
 class ObservationConfig:
-    horizon: int = 10                 # K reference frames ahead (0.1 s apart); must match the batch
-    history: int = 3                  # previous proprio frames in the actor
+    horizon: int = contract.HORIZON_FRAMES     # K reference frames ahead (0.1 s apart); must match the batch
+    history: int = contract.HISTORY_FRAMES     # previous proprio frames in the actor
     noise: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE))
     include_depth: bool = False       # actor gets a depth image (the env renders it)
     depth_shape: tuple[int, int] = (24, 32)   # (rows, cols) of that image, flattened

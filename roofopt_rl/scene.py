@@ -50,9 +50,9 @@ import numpy as np
 
 from roofopt import g1
 from roofopt.geometry import Roof
+from roofopt.robot.constants import ACTION_SCALE_FRACTION, SIDES, default_joint_pos, motor_of_joint, pd_gains
 from roofopt_rl.batch import TRACKED_LINKS
 
-SIDES = ("left", "right")
 COLLISION_MODES = ("training", "full")
 
 TIMESTEP_S = 0.005
@@ -74,74 +74,7 @@ TERRAIN_CONTYPE, TERRAIN_CONAFFINITY = 0, 1
 
 # ----------------------------------------------------------------------------- actuators
 
-@dataclass(frozen=True)
-class Motor:
-    """A G1 joint motor: reflected rotor inertia and limits (tracking.md's table)."""
-
-    name: str
-    armature_kgm2: float
-    effort_nm: float
-    velocity_rads: float
-
-
-MOTOR_5020 = Motor("5020", 0.0036097, 25.0, 37.0)
-MOTOR_2X5020 = Motor("2x5020", 2 * 0.0036097, 50.0, 37.0)  # ankles, waist roll/pitch: two motors
-MOTOR_7520_14 = Motor("7520-14", 0.0101775, 88.0, 32.0)
-MOTOR_7520_22 = Motor("7520-22", 0.0251019, 139.0, 20.0)
-MOTOR_4010 = Motor("4010", 0.00425, 5.0, 22.0)
-
-# Joint name (without side and "_joint") -> motor.
-_MOTOR_OF_JOINT = {
-    "hip_pitch": MOTOR_7520_14, "hip_yaw": MOTOR_7520_14, "waist_yaw": MOTOR_7520_14,
-    "hip_roll": MOTOR_7520_22, "knee": MOTOR_7520_22,
-    "ankle_pitch": MOTOR_2X5020, "ankle_roll": MOTOR_2X5020,
-    "waist_roll": MOTOR_2X5020, "waist_pitch": MOTOR_2X5020,
-    "shoulder_pitch": MOTOR_5020, "shoulder_roll": MOTOR_5020, "shoulder_yaw": MOTOR_5020,
-    "elbow": MOTOR_5020, "wrist_roll": MOTOR_5020,
-    "wrist_pitch": MOTOR_4010, "wrist_yaw": MOTOR_4010,
-}
-
-NATURAL_FREQ_HZ = 10.0
-DAMPING_RATIO = 2.0
-ACTION_SCALE_FRACTION = 0.25  # action scale = 0.25 * effort / kp (rad per unit action)
-
-# Default pose (tracking.md); joints not listed are 0.
-_DEFAULT_JOINT_POS = {
-    "hip_pitch": -0.312, "knee": 0.669, "ankle_pitch": -0.363,
-    "elbow": 0.6, "shoulder_pitch": 0.2,
-}
-_DEFAULT_SHOULDER_ROLL = {"left": 0.2, "right": -0.2}
-
-
-def _joint_kind(joint_name: str) -> str:
-    """'left_hip_pitch_joint' -> 'hip_pitch'; 'waist_yaw_joint' -> 'waist_yaw'."""
-    base = joint_name.removesuffix("_joint")
-    for side in SIDES:
-        base = base.removeprefix(side + "_")
-    return base
-
-
-def motor_of_joint(joint_name: str) -> Motor:
-    return _MOTOR_OF_JOINT[_joint_kind(joint_name)]
-
-
-def pd_gains(armature_kgm2, natural_freq_hz: float = NATURAL_FREQ_HZ,
-             damping_ratio: float = DAMPING_RATIO):
-    """(kp N m/rad, kd N m s/rad) that give the rotor inertia J the natural frequency and damping."""
-    w = 2.0 * math.pi * natural_freq_hz
-    J = np.asarray(armature_kgm2, float)
-    return J * w * w, 2.0 * damping_ratio * J * w
-
-
-def default_joint_pos(joint_names) -> np.ndarray:
-    q = np.zeros(len(joint_names))
-    for i, name in enumerate(joint_names):
-        kind = _joint_kind(name)
-        if kind == "shoulder_roll":
-            q[i] = _DEFAULT_SHOULDER_ROLL[name.split("_")[0]]
-        else:
-            q[i] = _DEFAULT_JOINT_POS.get(kind, 0.0)
-    return q
+# Motors, gains, default pose and action scale: roofopt.robot.constants.
 
 
 # ----------------------------------------------------------------------------- collision primitives

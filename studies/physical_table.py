@@ -1,6 +1,6 @@
 """Table 6: the physical-robot table (duration, base-frame MPJPE mean +- std over trials) from run logs.
 
-Reads deployment logs written by the hardware runner (roofopt_rl.runner / runlog) and
+Reads deployment logs written by the hardware runner (roofopt_rl.deploy.runner / runlog) and
 groups them by the motion in each log's metadata (``--motion NAME=LOG,LOG`` overrides).
 The table says where the logs came from (a real G1, the MuJoCo sim bridge, or synthetic
 test data); only logs from a real robot are evidence for the paper's physical numbers.
@@ -22,7 +22,7 @@ import grid  # noqa: E402
 
 
 def group_logs(logs, overrides) -> dict[str, list[str]]:
-    from roofopt_rl import runlog
+    from roofopt_rl.deploy import runlog
 
     groups: dict[str, list[str]] = {}
     for spec in overrides:
@@ -47,7 +47,7 @@ def write_table(groups: dict[str, list[str]], out: Path, stem: str | None = None
     above the table) and ``<stem>.csv``, written atomically; returns (md path, rows)."""
     import pandas as pd
 
-    from roofopt_rl.physical_eval import physical_table, physical_table_markdown
+    from roofopt_rl.deploy.physical_eval import physical_table, physical_table_markdown
 
     rows = physical_table(groups)
     sources = sorted({s for r in rows for s in r["sources"]})

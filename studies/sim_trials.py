@@ -4,7 +4,7 @@ The paper's Table 6 comes from trials on a real G1 (hoisted, on the lab platform
 script runs the same chain in simulation so that every link before the robot is
 exercised with a trained policy: export the run's actor to ONNX, start the sim bridge
 (DDS over loopback, hoisted like the physical tests) at each reference's first pose, and
-drive the hardware runner (roofopt_rl.runner.PolicyRunner, the default safety layer; the
+drive the hardware runner (roofopt_rl.deploy.runner.PolicyRunner, the default safety layer; the
 bridge in its own process, as the robot is its own computer)
 through the operator's sequence (interpolate to the default pose -> HOLD -> start the
 policy -> stop when the reference ends); one run log per trial; then the table by
@@ -57,7 +57,7 @@ def serve_bridge(roof_spec: dict, pose: tuple, hoist: bool, seed: int, ready, st
     """The sim bridge in its own process (as on the lab's machine the robot is its own
     computer): hoisted at ``pose`` = (p_W, quat_W, joints), real time until ``stop`` is set."""
     from roofopt.geometry import Roof
-    from roofopt_rl.sim_bridge import SimBridge
+    from roofopt_rl.deploy.sim_bridge import SimBridge
 
     bridge = SimBridge(Roof.from_spec(roof_spec), hoist=hoist, seed=seed)
     bridge.set_base_pose(*pose)
@@ -75,9 +75,9 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
     reference ends."""
     import multiprocessing as mp
 
-    from roofopt_rl.runlog import RunLogWriter
-    from roofopt_rl.runner import DdsIO, PolicyRunner
-    from roofopt_rl.safety import Mode, SafetyConfig
+    from roofopt_rl.deploy.runlog import RunLogWriter
+    from roofopt_rl.deploy.runner import DdsIO, PolicyRunner
+    from roofopt_rl.deploy.safety import Mode, SafetyConfig
 
     safety = SafetyConfig.for_g1()
     ctx = mp.get_context("spawn")
@@ -134,9 +134,10 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
 def main(argv=None) -> int:
     import physical_table
 
-    from roofopt_rl.export import export_run, onnx_actor
+    from roofopt_rl.deploy.onnx_actor import onnx_actor
+    from roofopt_rl.export import export_run
     from roofopt_rl.reference import reference_from_entry
-    from roofopt_rl.runner import DeployConfig
+    from roofopt_rl.deploy.runner import DeployConfig
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True, help="a training run folder (paper actions: the runner refuses residual ones)")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from roofopt_rl.deploy_obs import DeployObservation
+from roofopt_rl.deploy.observation import DeployObservation
 from roofopt_rl.env import EnvConfig, TrackingVecEnv
 
 

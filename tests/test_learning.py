@@ -285,7 +285,8 @@ def test_policy_fn_is_deterministic(smoke_run):
 
 # --------------------------------------------------------------------------- export
 def test_onnx_export_matches_torch_and_carries_metadata(smoke_run, tmp_path):
-    from roofopt_rl.export import export_onnx, onnx_actor, read_metadata
+    from roofopt_rl.deploy.onnx_actor import onnx_actor, read_metadata
+    from roofopt_rl.export import export_onnx
 
     out, _ = smoke_run
     model, vecnorm = learning.load(out)

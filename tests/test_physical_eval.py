@@ -8,9 +8,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from roofopt import g1
-from roofopt_rl import physical_eval as pe
-from roofopt_rl.runlog import FLAG_INVALID, FLAG_REF_DONE, LogRecord, RunLogWriter
-from roofopt_rl.safety import Mode
+from roofopt_rl.deploy import physical_eval as pe
+from roofopt_rl.deploy.runlog import FLAG_INVALID, FLAG_REF_DONE, LogRecord, RunLogWriter
+from roofopt_rl.deploy.safety import Mode
 from roofopt_rl.scene import default_joint_pos
 
 NAMES = g1.robot_points().joint_names

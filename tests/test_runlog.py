@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from roofopt_rl import runlog
-from roofopt_rl.runlog import (RECORD_SIZE, LogRecord, RunLogError, RunLogWriter, pack_record, read_log)
+from roofopt_rl.deploy import runlog
+from roofopt_rl.deploy.runlog import (RECORD_SIZE, LogRecord, RunLogError, RunLogWriter, pack_record, read_log)
 
 J = 29
 NAMES = [f"joint_{i}" for i in range(J)]
@@ -129,7 +129,7 @@ def test_records_reach_the_file_before_close(tmp_path):
 
 CHILD = """
 import sys, numpy as np
-from roofopt_rl.runlog import RunLogWriter, LogRecord
+from roofopt_rl.deploy.runlog import RunLogWriter, LogRecord
 w = RunLogWriter(sys.argv[1], {"synthetic": True}, joint_names=[f"j{i}" for i in range(29)])
 k = 0
 while True:

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from roofopt.geometry import Roof
-from roofopt_rl import unitree_msgs as um
-from roofopt_rl.runlog import read_log, RunLogWriter
-from roofopt_rl.runner import DdsIO, DeployConfig, PolicyRunner, RunnerError
-from roofopt_rl.safety import Mode, SafetyConfig
-from roofopt_rl.sim_bridge import SimBridge
+from roofopt_rl.deploy import unitree_msgs as um
+from roofopt_rl.deploy.runlog import read_log, RunLogWriter
+from roofopt_rl.deploy.runner import DdsIO, DeployConfig, PolicyRunner, RunnerError
+from roofopt_rl.deploy.safety import Mode, SafetyConfig
+from roofopt_rl.deploy.sim_bridge import SimBridge
 
 # A fault seen at a tick is answered by that tick's command: within one control period
 # plus delivery, and the tick may be up to a period away; bound at 5 periods (100 ms).
@@ -31,7 +31,8 @@ def clip(nailgun_clip):
 def onnx_actor_and_meta(clip):
     """A smoke-trained policy exported to ONNX: the real deployment artifact."""
     from roofopt_rl import learning
-    from roofopt_rl.export import export_run, onnx_actor
+    from roofopt_rl.deploy.onnx_actor import onnx_actor
+    from roofopt_rl.export import export_run
 
     _, motion_path, spec_path, out = clip
     config = {"motions": [{"motion": str(motion_path), "spec": str(spec_path)}], "condition": "D"}
@@ -126,7 +127,7 @@ def test_policy_runs_on_the_sim_bridge_end_to_end(clip, onnx_actor_and_meta, tmp
     idx = arrays["ref_index"][modes == int(Mode.POLICY)]
     assert np.all(np.diff(idx) == 1)
     # and the physical-evaluation code reports every metric from that log
-    from roofopt_rl.physical_eval import evaluate_log
+    from roofopt_rl.deploy.physical_eval import evaluate_log
 
     trial = evaluate_log(tmp_path / "run.log")
     assert trial.source != "real" and trial.n_valid >= 25

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from roofopt_rl.safety import (Fault, MeasuredState, Mode, SafetyConfig, SafetyMonitor, tilt_angle_rad,
+from roofopt_rl.deploy.safety import (Fault, MeasuredState, Mode, SafetyConfig, SafetyMonitor, tilt_angle_rad,
                                torque_limited_target)
 
 J = 29

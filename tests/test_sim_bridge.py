@@ -12,7 +12,7 @@ import textwrap
 import time
 from pathlib import Path
 
-from roofopt_rl import dds
+from roofopt_rl.deploy import dds
 
 os.environ["CYCLONEDDS_URI"] = dds.loopback_config()
 
@@ -20,8 +20,8 @@ import numpy as np   # noqa: E402
 import pytest        # noqa: E402
 
 from roofopt.geometry import Roof                       # noqa: E402
-from roofopt_rl import sim_bridge as sb                 # noqa: E402
-from roofopt_rl import unitree_msgs as um               # noqa: E402
+from roofopt_rl.deploy import sim_bridge as sb                 # noqa: E402
+from roofopt_rl.deploy import unitree_msgs as um               # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 WRIST = 20   # left wrist pitch (SDK order), effort limit 5 N m: the latency marker joint
@@ -72,7 +72,7 @@ def test_loopback_config_is_accepted_and_selects_lo_only(tmp_path):
     code = textwrap.dedent(f"""
         from cyclonedds.core import DDSException
         from cyclonedds.domain import Domain, DomainParticipant
-        from roofopt_rl import dds
+        from roofopt_rl.deploy import dds
         cfg = dds.loopback_config()
         try:
             Domain(1, cfg.replace("</Domain>", "<NoSuchElement/></Domain>"))
@@ -293,7 +293,7 @@ def test_dds_end_to_end_threaded(roof):
 
 def test_dds_end_to_end_across_processes():
     """The bridge in its own process (real UDP over loopback), the controller here."""
-    proc = subprocess.Popen([sys.executable, "-m", "roofopt_rl.sim_bridge", "--hoist", "--duration-s", "6"],
+    proc = subprocess.Popen([sys.executable, "-m", "roofopt_rl.deploy.sim_bridge", "--hoist", "--duration-s", "6"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(REPO)})
     controller = dds.Transport(1)

@@ -60,8 +60,8 @@ def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, tmp_path):
     assert list(df["motion"]) == ["nailgun"] and df["sources"][0] == "sim"
     md = (tmp_path / "physical_sim_bridge.md").read_text()
     assert "simulation bridge" in md and "SYNTHETIC" in md and "How each trial ended: nailgun 0:" in md
-    from roofopt_rl.runlog import read_log
-    from roofopt_rl.safety import Mode
+    from roofopt_rl.deploy.runlog import read_log
+    from roofopt_rl.deploy.safety import Mode
 
     meta, arrays = read_log(tmp_path / "logs" / "nailgun_trial0.log")
     assert meta["source"] == "sim_bridge" and (arrays["state"] == int(Mode.POLICY)).sum() > 0
@@ -122,8 +122,8 @@ def test_physical_table_from_logs(tmp_path):
     import physical_table
 
     from roofopt.g1 import robot_points
-    from roofopt_rl.runlog import LogRecord, RunLogWriter
-    from roofopt_rl.safety import Mode
+    from roofopt_rl.deploy.runlog import LogRecord, RunLogWriter
+    from roofopt_rl.deploy.safety import Mode
 
     names = robot_points().joint_names
     logs = []

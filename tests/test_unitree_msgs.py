@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from roofopt_rl import unitree_msgs as um
+from roofopt_rl.deploy import unitree_msgs as um
 
 POLY = 0x04C11DB7
 

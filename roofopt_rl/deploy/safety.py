@@ -126,17 +126,17 @@ class SafetyConfig:
     def for_g1(cls, soft_limit_fraction: float = 0.95, torque_fraction: float = 1.0, **overrides) -> "SafetyConfig":
         """The G1's numbers: soft limits = ``soft_limit_fraction`` of the description's range
         about its centre; torque limits = ``torque_fraction`` x the motor effort table
-        (tracking.md, the same table the simulator's actuators use); the default pose of
+        (roofopt.robot.constants, the table the simulator's actuators use); the default pose of
         the tracking policies."""
         from roofopt import g1
-        from roofopt_rl.scene import default_joint_pos, motor_of_joint
+        from roofopt.robot import constants
 
         names = g1.robot_points().joint_names
         lo, hi = g1.joint_limits()
         centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * soft_limit_fraction
-        effort = np.array([motor_of_joint(n).effort_nm for n in names]) * torque_fraction
+        effort = constants.effort_limits(names) * torque_fraction
         return cls(q_soft_min_rad=centre - half, q_soft_max_rad=centre + half, tau_max_nm=effort,
-                   default_q_rad=default_joint_pos(names), **overrides)
+                   default_q_rad=constants.default_joint_pos(names), **overrides)
 
 
 # ----------------------------------------------------------------------------- inputs and outputs

@@ -60,7 +60,7 @@ import numpy as np
 
 from roofopt.geometry import Roof
 from roofopt_rl import scene
-from roofopt_rl import unitree_msgs as um
+from roofopt_rl.deploy import unitree_msgs as um
 
 SIM_TIMESTEP_S = 0.001        # one PD update per ms, as the bridge convention
 STATE_PERIOD_MS = 2           # LowState at 500 Hz, as the G1
@@ -406,7 +406,7 @@ class SimBridge:
     def __init__(self, roof: Roof, domain_id: int = 1, physics: SimPhysics = SimPhysics(), seed: int = 0,
                  hoist: bool = False, base_xy=DEFAULT_BASE_XY_M, hoist_params: HoistParams = HoistParams(),
                  state_period_ms: int = STATE_PERIOD_MS):
-        from roofopt_rl import dds   # DDS only for the served bridge; BridgeCore runs without it
+        from roofopt_rl.deploy import dds   # DDS only for the served bridge; BridgeCore runs without it
 
         if domain_id != dds.SIM_DOMAIN_ID:
             # A simulated robot on the robot's domain would answer real controllers.
@@ -499,7 +499,7 @@ class SimBridge:
 # ----------------------------------------------------------------------------- command line
 
 def main(argv=None) -> None:
-    """``python -m roofopt_rl.sim_bridge [--pitch-deg 17 | --wedge] [--hoist] [--duration-s 10]``
+    """``python -m roofopt_rl.deploy.sim_bridge [--pitch-deg 17 | --wedge] [--hoist] [--duration-s 10]``
 
     Serves a simulated G1 on domain 1 (loopback) in real time until Ctrl-C or the
     duration; prints one JSON line of statistics at the end.

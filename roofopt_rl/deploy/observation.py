@@ -17,19 +17,18 @@ from __future__ import annotations
 import numpy as np
 
 from roofopt.kinematics import shared_kinematics
+from roofopt.robot import contract
 
-from . import observations as obs_terms
-from .batch import TRACKED_LINKS, StepBatch
-from .reference import PolicyReference
-from .rotations import quat_conj, quat_mul, yaw_quat
-
-HORIZON_STEP = 5  # 0.1 s at 50 Hz
-
+from roofopt_rl import observations as obs_terms
+from roofopt_rl.batch import TRACKED_LINKS, StepBatch
+from roofopt_rl.reference import PolicyReference
+from roofopt_rl.rotations import quat_conj, quat_mul, yaw_quat
 
 class DeployObservation:
     """Stateful builder of the actor observation at 50 Hz (history, yaw alignment)."""
 
-    def __init__(self, ref: PolicyReference, default_joint_pos: np.ndarray, obs_cfg=None, scan_points: int = 35):
+    def __init__(self, ref: PolicyReference, default_joint_pos: np.ndarray, obs_cfg=None,
+                 scan_points: int = contract.HEIGHT_SCAN_POINTS):
         self.ref = ref
         self.cfg = obs_cfg or obs_terms.ObservationConfig()
         if self.cfg.include_depth:
@@ -64,7 +63,7 @@ class DeployObservation:
         pos, quat = self.kin.body_poses(np.concatenate([root_p, root_q, q])[None])
         L = len(TRACKED_LINKS)
         zeros3 = np.zeros((1, L, 3))
-        hz = np.minimum(k + HORIZON_STEP * (np.arange(self.cfg.horizon) + 1), ref.num_frames - 1)
+        hz = np.minimum(k + contract.horizon_offsets(self.cfg.horizon), ref.num_frames - 1)
         J = len(self.default)
         one = lambda x: np.asarray(x, float)[None]
         return StepBatch(
@@ -82,7 +81,7 @@ class DeployObservation:
             hand_gap=np.zeros((1, 2)), hand_mesh_min_gap=np.zeros((1, 2)),
             knee_contact_active=ref.knee[k][None], knee_gap=np.zeros((1, 2)),
             undesired_contact_force=np.zeros(1), sole_gap=np.zeros((1, 2, 5)),
-            height_scan=np.zeros((1, self.S)), dt=0.02)
+            height_scan=np.zeros((1, self.S)), dt=contract.CONTROL_DT_S)
 
     def __call__(self, k: int, q, dq, imu_quat_wxyz, gyro_b) -> np.ndarray:
         """The actor observation (D_actor,) at reference frame k (the previous action is

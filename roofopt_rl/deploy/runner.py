@@ -2,7 +2,7 @@
 
 Per tick: read the latest robot state; let the safety monitor check the loop and the
 state; in POLICY mode build the actor observation from the measured joints, the IMU
-and the time-indexed reference (:class:`~roofopt_rl.deploy_obs.DeployObservation`),
+and the time-indexed reference (:class:`~roofopt_rl.deploy.observation.DeployObservation`),
 run the actor (ONNX Runtime), turn its action into joint targets (default pose +
 action scale x action); pass everything through the monitor's clamps, publish the
 low-level command (q, dq, kp, kd, tau for the 29 motors in SDK order, CRC filled)
@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import unitree_msgs as um
-from .deploy_obs import DeployObservation
-from .reference import PolicyReference
+from roofopt_rl.reference import PolicyReference
+
+from .observation import DeployObservation
 from .runlog import FLAG_CLAMPED, FLAG_FAULT, FLAG_REF_DONE, LogRecord, RunLogWriter
 from .safety import MeasuredState, Mode, SafetyConfig, SafetyMonitor
 
@@ -71,7 +72,7 @@ class DeployConfig:
 
 
 class DdsIO:
-    """The G1's DDS topics via roofopt_rl.dds.Transport."""
+    """The G1's DDS topics via roofopt_rl.deploy.dds.Transport."""
 
     def __init__(self, domain_id: int, interface: str | None = None):
         from .dds import Transport
@@ -240,7 +241,7 @@ class PolicyRunner:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m roofopt_rl.runner", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m roofopt_rl.deploy.runner", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--onnx", required=True, help="exported actor (roofopt_rl.cli export)")
     ap.add_argument("--motion", required=True)
@@ -251,8 +252,9 @@ def main(argv=None) -> int:
     ap.add_argument("--log", required=True, help="run log (append-only, 50 Hz)")
     ap.add_argument("--seconds", type=float, default=60.0)
     args = ap.parse_args(argv)
-    from .export import onnx_actor
-    from .reference import load_reference
+    from roofopt_rl.reference import load_reference
+
+    from .onnx_actor import onnx_actor
 
     actor = onnx_actor(args.onnx)
     deploy = DeployConfig.from_metadata(actor.metadata)

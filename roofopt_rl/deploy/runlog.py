@@ -13,7 +13,7 @@ Payload (512 bytes, ``PAYLOAD_STRUCT``): ``t_s`` f64 (runner's monotonic clock),
 reference joints of this tick, q_cmd the target actually sent after the safety clamps),
 ``base_quat_wxyz`` 4 x f32 (pelvis IMU), ``gyro`` 3 x f32 (rad/s, pelvis frame),
 ``ref_index`` i32 (reference frame of this tick, -1 if none), ``state`` u32
-(:class:`roofopt_rl.safety.Mode` code), ``flags`` u32 (``FLAG_*`` bits below).
+(:class:`roofopt_rl.deploy.safety.Mode` code), ``flags`` u32 (``FLAG_*`` bits below).
 Joint values are f32 because the robot reports f32 (LowState_); the time is f64 so a
 long run keeps microsecond resolution.
 

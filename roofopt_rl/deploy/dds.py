@@ -6,7 +6,7 @@
   with "::"), fields in the same order and types, ``@final``, as in Unitree's
   unitree_sdk2 IDL, so that the robot matches them as its own types (checked here
   against cyclonedds only: no G1 or Unitree SDK was at hand). Converters to and from the plain dataclasses of
-  :mod:`roofopt_rl.unitree_msgs`, where the CRC and the helpers live.
+  :mod:`roofopt_rl.deploy.unitree_msgs`, where the CRC and the helpers live.
 - Domains: 1 = simulator, always over loopback only with multicast off
   (:func:`loopback_config`); 0 = the real robot, on a network interface that the user
   must name explicitly (:func:`interface_config`). Any other domain id is refused.
@@ -47,7 +47,7 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from roofopt_rl import unitree_msgs as um
+from roofopt_rl.deploy import unitree_msgs as um
 
 SIM_DOMAIN_ID = 1
 ROBOT_DOMAIN_ID = 0

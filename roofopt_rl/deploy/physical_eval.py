@@ -1,4 +1,4 @@
-"""The paper's physical-robot metrics from run logs (``roofopt_rl.runlog``).
+"""The paper's physical-robot metrics from run logs (``roofopt_rl.deploy.runlog``).
 
 As in the paper's "Physical-Robot Evaluation": the real robot has no external
 localization, so both the measured and the reference joint angles are put through
@@ -16,7 +16,7 @@ frame's origin); it stays in the mean because the paper divides by J = 14.
 Joint-angle RMSE is over the same samples: all 29 joints, lower body (legs, joints
 0-11) and upper body (waist and arms, 12-28).
 
-Usage: ``python -m roofopt_rl.physical_eval LOG... [--json] [--plot out.png]``.
+Usage: ``python -m roofopt_rl.deploy.physical_eval LOG... [--json] [--plot out.png]``.
 """
 
 from __future__ import annotations
@@ -320,9 +320,9 @@ def _json_safe(x):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m roofopt_rl.physical_eval",
+    ap = argparse.ArgumentParser(prog="python -m roofopt_rl.deploy.physical_eval",
                                  description="Base-frame MPJPE and joint RMSE of run logs (paper, physical G1).")
-    ap.add_argument("logs", nargs="+", help="run log files (roofopt_rl.runlog)")
+    ap.add_argument("logs", nargs="+", help="run log files (roofopt_rl.deploy.runlog)")
     ap.add_argument("--json", action="store_true", help="print JSON instead of text")
     ap.add_argument("--plot", metavar="PNG", help="save e_t over time and the link-wise errors")
     args = ap.parse_args(argv)
