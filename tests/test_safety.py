@@ -28,8 +28,7 @@ def state(t, q=None, dq=None, quat=(1.0, 0.0, 0.0, 0.0), gyro=(0.0, 0.0, 0.0), *
 def tick(mon, t, st=None, q_des=None):
     """One control tick as the runner does it; the state is received at t unless given."""
     st = st or state(t, q=DEFAULT_Q)
-    mon.loop_tick(t)
-    mon.check_state(st, t)
+    mon.loop_tick(t, st)
     return mon.filter_command(DEFAULT_Q if q_des is None else q_des, KP, KD, st.q_rad, st.dq_rad_s, t)
 
 
@@ -95,52 +94,193 @@ def test_nan_in_policy_output_damps():
     assert mon.mode is Mode.DAMPING
 
 
-def test_tilt_threshold():
-    mon, t = monitor_in(Mode.POLICY)
-    below = 0.99 * mon.config.tilt_max_rad
-    quat = (math.cos(below / 2), math.sin(below / 2), 0.0, 0.0)   # roll about x
-    tick(mon, t + DT, state(t + DT, q=DEFAULT_Q, quat=quat))
-    assert mon.mode is Mode.POLICY
-    above = 1.01 * mon.config.tilt_max_rad
-    quat = (math.cos(above / 2), 0.0, math.sin(above / 2), 0.0)   # pitch about y
-    cmd = tick(mon, t + 2 * DT, state(t + 2 * DT, q=DEFAULT_Q, quat=quat))
-    assert_damping(mon, cmd, Fault.TILT)
-
-
 def test_tilt_ignores_yaw():
     assert tilt_angle_rad((math.cos(1.0), 0.0, 0.0, math.sin(1.0))) == pytest.approx(0.0, abs=1e-12)
     assert tilt_angle_rad((math.cos(0.3), math.sin(0.3), 0.0, 0.0)) == pytest.approx(0.6)
 
 
-def test_stale_state_damps():
+# Every state rule just below and just above the threshold the robot runs with
+# (SafetyConfig.for_g1(): the dataclass defaults, checked by test_unit_configs_use_the_deployed_thresholds).
+EPS = 1e-3
+G1 = SafetyConfig.for_g1()
+THRESHOLD_FIELDS = ("dq_max_rad_s", "tilt_max_rad", "body_rate_max_rad_s", "state_stale_s", "state_lost_s",
+                    "control_period_s", "overrun_periods", "winding_max_c", "casing_max_c", "battery_min_pct",
+                    "quat_norm_tolerance")
+
+
+def test_unit_configs_use_the_deployed_thresholds():
+    for name in THRESHOLD_FIELDS:
+        assert getattr(config(), name) == getattr(G1, name), name
+    assert G1.state_stale_s == 0.05 and G1.overrun_periods * G1.control_period_s == pytest.approx(0.04)
+
+
+def _rolled(angle):
+    return (math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0)
+
+
+def _one_joint(value, j=20):
+    a = np.zeros(J)
+    a[j] = value
+    return a
+
+
+def _temps(limit, value, j=7):
+    t = np.full(J, 40.0)
+    t[j] = value
+    return t
+
+
+# rule -> (fault, state kwargs at a value of the measured quantity)
+STATE_RULES = {
+    "tilt": (Fault.TILT, G1.tilt_max_rad, lambda v: dict(quat=_rolled(v))),
+    "body_rate": (Fault.BODY_RATE, G1.body_rate_max_rad_s, lambda v: dict(gyro=(0.0, v * 0.6, v * 0.8))),
+    "joint_speed": (Fault.JOINT_SPEED, G1.dq_max_rad_s, lambda v: dict(dq=_one_joint(-v))),
+    "winding_temperature": (Fault.TEMPERATURE, G1.winding_max_c,
+                            lambda v: dict(winding_temp_c=_temps(G1.winding_max_c, v))),
+    "casing_temperature": (Fault.TEMPERATURE, G1.casing_max_c,
+                           lambda v: dict(casing_temp_c=_temps(G1.casing_max_c, v))),
+    "imu_quaternion_norm": (Fault.INVALID_STATE, 1.0 + G1.quat_norm_tolerance,
+                            lambda v: dict(quat=(v, 0.0, 0.0, 0.0))),
+}
+# the battery rule fires *below* its threshold
+BATTERY = (Fault.LOW_BATTERY, G1.battery_min_pct, lambda v: dict(battery_pct=v))
+
+
+@pytest.mark.parametrize("rule", list(STATE_RULES))
+def test_state_rule_brackets_its_threshold(rule):
+    fault, limit, make = STATE_RULES[rule]
+    mon, t = monitor_in(Mode.POLICY)
+    t += DT
+    tick(mon, t, state(t, q=DEFAULT_Q, **make(limit - EPS)))
+    assert mon.mode is Mode.POLICY, mon.transitions[-1]
+    t += DT
+    cmd = tick(mon, t, state(t, q=DEFAULT_Q, **make(limit + EPS)))
+    assert_damping(mon, cmd, fault)
+    assert mon.latched_fault == fault            # this rule and no other
+
+
+def test_temperatures_are_integers_on_the_robot_so_the_limit_itself_passes():
+    mon, t = monitor_in(Mode.POLICY)
+    tick(mon, t + DT, state(t + DT, q=DEFAULT_Q, winding_temp_c=_temps(0, G1.winding_max_c),
+                            casing_temp_c=_temps(0, G1.casing_max_c)))
+    assert mon.mode is Mode.POLICY
+    cmd = tick(mon, t + 2 * DT, state(t + 2 * DT, q=DEFAULT_Q, casing_temp_c=_temps(0, G1.casing_max_c + 1)))
+    assert_damping(mon, cmd, Fault.TEMPERATURE)
+    assert "casing" in mon.transitions[-1].reason
+
+
+def test_a_nan_temperature_reads_as_hot():
+    mon, t = monitor_in(Mode.POLICY)
+    cmd = tick(mon, t + DT, state(t + DT, q=DEFAULT_Q, winding_temp_c=_temps(0, np.nan)))
+    assert_damping(mon, cmd, Fault.TEMPERATURE)
+
+
+def test_low_battery_brackets_its_threshold():
+    fault, limit, make = BATTERY
+    mon, t = monitor_in(Mode.POLICY)
+    tick(mon, t + DT, state(t + DT, q=DEFAULT_Q, **make(limit)))        # exactly at the limit: fine
+    tick(mon, t + 2 * DT, state(t + 2 * DT, q=DEFAULT_Q, **make(limit + EPS)))
+    assert mon.mode is Mode.POLICY
+    cmd = tick(mon, t + 3 * DT, state(t + 3 * DT, q=DEFAULT_Q, **make(limit - EPS)))
+    assert_damping(mon, cmd, fault)
+    assert mon.latched_fault == fault
+    mon, t = monitor_in(Mode.POLICY)
+    cmd = tick(mon, t + DT, state(t + DT, q=DEFAULT_Q, battery_pct=float("nan")))   # a broken reading
+    assert_damping(mon, cmd, fault)
+
+
+def test_motor_error_bits_damp_and_name_the_joint():
+    mon, t = monitor_in(Mode.POLICY)
+    tick(mon, t + DT, state(t + DT, q=DEFAULT_Q, motor_error=np.zeros(J, int)))
+    assert mon.mode is Mode.POLICY
+    err = np.zeros(J, int)
+    err[11] = 0x4
+    cmd = tick(mon, t + 2 * DT, state(t + 2 * DT, q=DEFAULT_Q, motor_error=err))
+    assert_damping(mon, cmd, Fault.MOTOR_ERROR)
+    assert mon.latched_fault == Fault.MOTOR_ERROR and "[11]" in mon.transitions[-1].reason
+
+
+@pytest.mark.parametrize("field,shape", [("q_rad", (28,)), ("dq_rad_s", (30,)), ("imu_quat_wxyz", (3,)),
+                                         ("gyro_rad_s", (4,))])
+def test_state_arrays_of_the_wrong_shape_damp(field, shape):
+    mon, t = monitor_in(Mode.POLICY)
+    st = state(t + DT, q=DEFAULT_Q)
+    value = np.zeros(shape)
+    if field == "imu_quat_wxyz":
+        value[0] = 1.0
+    setattr(st, field, value)
+    mon.loop_tick(t + DT)
+    mon.check_state(st, t + DT)
+    cmd = mon.filter_command(DEFAULT_Q, KP, KD, DEFAULT_Q, np.zeros(J), t + DT)
+    assert_damping(mon, cmd, Fault.INVALID_STATE)
+    assert "shape" in mon.transitions[-1].reason
+
+
+def test_stale_state_brackets_its_threshold():
     mon, t = monitor_in(Mode.POLICY)
     old = state(t, q=DEFAULT_Q)                 # the last state that arrived
-    cmd = tick(mon, t + 0.03, old)              # 30 ms old: still fine
+    tick(mon, t + 0.02, old)
+    tick(mon, t + G1.state_stale_s - EPS, old)  # 49 ms old: still fine
     assert mon.mode is Mode.POLICY
-    cmd = tick(mon, t + 0.06, old)              # 60 ms old: blind
+    cmd = tick(mon, t + G1.state_stale_s + EPS, old)   # 51 ms: blind
     assert_damping(mon, cmd, Fault.STALE_STATE)
-    assert not mon.latched_fault & Fault.STATE_LOST
+    assert mon.latched_fault == Fault.STALE_STATE
 
 
-def test_state_lost_is_reported():
+def test_state_lost_brackets_its_threshold():
     mon, t = monitor_in(Mode.HOLD)
-    mon.loop_tick(t + DT)
-    # the runner kept ticking but nothing arrived for over a second; loop_tick alone notices
-    for k in range(2, 60):
-        mon.loop_tick(t + k * DT)
-    assert mon.mode is Mode.DAMPING
-    assert mon.latched_fault & Fault.STALE_STATE         # damping began at 50 ms
-    assert mon.active_faults & Fault.STATE_LOST          # and after 1 s the state counts as lost
+    t0 = t
+    # the runner kept ticking but nothing arrived; loop_tick alone notices
+    while t < t0 + G1.state_lost_s - EPS:
+        t = min(t + DT, t0 + G1.state_lost_s - EPS)
+        mon.loop_tick(t)
+    assert mon.latched_fault == Fault.STALE_STATE          # damping began after 50 ms
+    assert not mon.active_faults & Fault.STATE_LOST        # 999 ms: not lost yet
+    mon.loop_tick(t0 + G1.state_lost_s + EPS)
+    assert mon.active_faults & Fault.STATE_LOST            # 1001 ms: lost
 
 
-def test_loop_overrun_damps():
+def test_loop_overrun_brackets_its_threshold():
     mon, t = monitor_in(Mode.POLICY)
-    tick(mon, t + 0.039)                        # 39 ms after the last tick: within 2 periods
+    limit = G1.overrun_periods * G1.control_period_s
+    t1 = t + limit - EPS
+    tick(mon, t1)                               # 39 ms after the last tick: within 2 periods
     assert mon.mode is Mode.POLICY
-    t2 = t + 0.039 + 0.041                      # 41 ms: overrun
+    t2 = t1 + limit + EPS                       # 41 ms: overrun
     cmd = tick(mon, t2)
     assert_damping(mon, cmd, Fault.LOOP_OVERRUN)
-    assert mon.transitions[-1].time_s == t2
+    assert mon.latched_fault == Fault.LOOP_OVERRUN and mon.transitions[-1].time_s == t2
+
+
+@pytest.mark.parametrize("bad", ["nan_target", "inf_kd", "negative_kp", "wrong_shape"])
+def test_invalid_command_inputs_damp(bad):
+    mon, t = monitor_in(Mode.POLICY)
+    t += DT
+    mon.loop_tick(t)
+    mon.check_state(state(t, q=DEFAULT_Q), t)
+    q_des, kp, kd = DEFAULT_Q.copy(), np.full(J, KP), np.full(J, KD)
+    ok = mon.filter_command(q_des, kp, kd, DEFAULT_Q, np.zeros(J), t)
+    assert ok.mode is Mode.POLICY                    # the same call with good inputs passes
+    if bad == "nan_target":
+        q_des[4] = np.nan
+    elif bad == "inf_kd":
+        kd[4] = np.inf
+    elif bad == "negative_kp":
+        kp[4] = -1.0
+    else:
+        q_des = q_des[:28]
+    cmd = mon.filter_command(q_des, kp, kd, DEFAULT_Q, np.zeros(J), t)
+    assert_damping(mon, cmd, Fault.INVALID_COMMAND)
+    assert mon.latched_fault == Fault.INVALID_COMMAND
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_policy_output_of_every_kind_damps(value):
+    mon, t = monitor_in(Mode.POLICY)
+    assert mon.check_policy_output(np.full(J, 1e6), t)     # large but finite: the clamps handle it
+    assert mon.mode is Mode.POLICY
+    assert not mon.check_policy_output(_one_joint(value), t)
+    assert mon.latched_fault == Fault.INVALID_POLICY_OUTPUT
 
 
 def test_policy_exception_damps():
@@ -326,3 +466,18 @@ def test_g1_config_numbers():
     assert cfg.tau_max_nm[names.index("left_knee_joint")] == 139.0
     assert cfg.tau_max_nm[names.index("left_wrist_yaw_joint")] == 5.0
     assert cfg.dq_max_rad_s == 10.0 and cfg.tilt_max_rad == 1.0 and cfg.body_rate_max_rad_s == 6.0
+
+
+def test_a_fresh_state_after_a_gap_is_judged_on_its_own_age():
+    # a 48 ms gap in the feed, then a new sample: the tick that reads it must not damp on the
+    # previous sample's age (68 ms by then)
+    mon, t = monitor_in(Mode.POLICY)
+    old = state(t - 0.008, q=DEFAULT_Q)
+    tick(mon, t + 0.02, old)
+    tick(mon, t + 0.04, old)                    # 48 ms old: fine
+    tick(mon, t + 0.06, state(t + 0.058, q=DEFAULT_Q))
+    assert mon.mode is Mode.POLICY, mon.transitions[-1]
+    mon.loop_tick(t + 0.08)                     # no sample at all this tick: the last one's age counts
+    assert mon.mode is Mode.POLICY
+    mon.loop_tick(t + 0.11)
+    assert mon.latched_fault == Fault.STALE_STATE

@@ -16,8 +16,14 @@
   participant run with another configuration). ``CYCLONEDDS_URI`` is not read for
   these domains.
 - :class:`Transport` is the controller's side (publishes rt/lowcmd, subscribes
-  rt/lowstate); :class:`RobotTransport` is the robot's side, used by the simulator
-  bridge (publishes rt/lowstate, subscribes rt/lowcmd).
+  rt/lowstate and the battery's rt/lf/bmsstate); :class:`RobotTransport` is the robot's
+  side, used by the simulator bridge (publishes rt/lowstate and rt/lf/bmsstate,
+  subscribes rt/lowcmd).
+- Battery: LowState_ carries no state of charge; the G1's battery management system
+  publishes ``BmsState_`` (``soc`` in %) on rt/lf/bmsstate. The field list follows
+  public copies of unitree_hg's BmsState_.idl; they disagree on ``manufacturer_date``
+  (uint8 or uint16), which lies after ``soc``. uint16 is used here; as for the other
+  types, this was checked against cyclonedds only, not a G1.
 
 QoS: writers are RELIABLE with KEEP_LAST 1 (a reliable writer matches both reliable
 and best-effort readers, whatever the robot's readers ask for; keep-last 1 never queues
@@ -53,6 +59,7 @@ SIM_DOMAIN_ID = 1
 ROBOT_DOMAIN_ID = 0
 TOPIC_LOWCMD = "rt/lowcmd"
 TOPIC_LOWSTATE = "rt/lowstate"
+TOPIC_BMS = "rt/lf/bmsstate"
 
 
 # ----------------------------------------------------------------------------- configuration
@@ -258,6 +265,32 @@ class LowState_(idl.IdlStruct, typename="unitree_hg.msg.dds_.LowState_"):
                    motor_state=motors, wireless_remote=remote, reserve=list(v[k:k + 4]), crc=v[k + 4])
 
 
+@dataclass
+@annotate.final
+@annotate.autoid("sequential")
+class BmsState_(idl.IdlStruct, typename="unitree_hg.msg.dds_.BmsState_"):
+    version_high: types.uint8
+    version_low: types.uint8
+    fn: types.uint8
+    cell_vol: types.array[types.uint16, 40]
+    bmsvoltage: types.array[types.uint32, 3]
+    current: types.int32
+    soc: types.uint8
+    soh: types.uint8
+    temperature: types.array[types.int16, 12]
+    cycle: types.uint16
+    manufacturer_date: types.uint16
+    bmsstate: types.array[types.uint32, 5]
+    reserve: types.array[types.uint32, 3]
+
+
+def bms_state(soc_pct: int) -> BmsState_:
+    """A BmsState_ with only the state of charge set (what the sim bridge publishes)."""
+    return BmsState_(version_high=0, version_low=0, fn=0, cell_vol=[0] * 40, bmsvoltage=[0] * 3, current=0,
+                     soc=int(soc_pct), soh=0, temperature=[0] * 12, cycle=0, manufacturer_date=0,
+                     bmsstate=[0] * 5, reserve=[0] * 3)
+
+
 # ----------------------------------------------------------------------------- converters
 
 def lowcmd_to_idl(cmd: um.LowCmd) -> LowCmd_:
@@ -343,6 +376,26 @@ class _Endpoint:
         self.reader = DataReader(self.participant, self._read_topic, qos=_reader_qos(), listener=self._listener)
         self._probe = None           # DCPSPublication reader, made on first use
         self._probe_alive = None
+        self._extra: list = []       # further topics' (topic, entity, listener), see add_reader / add_writer
+
+    def add_reader(self, topic_name: str, idl_type, on_sample: Callable) -> None:
+        topic = Topic(self.participant, topic_name, idl_type)
+        listener = Listener(on_data_available=lambda r: self._take_into(r, on_sample))
+        self._extra.append((topic, DataReader(self.participant, topic, qos=_reader_qos(), listener=listener), listener))
+
+    def add_writer(self, topic_name: str, idl_type) -> DataWriter:
+        topic = Topic(self.participant, topic_name, idl_type)
+        writer = DataWriter(self.participant, topic, qos=_writer_qos())
+        self._extra.append((topic, writer, None))
+        return writer
+
+    @staticmethod
+    def _take_into(reader, on_sample) -> None:
+        if reader is None:
+            return
+        for sample in reader.take(N=16):
+            if not isinstance(sample, InvalidSample):
+                on_sample(sample)
 
     def _data_available(self, reader) -> None:
         if reader is None:        # a callback racing the reader's deletion at close
@@ -367,6 +420,10 @@ class _Endpoint:
         if self.participant is None:
             return
         self.reader.set_listener(None)
+        for _, entity, listener in self._extra:
+            if listener is not None:
+                entity.set_listener(None)
+        self._extra = []
         for name in ("_probe_alive", "_probe", "reader", "writer", "_read_topic", "_write_topic"):
             setattr(self, name, None)
         self.participant = None
@@ -387,7 +444,14 @@ class Transport:
         self._on_state = on_state
         self._ep = _Endpoint(domain_id, interface, TOPIC_LOWCMD, LowCmd_, TOPIC_LOWSTATE, LowState_,
                              self._state_received)
+        self._bms = _Latest()
+        self._ep.add_reader(TOPIC_BMS, BmsState_, self._bms.put)
         self.domain_id = domain_id
+
+    def battery_pct(self) -> float | None:
+        """The battery's state of charge, % (rt/lf/bmsstate); None until one arrived."""
+        msg = self._bms.msg
+        return None if msg is None else float(msg.soc)
 
     def _state_received(self, msg: LowState_) -> None:
         state = lowstate_from_idl(msg)
@@ -454,7 +518,12 @@ class RobotTransport:
         self._on_cmd = on_cmd
         self._ep = _Endpoint(domain_id, interface, TOPIC_LOWSTATE, LowState_, TOPIC_LOWCMD, LowCmd_,
                              self._cmd_received)
+        self._bms_writer = self._ep.add_writer(TOPIC_BMS, BmsState_)
         self.domain_id = domain_id
+
+    def publish_battery(self, soc_pct: float) -> None:
+        """Publish the state of charge (%) on rt/lf/bmsstate."""
+        self._bms_writer.write(bms_state(int(round(soc_pct))))
 
     def _cmd_received(self, msg: LowCmd_) -> None:
         self._on_cmd(lowcmd_from_idl(msg))

@@ -93,6 +93,14 @@ FLAG_STATE_STALE = 1 << 3    # the state used for this tick was older than the s
 FLAG_CLAMPED = 1 << 4        # the safety layer clamped at least one target (soft or torque limit)
 FLAG_SYNTHETIC = 1 << 5      # the sample was generated, not measured
 EXCLUDE_FROM_EVAL = FLAG_INVALID | FLAG_REF_DONE | FLAG_FAULT | FLAG_STATE_STALE
+# In DAMPING the runner also stores the rule that latched it: roofopt_rl.deploy.safety.Fault
+# bits (14 of them) shifted into the flags' upper half.
+FAULT_SHIFT = 16
+
+
+def fault_bits(flags) -> np.ndarray:
+    """The latched safety fault bits (``safety.Fault`` values) of each record's flags; 0 = none."""
+    return np.asarray(flags, np.int64) >> FAULT_SHIFT
 
 RESERVED_META_KEYS = ("log_version", "joint_names", "rate_hz", "fields", "record_size", "read_report")
 

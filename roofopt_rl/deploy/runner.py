@@ -16,8 +16,15 @@ start = interpolate, A = start policy, B = stop policy, select or L2+B = e-stop.
 
 ``RobotIO`` is what the loop talks to: :class:`DdsIO` (the G1's DDS topics: the real
 robot on domain 0 and a named interface, or the sim bridge on domain 1 over loopback),
-or any object with ``latest_state() -> (LowState | None, receive_time_s)`` and
-``send(LowCmd)``.
+:class:`roofopt_rl.deploy.sim_bridge.LockstepIO` (the sim bridge stepped by the runner's
+own clock), or any object with ``latest_state() -> (LowState | None, receive_time_s)``
+and ``send(LowCmd)``; an optional ``battery_pct() -> float | None`` feeds the safety
+layer's battery rule.
+
+Nothing is sent before a state has arrived and its ``mode_machine`` has been checked:
+a robot that is not the 29-DoF G1 never receives a command from this runner. When
+the monitor is in DAMPING, the log's ``flags`` carry the rule that fired
+(:data:`roofopt_rl.deploy.runlog.FAULT_SHIFT`) and :attr:`TickReport.fault` names it.
 """
 
 from __future__ import annotations
@@ -25,19 +32,22 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import unitree_msgs as um
+from roofopt.robot import constants, contract
 from roofopt_rl.reference import PolicyReference
 
 from .observation import DeployObservation
-from .runlog import FLAG_CLAMPED, FLAG_FAULT, FLAG_REF_DONE, LogRecord, RunLogWriter
-from .safety import MeasuredState, Mode, SafetyConfig, SafetyMonitor
+from .runlog import FAULT_SHIFT, FLAG_CLAMPED, FLAG_FAULT, FLAG_REF_DONE, LogRecord, RunLogWriter
+from .safety import Fault, MeasuredState, Mode, SafetyConfig, SafetyMonitor
 
-G1_29DOF_MODE_MACHINE = 5
-CONTROL_DT_S = 0.02
+G1_29DOF_MODE_MACHINE = um.MODE_MACHINE_G1_29DOF
+CONTROL_DT_S = contract.CONTROL_DT_S
+DEFAULT_POSE_TOLERANCE_RAD = 1e-6
+CLOCK_TOLERANCE_S = 1e-9      # tick times are sums of 0.02 s: equal within rounding counts as reached
 
 
 class RunnerError(RuntimeError):
@@ -55,12 +65,25 @@ class DeployConfig:
     kd: np.ndarray
 
     @classmethod
-    def from_metadata(cls, meta: dict) -> "DeployConfig":
+    def from_metadata(cls, meta: dict, obs_cfg=None) -> "DeployConfig":
+        """Checked against the train/deploy contract: joint order, action mode, policy rate,
+        the actor observation's layout (that :class:`DeployObservation` builds with
+        ``obs_cfg``) and the default pose the safety layer interpolates to."""
         from roofopt import g1
+        from roofopt_rl import observations as obs_terms
 
         names = tuple(meta["joint_names"])
         if names != tuple(g1.robot_points().joint_names):
             raise RunnerError("the policy's joint order differs from the G1 SDK motor order")
+        rate = float(meta.get("policy_rate_hz", contract.POLICY_RATE_HZ))
+        if abs(rate - contract.POLICY_RATE_HZ) > 1e-9:
+            raise RunnerError(f"the policy runs at {rate} Hz; this runner steps at {contract.POLICY_RATE_HZ} Hz")
+        if "observation_layout" in meta:
+            expected = obs_terms.observation_layout(obs_cfg or obs_terms.ObservationConfig(),
+                                                    S=contract.HEIGHT_SCAN_POINTS).describe()
+            if str(meta["observation_layout"]).strip() != expected.strip():
+                raise RunnerError("the policy's observation layout differs from the one the runner builds "
+                                  "(horizon, history, height scan or block order changed since training)")
         mode = meta.get("action_mode", "default")
         if isinstance(mode, str) and mode.strip('"') != "default":
             # a residual policy's targets need the reference joints and the feedforward of the
@@ -68,7 +91,15 @@ class DeployConfig:
             raise RunnerError(f"the policy was trained with action_mode={mode!r}; the runner implements "
                               "only 'default' (target = default_joint_pos + action_scale * action)")
         f = lambda k: np.asarray(meta[k], float)
-        return cls(names, f("action_scale"), f("default_joint_pos"), f("kp"), f("kd"))
+        default = f("default_joint_pos")
+        gap = np.abs(default - constants.default_joint_pos(names))
+        if gap.max() > DEFAULT_POSE_TOLERANCE_RAD:
+            # the safety layer brings the robot to the constants' pose before the policy starts:
+            # a policy whose actions are relative to another pose would begin with a jump
+            j = int(np.argmax(gap))
+            raise RunnerError(f"the policy's default pose differs from roofopt.robot.constants at {names[j]} "
+                              f"by {gap[j]:.3g} rad")
+        return cls(names, f("action_scale"), default, f("kp"), f("kd"))
 
 
 class DdsIO:
@@ -78,6 +109,10 @@ class DdsIO:
         from .dds import Transport
 
         self.transport = Transport(domain_id, interface)
+
+    def battery_pct(self) -> float | None:
+        """State of charge from rt/lf/bmsstate (None until a BmsState_ arrived)."""
+        return self.transport.battery_pct()
 
     def latest_state(self):
         state = self.transport.latest_state(timeout_s=0.0)
@@ -105,20 +140,21 @@ class DdsIO:
 class TickReport:
     mode: Mode
     ref_index: int
-    cmd: um.LowCmd
+    cmd: um.LowCmd | None                  # None: no state checked yet, nothing sent
     action: np.ndarray | None = None
-    faults: list = field(default_factory=list)
+    fault: Fault = Fault.NONE              # the rule that latched DAMPING (NONE outside DAMPING)
 
 
 class PolicyRunner:
     def __init__(self, actor, reference: PolicyReference, deploy: DeployConfig, io, log: RunLogWriter | None = None,
-                 safety: SafetyConfig | None = None, obs_cfg=None, clock=time.monotonic):
+                 safety: SafetyConfig | None = None, obs_cfg=None, clock=time.monotonic, sleep=time.sleep):
         self.actor = actor
         self.ref = reference
         self.deploy = deploy
         self.io = io
         self.log = log
         self.clock = clock
+        self.sleep = sleep
         self.monitor = SafetyMonitor(safety or SafetyConfig.for_g1(), now=clock())
         self.obs = DeployObservation(reference, deploy.default_joint_pos, obs_cfg)
         self.k = 0
@@ -168,9 +204,9 @@ class PolicyRunner:
     def tick(self) -> TickReport:
         now = self.clock()
         m = self.monitor
-        m.loop_tick(now)
         state, stamp = self.io.latest_state()
         q = dq = quat = gyro = None
+        measured = None
         if state is not None:
             if self.mode_machine is None:
                 self.check_robot(state)
@@ -178,9 +214,14 @@ class PolicyRunner:
             q, dq = a["q"], a["dq"]
             quat, gyro = np.asarray(state.imu_state.quaternion, float), np.asarray(state.imu_state.gyroscope, float)
             temps = np.array([s.temperature for s in state.motor_state[:29]], float)
-            m.check_state(MeasuredState(stamp if stamp is not None else now, q, dq, quat, gyro,
-                                        winding_temp_c=temps[:, 1], casing_temp_c=temps[:, 0],
-                                        motor_error=a["motorstate"]), now)
+            battery = self.io.battery_pct() if hasattr(self.io, "battery_pct") else None
+            measured = MeasuredState(stamp if stamp is not None else now, q, dq, quat, gyro,
+                                     winding_temp_c=temps[:, 1], casing_temp_c=temps[:, 0],
+                                     motor_error=a["motorstate"], battery_pct=battery)
+        elif self.mode_machine is None:
+            return TickReport(m.mode, self.k, None)
+        m.loop_tick(now, measured)
+        if state is not None:
             self._remote_events(state)
         action = None
         q_des = self.deploy.default_joint_pos
@@ -204,6 +245,8 @@ class PolicyRunner:
         if self.log is not None:
             flags = (FLAG_FAULT if m.active_faults else 0) | (FLAG_CLAMPED if (mc.soft_limited.any() or
                                                                               mc.torque_limited.any()) else 0)
+            if m.mode is Mode.DAMPING:
+                flags |= int(m.latched_fault) << FAULT_SHIFT
             if m.mode is Mode.POLICY and self.k >= self.ref.num_frames - 1:
                 flags |= FLAG_REF_DONE
             self.log.write(LogRecord(
@@ -211,7 +254,7 @@ class PolicyRunner:
                 base_quat_wxyz=quat if quat is not None else np.array([1.0, 0, 0, 0]),
                 gyro=gyro if gyro is not None else np.zeros(3), state=int(m.mode), flags=flags,
                 ref_index=self.k if m.mode is Mode.POLICY else -1))
-        return TickReport(m.mode, self.k, cmd, action)
+        return TickReport(m.mode, self.k, cmd, action, m.latched_fault if m.mode is Mode.DAMPING else Fault.NONE)
 
     def resend(self):
         """Between ticks: repeat the latest command (the robot expects a steady stream)."""
@@ -219,25 +262,35 @@ class PolicyRunner:
             self.io.send(self.last_cmd)
 
     def shutdown(self, seconds: float = 1.0, rate_hz: float = 100.0):
-        """Leave the robot damped: e-stop, then the damping command sent for ``seconds``."""
+        """Leave the robot damped: e-stop, then the damping command sent for ``seconds`` of the
+        runner's clock. Nothing is sent to a robot that was never checked (see :meth:`check_robot`)."""
         self.monitor.estop(self.clock())
-        cmd = um.damping_cmd(self.monitor.config.damping_kd, mode_machine=self.mode_machine or G1_29DOF_MODE_MACHINE)
-        for _ in range(int(seconds * rate_hz)):
+        if self.mode_machine is None:
+            return
+        cmd = um.damping_cmd(self.monitor.config.damping_kd, mode_machine=self.mode_machine)
+        t_end = self.clock() + seconds
+        while True:
             self.io.send(cmd)
-            time.sleep(1.0 / rate_hz)
+            self.last_cmd = cmd
+            if self.clock() >= t_end - CLOCK_TOLERANCE_S:
+                break
+            self.sleep(1.0 / rate_hz)
 
     def run(self, seconds: float, resend_hz: float = 500.0, on_tick=None):
-        """Real-time loop for ``seconds`` (the operator acts through the remote or on_tick)."""
-        t_end = self.clock() + seconds
-        next_tick = self.clock()
+        """The 50 Hz loop for ``seconds`` of the runner's clock (the operator acts through the
+        remote or ``on_tick``); between ticks the latest command is re-sent at ``resend_hz``."""
+        t0 = self.clock()
+        t_end, k = t0 + seconds - CLOCK_TOLERANCE_S, 0
         while self.clock() < t_end:
             report = self.tick()
             if on_tick is not None:
                 on_tick(self, report)
-            next_tick += CONTROL_DT_S
+            k += 1
+            next_tick = t0 + k * CONTROL_DT_S - CLOCK_TOLERANCE_S
             while (now := self.clock()) < next_tick:
-                time.sleep(min(1.0 / resend_hz, max(0.0, next_tick - now)))
-                self.resend()
+                self.sleep(min(1.0 / resend_hz, next_tick + CLOCK_TOLERANCE_S - now))
+                if self.clock() < next_tick:
+                    self.resend()
 
 
 def main(argv=None) -> int:

@@ -236,8 +236,8 @@ def _finite(*arrays) -> bool:
 class SafetyMonitor:
     """The runner's safety state machine. Call order per 50 Hz control tick::
 
-        monitor.loop_tick(now)                 # watchdog on the loop itself
-        monitor.check_state(latest_state, now) # the latest rt/lowstate, however old
+        monitor.loop_tick(now, latest_state)   # watchdog on the loop, then the latest rt/lowstate
+                                               # (however old; None before the first one)
         if monitor.mode is Mode.POLICY:
             try:
                 action = policy(obs); monitor.check_policy_output(action, now)
@@ -287,8 +287,14 @@ class SafetyMonitor:
 
     # ------------------------------------------------------------------ checks
 
-    def loop_tick(self, now: float) -> Fault:
-        """Call once at the start of every control tick: detects overrun and a silent state feed."""
+    def loop_tick(self, now: float, state: MeasuredState | None = None) -> Fault:
+        """Call once at the start of every control tick with the newest state sample (None if
+        there is none): detects an overrun, then checks ``state`` (:meth:`check_state`).
+
+        Staleness is judged on the newest sample only: a state that arrives after a gap
+        clears it, rather than the previous sample's age tripping damping. Without a
+        sample the previous one's age is checked, so a silent feed is still caught.
+        """
         self._advance(now)
         found = Fault.NONE
         limit = self.config.overrun_periods * self.config.control_period_s
@@ -298,6 +304,8 @@ class SafetyMonitor:
                         f"loop overrun: {1000 * (now - self._last_tick_s):.1f} ms since the last tick "
                         f"(limit {1000 * limit:.0f} ms)")
         self._last_tick_s = now
+        if state is not None:
+            return found | self.check_state(state, now)
         if self._last_state is not None:
             found |= self._check_staleness(self._last_state.stamp_s, now)
         return found

@@ -35,6 +35,9 @@ State (what the robot reports; frames as on the G1):
   last step, mode = the commanded mode; slots 29-34 zero.
 - tick = ms simulated since reset (u32), mode_machine 5, mode_pr of the last command,
   wireless_remote as set by :meth:`BridgeCore.set_wireless_remote` (zeros by default).
+- What a test may set to play a sick robot: ``motor_temperature_c`` (29, 2) (casing,
+  winding), ``motor_error`` (29,) (motorstate codes), ``battery_pct`` (published on
+  rt/lf/bmsstate by :class:`SimBridge`, read directly by :class:`LockstepIO`).
 
 Before the first valid command the motors are off (zero torque), like a G1 in
 zero-torque mode. A motor whose commanded mode is 0 is off. A command with a wrong CRC
@@ -42,7 +45,10 @@ is ignored and counted (``bad_crc_count``), the previous one stays active.
 
 Layers: :class:`BridgeCore` is the simulated robot without DDS (``apply``, ``step_ms``,
 ``lowstate``); :class:`SimBridge` serves it on DDS, stepped as fast as possible
-(``step_ms``) or paced in real time in a background thread (``start`` / ``stop``).
+(``step_ms``) or paced in real time in a background thread (``start`` / ``stop``);
+:class:`LockstepIO` hands it to the hardware runner in lockstep (the runner's clock is
+the simulated time, its waits step the simulation), so timing on a loaded machine
+cannot decide what the runner sees.
 Frames: W world, Z-up, metres; quaternions wxyz; SI units.
 """
 
@@ -69,6 +75,8 @@ IMU_SITE = "imu_in_pelvis"
 IMU_ACCEL_SENSOR = "imu-pelvis-linear-acceleration"
 IMU_TEMPERATURE_C = 40
 MOTOR_TEMPERATURE_C = (40, 40)    # casing, winding: far below the field limits (85 / 120 C)
+BATTERY_PCT = 100.0
+BMS_PERIOD_MS = 20            # rt/lf/bmsstate from the bridge (the battery changes slowly)
 MAX_LAG_S = 0.05              # real-time pacing: further behind than this, stop catching up
 
 
@@ -249,6 +257,9 @@ class BridgeCore:
             self.bad_crc_count = 0
             self._tau = np.zeros(um.NUM_G1_MOTORS)
             self._remote = bytes(um.WIRELESS_REMOTE_BYTES)
+            self.motor_temperature_c = np.tile(np.asarray(MOTOR_TEMPERATURE_C, int), (um.NUM_G1_MOTORS, 1))
+            self.motor_error = np.zeros(um.NUM_G1_MOTORS, np.int64)
+            self.battery_pct = BATTERY_PCT
             self.set_base_pose((*self.base_xy, z), (1.0, 0.0, 0.0, 0.0), info.default_joint_pos)
 
     def set_base_pose(self, p_W, quat_W, joints_rad=None) -> None:
@@ -377,6 +388,7 @@ class BridgeCore:
             accel = d.sensordata[self._accel_adr:self._accel_adr + 3].copy()
             tau = self._tau.copy()
             active, tick, remote = self._active, self.tick_ms, self._remote
+            temps, errors = self.motor_temperature_c.copy(), self.motor_error.copy()
         if ph.q_noise_std_rad > 0:
             q += self._rng.normal(0.0, ph.q_noise_std_rad, q.shape)
         if ph.dq_noise_std_rads > 0:
@@ -385,7 +397,8 @@ class BridgeCore:
             gyro += self._rng.normal(0.0, ph.gyro_noise_std_rads, 3)
         modes = active.mode if active is not None else np.zeros(um.NUM_G1_MOTORS, np.int64)
         motors = [um.MotorState(mode=int(modes[i]), q=float(q[i]), dq=float(dq[i]), ddq=float(ddq[i]),
-                                tau_est=float(tau[i]), temperature=list(MOTOR_TEMPERATURE_C))
+                                tau_est=float(tau[i]), temperature=[int(t) for t in temps[i]],
+                                motorstate=int(errors[i]))
                   for i in range(um.NUM_G1_MOTORS)]
         motors += [um.MotorState() for _ in range(um.NUM_MOTOR_SLOTS - um.NUM_G1_MOTORS)]
         imu = um.ImuState(quaternion=quat.tolist(), gyroscope=gyro.tolist(), accelerometer=accel.tolist(),
@@ -443,6 +456,8 @@ class SimBridge:
             if self.core.tick_ms % self.state_period_ms == 0:
                 self._transport.publish_state(self.core.lowstate())
                 self.states_published += 1
+            if self.core.tick_ms % BMS_PERIOD_MS == 0:
+                self._transport.publish_battery(self.core.battery_pct)
 
     def run(self, real_time: bool = True, duration_s: float | None = None) -> None:
         """Step until :meth:`stop` (or ``duration_s`` of simulated time), paced to the wall
@@ -494,6 +509,55 @@ class SimBridge:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class LockstepIO:
+    """The runner's RobotIO on a :class:`BridgeCore`, in lockstep: no DDS, no wall clock.
+
+    Give the runner ``clock=io.clock`` and ``sleep=io.sleep``: its clock is the simulated
+    time (``core.tick_ms`` ms), and each of its waits steps the simulation by that long
+    (at least 1 ms), publishing a LowState every ``state_period_ms`` into the slot that
+    :meth:`latest_state` reads, stamped with the simulated time. So the runner sees the
+    robot exactly as on DDS with instant delivery, however loaded the machine is.
+    Commands pass through the wire image (CRC filled as the DDS transport does, packed,
+    unpacked, checked by :meth:`BridgeCore.apply`) and are kept in ``received`` with
+    their simulated arrival time. ``state_feed = False`` silences the robot (no new
+    LowState), as a pulled cable would.
+    """
+
+    def __init__(self, core: BridgeCore, state_period_ms: int = STATE_PERIOD_MS):
+        self.core = core
+        self.state_period_ms = int(state_period_ms)
+        self.state_feed = True
+        self.received: list[tuple[float, um.LowCmd]] = []
+        self._latest: um.LowState | None = None
+        self._stamp_s: float | None = None
+        self._publish()
+
+    def clock(self) -> float:
+        return self.core.tick_ms / 1000.0
+
+    def _publish(self) -> None:
+        if self.state_feed:
+            self._latest, self._stamp_s = self.core.lowstate(), self.clock()
+
+    def sleep(self, seconds: float) -> None:
+        """Step the simulated robot by ``seconds`` (rounded up to whole ms, at least 1)."""
+        for _ in range(max(1, math.ceil(seconds / SIM_TIMESTEP_S - 1e-9))):
+            self.core.step_ms(1)
+            if self.core.tick_ms % self.state_period_ms == 0:
+                self._publish()
+
+    def latest_state(self):
+        return self._latest, self._stamp_s
+
+    def battery_pct(self) -> float | None:
+        return self.core.battery_pct
+
+    def send(self, cmd: um.LowCmd) -> None:
+        wire = um.unpack_lowcmd(um.pack_lowcmd(um.with_crc(cmd)))
+        self.core.apply(wire)
+        self.received.append((self.clock(), wire))
 
 
 # ----------------------------------------------------------------------------- command line
