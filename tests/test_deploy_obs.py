@@ -1,10 +1,19 @@
-"""The deployed actor observation equals the training one on the same state."""
+"""The deployed actor observation equals the training one for the same state, frame after
+frame: with a history that has filled, a non-zero last action and a yaw-offset IMU."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 
+from roofopt.robot import contract
+from roofopt_rl import observations as obs_terms
 from roofopt_rl.deploy.observation import DeployObservation
 from roofopt_rl.env import EnvConfig, TrackingVecEnv
+from roofopt_rl.rotations import quat_mul
+
+IMU_YAW_RAD = 0.7          # the IMU's yaw is relative to its own start, not the world's
+COMPARED_FRAMES = (0, 1, 3, 6, 12)
 
 
 @pytest.fixture(scope="module")
@@ -12,33 +21,77 @@ def reference(nailgun_clip):
     return nailgun_clip[0]
 
 
-def test_deploy_observation_matches_training_at_the_reference_start(reference):
+def _at_reference_position(b, ref, k):
+    """The batch with the pelvis moved (a pure translation) onto the reference's position:
+    the robot has no localization, so the deployed observation assumes it is there."""
+    delta = ref.root_pos[k] - b.root_pos_w[0]
+    return dataclasses.replace(b, root_pos_w=b.root_pos_w + delta, body_pos_w=b.body_pos_w + delta)
+
+
+@pytest.fixture(scope="module")
+def paired_observations(reference):
+    """(frame, env actor obs, deploy obs, action sent before it) for COMPARED_FRAMES."""
     env = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True), seed=0)
-    obs = env.reset()
-    core = env.core
-    q = core.state[0, core._qpos]
-    v = core.state[0, core._qvel]
-    info = core.info
-    deploy = DeployObservation(reference, info.default_joint_pos, core.obs_cfg,
-                               scan_points=int(np.prod(core.cfg.height_scan_shape)))
-    # the IMU reports the pelvis orientation with an arbitrary yaw: the builder aligns it
-    yaw = 0.7
-    q_imu_offset = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
-    from roofopt_rl.rotations import quat_mul
+    core, info = env.core, env.core.info
+    deploy = DeployObservation(reference, info.default_joint_pos, core.obs_cfg)
+    q_imu = np.array([np.cos(IMU_YAW_RAD / 2), 0, 0, np.sin(IMU_YAW_RAD / 2)])
+    rng = np.random.default_rng(0)
+    out, action = [], np.zeros(core.J)
+    b = core.reset(np.arange(1))
+    for n in range(max(COMPARED_FRAMES) + 1):
+        if n > 0:
+            action = rng.uniform(-0.5, 0.5, core.J)
+            b = core.step(action[None])[0]
+            deploy.record_action(action)
+        k = int(core.frame[0])
+        env_obs, actor_dim = core.observe(_at_reference_position(b, reference, k), noise=False, push=n > 0)
+        qpos, qvel = core.state[0, core._qpos], core.state[0, core._qvel]
+        imu = quat_mul(q_imu, qpos[info.free_qpos_adr + 3:info.free_qpos_adr + 7])
+        dep = deploy(k, qpos[info.joint_qpos_adr], qvel[info.joint_dof_adr], imu,
+                     qvel[info.free_dof_adr + 3:info.free_dof_adr + 6])
+        if n in COMPARED_FRAMES:
+            out.append((k, env_obs[0, :actor_dim], dep, action.copy()))
+    return out, obs_terms.observation_layout(core.obs_cfg, S=contract.HEIGHT_SCAN_POINTS)
 
-    imu = quat_mul(q_imu_offset, q[info.free_qpos_adr + 3:info.free_qpos_adr + 7])
-    actor = deploy(0, q[info.joint_qpos_adr], v[info.joint_dof_adr], imu,
-                   v[info.free_dof_adr + 3:info.free_dof_adr + 6])
-    assert actor.shape == (env.actor_obs_dim,)
-    assert np.allclose(actor, obs[0, :env.actor_obs_dim], atol=1e-4)
+
+def test_deploy_observation_equals_the_env_actor_observation(paired_observations):
+    pairs, layout = paired_observations
+    for k, env_obs, dep, _ in pairs:
+        assert dep.shape == env_obs.shape == (layout.actor_dim,)
+        for name in layout.actor_terms:
+            s = layout[name]
+            np.testing.assert_allclose(dep[s], env_obs[s], atol=1e-4, err_msg=f"frame {k}, block {name}")
 
 
-def test_deploy_observation_tracks_time_and_history(reference):
-    deploy = DeployObservation(reference, np.zeros(29))
-    q, dq = reference.joint_pos[0], np.zeros(29)
-    a = deploy(0, q, dq, reference.root_quat[0], np.zeros(3))
-    deploy.record_action(np.full(29, 0.5))
-    b = deploy(10, q, dq, reference.root_quat[0], np.zeros(3))
-    # the horizon block moved on by 10 frames; the last action is the recorded one
-    assert np.allclose(b[:29], reference.joint_pos[min(15, reference.num_frames - 1)], atol=1e-6)
-    assert not np.allclose(a[:29], b[:29])
+def test_the_comparison_covers_history_and_last_action(paired_observations):
+    pairs, layout = paired_observations
+    J = 29
+    P = obs_terms.proprio_dim(J)
+    last = {k: dep[layout["last_action"]] for k, _, dep, _ in pairs}
+    for k, _, dep, action in pairs:
+        np.testing.assert_allclose(dep[layout["last_action"]], action, atol=1e-6)   # the action just sent
+        hist = dep[layout["proprio_history"]].reshape(-1, P)
+        if k >= 3:
+            # the newest history frame is the previous step's proprio: its last action is a_{k-1},
+            # which differs from a_k (the history moved on)
+            assert not np.allclose(hist[-1, -J:], action)
+            assert np.any(hist[:, -J:] != 0.0)
+    assert [k for k, *_ in pairs] == list(COMPARED_FRAMES)
+    assert np.abs(last[COMPARED_FRAMES[-1]]).max() > 0.1
+
+
+def test_the_reference_horizon_follows_the_contract(paired_observations, reference):
+    pairs, layout = paired_observations
+    J = 29
+    for k, _, dep, _ in pairs:
+        frames = np.minimum(k + contract.horizon_offsets(), reference.num_frames - 1)
+        np.testing.assert_allclose(dep[layout["ref_joint_pos_horizon"]].reshape(-1, J),
+                                   reference.joint_pos[frames], atol=1e-6)
+
+
+def test_observation_layout_follows_the_contract():
+    layout = obs_terms.observation_layout(S=contract.HEIGHT_SCAN_POINTS)
+    assert layout.actor_terms == contract.ACTOR_TERMS
+    assert EnvConfig().height_scan_shape == contract.HEIGHT_SCAN_SHAPE
+    cfg = obs_terms.ObservationConfig()
+    assert (cfg.horizon, cfg.history) == (contract.HORIZON_FRAMES, contract.HISTORY_FRAMES)
