@@ -88,17 +88,7 @@ def _cmd_evaluate(args) -> int:
 
 
 def _evaluate(argv: list[str]) -> int:
-    try:
-        evaluation = importlib.import_module("roofopt_rl.evaluation")
-    except ModuleNotFoundError as e:
-        if e.name != "roofopt_rl.evaluation":
-            raise
-        print("evaluate: roofopt_rl.evaluation is not written yet (the env engineer's part); "
-              "nothing was evaluated", file=sys.stderr)
-        return 2
-    if not hasattr(evaluation, "main"):
-        print("evaluate: roofopt_rl.evaluation has no main(argv)", file=sys.stderr)
-        return 2
+    evaluation = importlib.import_module("roofopt_rl.evaluation")
     return int(evaluation.main(argv) or 0)
 
 

@@ -226,7 +226,8 @@ def test_raw_log_is_unregistered_in_the_headset_frame(uphill):
     yaw = math.degrees(math.atan2(tr.R_WC[1, 0], tr.R_WC[0, 0]))
     assert not np.allclose(uphill.body_pos_W, tr.body_pos_W, atol=0.05)
     np.testing.assert_allclose(tr.R_WC[:, 2], [0, 0, 1], atol=1e-12)       # gravity aligned, yaw only
-    assert -180.0 <= yaw <= 180.0
+    d = uphill.body_pos_W[-1, J["Pelvis"], :2] - uphill.body_pos_W[0, J["Pelvis"], :2]   # walks +x in W
+    assert abs((math.degrees(math.atan2(d[1], d[0])) + yaw + 180.0) % 360.0 - 180.0) < 10.0  # seen at -yaw in C
 
 
 def test_tracking_jitter_and_jumps_have_the_documented_size(uphill):

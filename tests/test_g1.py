@@ -1,5 +1,7 @@
 """The one G1 description, seen by MuJoCo and by Drake, and its named points."""
 
+import re
+
 import mujoco
 import numpy as np
 import pytest
@@ -78,6 +80,9 @@ def test_drake_mesh_cache_is_obj_and_reused():
     p1 = g1.drake_urdf_path()
     text = p1.read_text()
     assert ".STL" not in text and ".obj" in text
-    assert all((p1.parent / "meshes").glob("*.obj"))
+    objs = list((p1.parent / "meshes").glob("*.obj"))
+    referenced = set(re.findall(r'filename="[^"]*?([^"/]+\.obj)"', text))
+    assert objs and referenced and referenced <= {p.name for p in objs}   # every mesh the URDF names exists
+    assert all(p.stat().st_size > 0 for p in objs)
     g1.drake_urdf_path.cache_clear()
     assert g1.drake_urdf_path() == p1  # same content hash, same cache directory

@@ -342,17 +342,14 @@ def test_cli_train_and_export(tmp_path, capsys):
     assert list(run.glob("checkpoints.old-*"))
 
 
-def test_cli_evaluate_hook(monkeypatch, capsys):
+def test_cli_evaluate_hands_its_arguments_to_the_evaluation(monkeypatch):
     import sys
     import types
 
     from roofopt_rl import cli
 
     seen = {}
-    fake = types.SimpleNamespace(main=lambda argv: seen.setdefault("argv", argv) and 0)
+    fake = types.SimpleNamespace(main=lambda argv: seen.setdefault("argv", argv) and 3)
     monkeypatch.setitem(sys.modules, "roofopt_rl.evaluation", fake)
-    assert cli.main(["evaluate", "--run", "x", "--episodes", "2"]) == 0
+    assert cli.main(["evaluate", "--run", "x", "--episodes", "2"]) == 3      # its exit status too
     assert seen["argv"] == ["--run", "x", "--episodes", "2"]
-    monkeypatch.setitem(sys.modules, "roofopt_rl.evaluation", None)  # as if the module were absent
-    assert cli.main(["evaluate", "--run", "x"]) == 2
-    assert "not written yet" in capsys.readouterr().err

@@ -8,6 +8,20 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from roofopt_rl import offpolicy
 
 
+class _Recorder(gym.Env):
+    """Keeps every action it is stepped with."""
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+    action_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    seen: list = []
+
+    def reset(self, seed=None, options=None):
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        _Recorder.seen.append(np.array(action))
+        return np.zeros(1, np.float32), 0.0, False, False, {}
+
+
 class _Counter(gym.Env):
     """obs = [t, t+1, ..., t+5]; the episode ends after 3 steps."""
     observation_space = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
@@ -40,8 +54,13 @@ def test_actor_observation_slices_observations_and_terminal_observations():
 
 
 def test_bounded_actions_declare_the_box_and_pass_actions_through():
-    venv = offpolicy.BoundedActions(DummyVecEnv([_Counter]), 0.5)
+    venv = offpolicy.BoundedActions(DummyVecEnv([_Recorder]), 0.5)
     assert np.all(venv.action_space.low == -0.5) and np.all(venv.action_space.high == 0.5)
+    venv.reset()
+    _Recorder.seen.clear()
+    action = np.array([[0.25, -0.4]], np.float32)
+    venv.step(action)
+    np.testing.assert_array_equal(_Recorder.seen[-1], action[0])   # unscaled, unclipped
 
 
 def test_settings_are_checked():

@@ -22,7 +22,12 @@ def test_a_moved_and_turned_excerpt_matches_its_prior_exactly(nailgun_clip):
     assert res["window_offset_frames"] == a
     assert res["core_link_error_cm"][0] == pytest.approx(0.0, abs=1e-6)
     assert res["window_s"] == pytest.approx((b - a - 1) / prior.fps)
-    assert res["lower_body_joint_acc_rms"] == pytest.approx(joint_acceleration_rms(moved))
+    # the window is the whole excerpt: its leg joints' acceleration, by hand, equals the prior's there
+    q = prior.joint_pos[a:b, :12]
+    by_hand = np.sqrt(np.mean(((q[2:] - 2 * q[1:-1] + q[:-2]) * prior.fps ** 2) ** 2))
+    assert by_hand > 0
+    assert res["lower_body_joint_acc_rms"] == pytest.approx(by_hand)
+    assert res["prior_lower_body_joint_acc_rms"] == pytest.approx(joint_acceleration_rms(prior))
 
 
 def test_joint_acceleration_rms_by_hand():

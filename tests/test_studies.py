@@ -46,25 +46,44 @@ def test_nailgun_ablation_smoke_and_idempotence(runs, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"] == first["rows"]
 
 
-def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, tmp_path):
+@pytest.fixture(scope="module")
+def ablation_d_run(runs, tmp_path_factory):
+    """The smoke ablation's D run (paper actions), trained here unless an earlier test made it
+    (the ablation's jobs are idempotent: a finished job is reused, not retrained)."""
+    import nailgun_ablation
+
+    args = ["--budget", "smoke", "--conditions", "D", "--seeds", "1", "--backend", "serial", "--base", "none",
+            "--runs", str(runs), "--out", str(tmp_path_factory.mktemp("ablation_d"))]
+    assert nailgun_ablation.main(args) == 0
+    run = runs / "nailgun_ablation" / "D_seed1"
+    assert (run / "config.json").exists()
+    return run
+
+
+def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp_path):
     """A trained run (the smoke ablation's D, paper actions) through export, the sim bridge and
-    the hardware runner's operator sequence; the table is labelled a simulation."""
+    the hardware runner's operator sequence; the table is labelled a simulation. The bridge runs
+    in real time in its own process: a trial that the watchdog ended before the policy ran (a
+    loaded machine) is skipped with the reason."""
     import sim_trials
 
-    run = runs / "nailgun_ablation" / "D_seed1"
-    if not (run / "config.json").exists():
-        pytest.skip("needs the smoke ablation run of test_nailgun_ablation_smoke_and_idempotence")
+    run = ablation_d_run
     assert sim_trials.main(["--run", str(run), "--motions", "nailgun", "--trials", "1", "--runs", str(runs),
                             "--logs", str(tmp_path / "logs"), "--out", str(tmp_path), "--json"]) == 0
     df = pd.read_csv(tmp_path / "physical_sim_bridge.csv")
     assert list(df["motion"]) == ["nailgun"] and df["sources"][0] == "sim"
     md = (tmp_path / "physical_sim_bridge.md").read_text()
     assert "simulation bridge" in md and "SYNTHETIC" in md and "How each trial ended: nailgun 0:" in md
+    assert "unitree_mujoco" not in md and "roofopt_rl.deploy.sim_bridge" in md
     from roofopt_rl.deploy.runlog import read_log
     from roofopt_rl.deploy.safety import Mode
 
     meta, arrays = read_log(tmp_path / "logs" / "nailgun_trial0.log")
-    assert meta["source"] == "sim_bridge" and (arrays["state"] == int(Mode.POLICY)).sum() > 0
+    assert meta["source"] == "sim_bridge"
+    ended = md.split("How each trial ended: nailgun 0:")[1].split("\n")[0]
+    if (arrays["state"] == int(Mode.POLICY)).sum() == 0 and ("loop overrun" in ended or "stale state" in ended):
+        pytest.skip(f"this machine did not keep real time: the trial ended in{ended}")
+    assert (arrays["state"] == int(Mode.POLICY)).sum() > 0, ended
     with pytest.raises(SystemExit):
         sim_trials.main(["--run", str(run), "--trials", "0"])
 
