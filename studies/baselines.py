@@ -118,6 +118,19 @@ def rows(results) -> list[dict]:
     return out
 
 
+def paper_note() -> str:
+    """The paper's Table 5 figures, read from the paper-numbers file (they are the paper's, not ours)."""
+    from roofopt.paper import paper_numbers, paper_numbers_path
+
+    p = paper_numbers()["baselines"]
+    sonic, pure = p["sonic_zero_shot"], p["pure_rl"]
+    lo, hi = sonic["local_link_error_mm"]
+    return (f"- Paper ({paper_numbers_path().name} 'baselines', the paper's figures): SONIC zero-shot on "
+            f"{sonic['slope_deg']:g} deg: {sonic['stable_completion']} stable completions, local link error "
+            f"{lo:g}-{hi:g} mm; pure RL on {pure['slope_deg']:g} deg: {pure['nominal_completion']} nominal "
+            f"completion, {pure['task_success']} task success.")
+
+
 def main(argv=None) -> int:
     import pandas as pd
 
@@ -152,8 +165,7 @@ def main(argv=None) -> int:
                "task success = completed, E_work <= 3 cm, d_handmesh >= 0; compared with the refined synthetic "
                "pushing clip (the 'recorded prior') over the best equal-duration window, root translation and "
                "yaw removed. Errors are mean +- std over the window's frames.",
-               "- Paper: SONIC zero-shot on 11.8 deg: 0/2 stable completions, local link error 63.4-79.1 mm; "
-               "pure RL on 12 deg: 79/100 nominal completion, 6/100 task success."]
+               paper_note()]
     if skipped:
         header.append("- Clips left out (refinement failed): " + "; ".join(f"{k}: {v[:120]}" for k, v in skipped.items()))
     stem = f"baselines_{args.budget}" + (f"_{args.minutes:g}min" if args.minutes is not None else "")

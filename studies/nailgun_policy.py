@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import platform
 import sys
 import time
@@ -105,13 +106,17 @@ def main(argv=None) -> int:
         f"- Recipe `{args.recipe}` (roofopt_rl.recipes; env options {json.dumps(env_over)}, initial action std "
         f"{np.exp(settings.log_std_init):.2f}).",
         f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
-        f"({platform.processor() or 'cpu'}), 2 cores shared with other work; training wall-clock "
+        f"({platform.processor() or 'cpu'}), {os.cpu_count()} cores, 1-min load average {os.getloadavg()[0]:.1f} "
+        f"when this table was written; training wall-clock "
         f"{df['train_wall_s'].sum():.0f} s in all (this script's own run: {time.perf_counter() - t0:.0f} s, "
         "finished runs are reused).",
         "- Evaluation: one deterministic episode from frame 0 (no noise, pushes, delay, COM/friction variation); "
         "metrics over the frames the policy survived; success needs completion.",
-        "- Paper (Table 3, mean over seeds): C E_work {c:.3f} cm, 0/3 success; D E_work {d:.3f} cm, 3/3 success.".format(
-            c=paper_rows["C-Reference"][3], d=paper_rows["D-Complete"][3]),
+        "- Paper (Table 3, paper_numbers.json 'nailgun_ablation', mean over seeds): C E_work {c:.3f} cm, {cs} success; "
+        "D E_work {d:.3f} cm, {ds} success.".format(
+            c=paper_rows["C-Reference"][3], d=paper_rows["D-Complete"][3],
+            cs=paper_rows["C-Reference"][paper["columns"].index("success")],
+            ds=paper_rows["D-Complete"][paper["columns"].index("success")]),
     ]
     done = df["completed"].any()
     first_work_s = float(np.flatnonzero(ref.work)[0] / ref.fps) if ref.work.any() else float("nan")

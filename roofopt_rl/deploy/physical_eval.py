@@ -42,7 +42,7 @@ PAPER_NUMBERS = None          # None: roofopt.paper's lookup (shared folder, the
 
 SOURCE_LABELS = {
     "real": "a real (physical) Unitree G1",
-    "sim": "the MuJoCo simulation bridge (unitree_mujoco over DDS), not a physical robot",
+    "sim": "this toolkit's MuJoCo simulation bridge (roofopt_rl.deploy.sim_bridge, DDS over loopback), not a physical robot",
     "synthetic": "synthetic data generated for tests, neither robot nor simulation",
     "unknown": "an unrecorded source (the log's metadata says neither real nor sim)",
 }
