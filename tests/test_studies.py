@@ -229,3 +229,19 @@ def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
     with pytest.raises(ValueError, match="unknown recipe"):
         nailgun_policy.main(["--budget", "smoke", "--recipe", "nope", "--runs", str(runs / "np"),
                              "--out", str(tmp_path)])
+
+
+BUDGETED = ("motion_coverage", "nailgun_ablation", "cross_task", "baselines", "nailgun_policy")
+UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials")
+
+
+@pytest.mark.parametrize("script", BUDGETED + UNBUDGETED)
+def test_readme_says_which_studies_take_a_budget(script, capsys):
+    module = __import__(script)
+    with pytest.raises(SystemExit):
+        module.main(["--help"])
+    text = capsys.readouterr().out
+    takes = "--budget" in text and "--minutes" in text
+    assert takes == (script in BUDGETED), script
+    readme = (ROOT / "README.md").read_text()
+    assert f"`{script}`" in readme.split("## Studies")[1].split("| table |")[0]
