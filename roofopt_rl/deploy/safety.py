@@ -4,7 +4,9 @@ Everything here works on numpy arrays in the SDK motor order (29 joints, see
 ``roofopt.g1.robot_points().joint_names``) and on timestamps in seconds of one
 monotonic clock (the runner's ``time.monotonic()``; the state's receive time must use
 the same clock). Nothing imports the Unitree SDK or message classes, so every rule
-below is unit-tested without a robot (tests/test_safety.py).
+below is unit-tested without a robot, just below and just above its threshold
+(tests/test_safety.py), and injected end to end on the sim bridge
+(tests/test_runner.py, which writes docs/safety_rules.md).
 
 Modes (:class:`Mode`) and how they change::
 
@@ -14,7 +16,8 @@ Modes (:class:`Mode`) and how they change::
 
 Faults (:class:`Fault`), checked every control tick, each moving the monitor to DAMPING:
 non-finite or malformed state (q, dq, IMU), base tilt (angle of projected gravity),
-body rate, joint speed, motor temperatures, motor error bits, battery, stale state
+body rate, joint speed, motor temperatures, motor error bits, battery (state of charge,
+which the runner reads from rt/lf/bmsstate: LowState carries none), stale state
 (no fresh ``rt/lowstate`` for ``state_stale_s``; "lost" after ``state_lost_s``),
 control-loop overrun, non-finite policy output, a policy exception, the operator's
 e-stop. The state checks run in every mode, ZERO_TORQUE included: a robot that lies
