@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from roofopt import g1
 from roofopt.geometry import Roof
 from roofopt.robot import constants, contract
 from roofopt_rl import observations as obs_terms
@@ -422,7 +423,7 @@ class FakeIO:
     def __init__(self, mode_machine=um.MODE_MACHINE_G1_29DOF):
         self.t = 0.0
         self.sent: list[tuple[float, um.LowCmd]] = []
-        names = __import__("roofopt").g1.robot_points().joint_names
+        names = g1.robot_points().joint_names
         q = constants.default_joint_pos(names)
         self.state = um.LowState(mode_machine=mode_machine, motor_state=[
             um.MotorState(q=float(v), temperature=[40, 40]) for v in q] + [um.MotorState() for _ in range(6)])
@@ -441,7 +442,7 @@ class FakeIO:
 
 
 def fake_runner(clip, io, actor=None):
-    names = __import__("roofopt").g1.robot_points().joint_names
+    names = g1.robot_points().joint_names
     meta = g1_metadata(names)
     return PolicyRunner(actor or (lambda obs: np.zeros(29)), clip[0], DeployConfig.from_metadata(meta), io,
                         safety=deployed_safety(), clock=io.clock, sleep=io.sleep)
@@ -514,7 +515,7 @@ def test_battery_reaches_the_safety_layer(clip):
 
 
 def test_deploy_config_checks_the_train_deploy_contract(clip):
-    names = __import__("roofopt").g1.robot_points().joint_names
+    names = g1.robot_points().joint_names
     meta = g1_metadata(names)
     assert DeployConfig.from_metadata(meta).kp.shape == (29,)
     with pytest.raises(RunnerError, match="action_mode"):
