@@ -601,3 +601,20 @@ def test_faults_over_dds_in_real_time(name, clip, roof, onnx_actor_and_meta, tmp
     finally:
         io.close()
         bridge.close()
+
+
+@pytest.mark.parametrize("buttons", [["select"], ["L2", "B"]])
+def test_remote_e_stop_combinations_damp_from_hold(clip, buttons):
+    io = FakeIO()
+    runner = fake_runner(clip, io)
+    io.state.wireless_remote = um.pack_remote(["start"])     # start pressed: interpolate to the default pose
+    runner.run(0.04)
+    io.state.wireless_remote = um.pack_remote([])
+    runner.run(deployed_safety().interpolation_s + 0.1)
+    assert runner.monitor.mode is Mode.HOLD
+    io.state.wireless_remote = um.pack_remote(["B"])          # B alone stops a policy; in HOLD it is refused
+    runner.run(0.04)
+    assert runner.monitor.mode is Mode.HOLD
+    io.state.wireless_remote = um.pack_remote(buttons)
+    runner.run(0.04)
+    assert runner.monitor.mode is Mode.DAMPING and runner.monitor.latched_fault == Fault.ESTOP
