@@ -4,7 +4,9 @@ Everything here works on numpy arrays in the SDK motor order (29 joints, see
 ``roofopt.g1.robot_points().joint_names``) and on timestamps in seconds of one
 monotonic clock (the runner's ``time.monotonic()``; the state's receive time must use
 the same clock). Nothing imports the Unitree SDK or message classes, so every rule
-below is unit-tested without a robot (tests/test_safety.py).
+below is unit-tested without a robot, just below and just above its threshold
+(tests/test_safety.py), and injected end to end on the sim bridge
+(tests/test_runner.py, which writes docs/safety_rules.md).
 
 Modes (:class:`Mode`) and how they change::
 
@@ -14,7 +16,8 @@ Modes (:class:`Mode`) and how they change::
 
 Faults (:class:`Fault`), checked every control tick, each moving the monitor to DAMPING:
 non-finite or malformed state (q, dq, IMU), base tilt (angle of projected gravity),
-body rate, joint speed, motor temperatures, motor error bits, battery, stale state
+body rate, joint speed, motor temperatures, motor error bits, battery (state of charge,
+which the runner reads from rt/lf/bmsstate: LowState carries none), stale state
 (no fresh ``rt/lowstate`` for ``state_stale_s``; "lost" after ``state_lost_s``),
 control-loop overrun, non-finite policy output, a policy exception, the operator's
 e-stop. The state checks run in every mode, ZERO_TORQUE included: a robot that lies
@@ -126,17 +129,17 @@ class SafetyConfig:
     def for_g1(cls, soft_limit_fraction: float = 0.95, torque_fraction: float = 1.0, **overrides) -> "SafetyConfig":
         """The G1's numbers: soft limits = ``soft_limit_fraction`` of the description's range
         about its centre; torque limits = ``torque_fraction`` x the motor effort table
-        (tracking.md, the same table the simulator's actuators use); the default pose of
+        (roofopt.robot.constants, the table the simulator's actuators use); the default pose of
         the tracking policies."""
         from roofopt import g1
-        from roofopt_rl.scene import default_joint_pos, motor_of_joint
+        from roofopt.robot import constants
 
         names = g1.robot_points().joint_names
         lo, hi = g1.joint_limits()
         centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * soft_limit_fraction
-        effort = np.array([motor_of_joint(n).effort_nm for n in names]) * torque_fraction
+        effort = constants.effort_limits(names) * torque_fraction
         return cls(q_soft_min_rad=centre - half, q_soft_max_rad=centre + half, tau_max_nm=effort,
-                   default_q_rad=default_joint_pos(names), **overrides)
+                   default_q_rad=constants.default_joint_pos(names), **overrides)
 
 
 # ----------------------------------------------------------------------------- inputs and outputs
@@ -236,8 +239,8 @@ def _finite(*arrays) -> bool:
 class SafetyMonitor:
     """The runner's safety state machine. Call order per 50 Hz control tick::
 
-        monitor.loop_tick(now)                 # watchdog on the loop itself
-        monitor.check_state(latest_state, now) # the latest rt/lowstate, however old
+        monitor.loop_tick(now, latest_state)   # watchdog on the loop, then the latest rt/lowstate
+                                               # (however old; None before the first one)
         if monitor.mode is Mode.POLICY:
             try:
                 action = policy(obs); monitor.check_policy_output(action, now)
@@ -287,8 +290,14 @@ class SafetyMonitor:
 
     # ------------------------------------------------------------------ checks
 
-    def loop_tick(self, now: float) -> Fault:
-        """Call once at the start of every control tick: detects overrun and a silent state feed."""
+    def loop_tick(self, now: float, state: MeasuredState | None = None) -> Fault:
+        """Call once at the start of every control tick with the newest state sample (None if
+        there is none): detects an overrun, then checks ``state`` (:meth:`check_state`).
+
+        Staleness is judged on the newest sample only: a state that arrives after a gap
+        clears it, rather than the previous sample's age tripping damping. Without a
+        sample the previous one's age is checked, so a silent feed is still caught.
+        """
         self._advance(now)
         found = Fault.NONE
         limit = self.config.overrun_periods * self.config.control_period_s
@@ -298,6 +307,8 @@ class SafetyMonitor:
                         f"loop overrun: {1000 * (now - self._last_tick_s):.1f} ms since the last tick "
                         f"(limit {1000 * limit:.0f} ms)")
         self._last_tick_s = now
+        if state is not None:
+            return found | self.check_state(state, now)
         if self._last_state is not None:
             found |= self._check_staleness(self._last_state.stamp_s, now)
         return found
