@@ -23,3 +23,16 @@ def nailgun_clip(tmp_path_factory):
     spec = task_spec_for(motion, roof_of(motion), load_annotation(f"{NAILGUN}.annotation.json"))
     motion_path, spec_path = motion.save(out / "m.npz"), spec.save(out / "spec.npz")
     return build_reference(motion, spec, name="nailgun_A"), motion_path, spec_path, out
+
+
+@pytest.fixture(scope="session")
+def nailgun_refined(nailgun_clip):
+    """The shipped synthetic nailgun clip refined (variant C) as a 50 Hz policy reference."""
+    from roofopt.motion import RobotMotion
+    from roofopt.pipeline import ground_clip, load_annotation
+    from roofopt_rl.reference import build_reference
+
+    _, motion_path, _, _ = nailgun_clip
+    refs, spec, _ = ground_clip(RobotMotion.load(motion_path), load_annotation(f"{NAILGUN}.annotation.json"),
+                                on_infeasible="record")
+    return build_reference(refs["C"], spec, name="nailgun_C")

@@ -55,11 +55,28 @@ FAILURE_CAUSES = ("qp_infeasible", "torque_limit_saturated", "friction_cone_satu
 
 @dataclass(frozen=True)
 class Push:
-    """A force on the pelvis: ``force_W`` (N) from ``t_s`` for ``duration_s``."""
+    """A kick to the floating base at ``t_s`` (reference time): its linear velocity changes
+    by ``dv_W`` (m/s, world) and its angular velocity by ``dw_B`` (rad/s, pelvis frame), as
+    the tracking env's pushes do."""
 
     t_s: float
-    force_W: tuple[float, float, float]
-    duration_s: float = 0.1
+    dv_W: tuple[float, float, float]
+    dw_B: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def env_pushes(duration_s: float, seed: int = 0, dr=None) -> tuple[Push, ...]:
+    """The tracking env's training pushes over ``duration_s``: every U(interval) s a kick of
+    U(-1, 1) times its push magnitudes (:class:`roofopt_rl.env.DomainRandomization`)."""
+    from roofopt_rl.env import DomainRandomization
+
+    dr = dr or DomainRandomization()
+    rng = np.random.default_rng(seed)
+    out, t = [], rng.uniform(*dr.push_interval_s)
+    while t < duration_s:
+        out.append(Push(float(t), tuple(rng.uniform(-1, 1, 3) * dr.push_lin_mps),
+                        tuple(rng.uniform(-1, 1, 3) * dr.push_ang_rps)))
+        t += rng.uniform(*dr.push_interval_s)
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -400,8 +417,9 @@ class WholeBodyExecutor:
             com_err[k] = float(np.linalg.norm(self.com_task.error_m))
             queue.append(motor_ctrl(cmd))
             d.ctrl[info.actuator_ids] = queue.pop(0) if len(queue) > latency else 0.0 * queue[0]
-            d.xfrc_applied[pelvis, :3] = self._push_force(t_ref if not frozen else -1.0)
             mujoco.mj_step(m, d)
+            if not frozen:
+                self._kick(t_ref, t_ref + dt)
             k_done = k + 1
             if infeasible_run >= cfg.max_infeasible_ticks:
                 term_name = "qp_infeasible"
@@ -409,8 +427,8 @@ class WholeBodyExecutor:
         wall = time.perf_counter() - t_wall
         n_frames = len(frames_q)
         completed = term_name is None and n_frames >= self.ref.num_frames
-        if term_name is not None or not completed:
-            failure = self._diagnose(term_name or "ended_early", k_done, settle, dt, rec["qp_status"][:k_done],
+        if term_name is not None:
+            failure = self._diagnose(term_name, k_done, settle, dt, rec["qp_status"][:k_done],
                                      torque_use[:k_done], friction_use[:k_done], com_err[:k_done])
         result = ExecutionResult(
             name=self.ref.name, fps=self.ref.fps, qpos=np.array(frames_q), qvel=np.array(frames_v),
@@ -430,12 +448,12 @@ class WholeBodyExecutor:
         result.metrics = self.score(result)
         return result
 
-    def _push_force(self, t_ref: float) -> np.ndarray:
-        f = np.zeros(3)
+    def _kick(self, t0: float, t1: float) -> None:
+        fd = self.info.free_dof_adr
         for p in self.pushes:
-            if p.t_s <= t_ref < p.t_s + p.duration_s:
-                f += p.force_W
-        return f
+            if t0 <= p.t_s < t1:
+                self.data.qvel[fd:fd + 3] += p.dv_W
+                self.data.qvel[fd + 3:fd + 6] += p.dw_B
 
     def _fell(self, frame: int) -> str | None:
         """The first of the env's failure terms that holds at this reference frame."""
@@ -456,7 +474,8 @@ class WholeBodyExecutor:
         lo = max(0, k_end - int(round(1.0 / dt)))
         window = np.arange(lo, k_end)
         signs = {
-            "qp_infeasible": status[window] == STATUS_CODES[STATUS_INFEASIBLE],
+            # the hard problem had no solution (solved with soft contacts, or not at all)
+            "qp_infeasible": status[window] != STATUS_CODES[STATUS_OK],
             "torque_limit_saturated": torque_use[window] >= 0.999,
             "friction_cone_saturated": friction_use[window] >= 0.99,
             "com_task_residual_growing": (com_err[window] > 0.05) & (np.gradient(com_err[window]) > 0)

@@ -198,12 +198,16 @@ def _hull_xy(points_xy: np.ndarray) -> np.ndarray:
 
 
 def project_into_polygon(p_xy: np.ndarray, poly_xy: np.ndarray, margin_m: float) -> np.ndarray:
-    """The point of ``poly_xy`` shrunk by ``margin_m`` (toward its centroid) closest to ``p_xy``."""
+    """The point of ``poly_xy`` (counter-clockwise, convex) shrunk toward its centroid so that
+    its nearest edge moves in by ``margin_m``, closest to ``p_xy``."""
     c = poly_xy.mean(axis=0)
     if len(poly_xy) < 3:
         return c
-    size = np.min(np.linalg.norm(poly_xy - c, axis=1))
-    s = max(0.0, 1.0 - margin_m / max(size, 1e-9))
+    # scaling about the centroid moves the nearest edge in by exactly margin_m, the others by more
+    e = np.roll(poly_xy, -1, axis=0) - poly_xy
+    dist = np.abs(e[:, 0] * (c[1] - poly_xy[:, 1]) - e[:, 1] * (c[0] - poly_xy[:, 0])) / np.maximum(
+        np.linalg.norm(e, axis=1), 1e-12)
+    s = max(0.0, 1.0 - margin_m / max(dist.min(), 1e-9))
     poly = c + s * (poly_xy - c)
     if _inside(p_xy, poly):
         return p_xy

@@ -1,0 +1,189 @@
+"""Execute references in MuJoCo physics with the whole-body executor (no learning).
+
+Two tables, both on SYNTHETIC demonstrations (numbers are ours, not the paper's):
+
+- ``tasks``: the five tasks of the task collection (nailgun, hammering, pushing, bending,
+  kneeling) x variants A/M/B/C -> ``paper_tables/execution_tasks.{md,csv}``: completed,
+  time survived, E_foot, E_work, d_handmesh, success, MPJPE_b, where it failed and why, and
+  the kinematic force-line check of the same reference beside it.
+- ``library``: the 81-clip multi-slope library's C references, one row per clip ->
+  ``paper_tables/execution_library.{md,csv}``.
+
+Every execution is one job whose JSON is kept under ``<runs>/execution/``; a finished job
+is not recomputed unless ``--force``. The executor is deterministic: same reference, same
+result.
+
+Usage: python studies/execution.py tasks|library [--variants A M B C] [--limit N] [--force] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
+TASKS = ("nailgun", "hammering", "pushing", "bending", "kneeling")
+COLUMNS = ["clip", "task", "variant", "completed", "survived_s", "duration_s", "e_foot_cm", "e_work_cm",
+           "d_handmesh_cm", "success", "mpjpe_b_mm", "failure_frame", "failure_cause", "failure_term",
+           "com_departure_mean_cm", "com_departure_max_cm", "force_line_outside_pct", "realtime_factor"]
+
+
+def execute_clip(clip, variant: str, runs: Path, force: bool = False) -> dict:
+    """One execution job (cached): the reference ``clip`` (grid.Clip) of ``variant``."""
+    from reference_ablation import force_line_columns
+
+    from roofopt.motion import RobotMotion
+    from roofopt.semantics import TaskSpec
+    from roofopt_rl.control.executor import execute
+    from roofopt_rl.reference import load_reference
+
+    out = Path(runs) / "execution" / f"{Path(clip.motion).name.split('.')[0]}_{variant}.json"
+    if out.exists() and not force:
+        return json.loads(out.read_text())
+    ref = load_reference(clip.motion, clip.spec)
+    t0 = time.perf_counter()
+    r = execute(ref)
+    m = r.metrics
+    fl = force_line_columns(RobotMotion.load(clip.motion), TaskSpec.load(clip.spec))
+    row = {"clip": Path(clip.motion).name.split(".")[0], "task": ref.meta.get("task"), "variant": variant,
+           "completed": r.completed, "survived_s": round((r.frames - 1) / r.fps, 2),
+           "duration_s": round(ref.duration_s, 2), "e_foot_cm": m.get("e_foot_cm"), "e_work_cm": m.get("e_work_cm"),
+           "d_handmesh_cm": m.get("d_handmesh_cm"), "success": bool(m.get("success")), "mpjpe_b_mm": m.get("mpjpe_b_mm"),
+           "failure_frame": r.failure.get("frame"), "failure_cause": r.failure.get("cause"),
+           "failure_term": r.failure.get("term"),
+           "com_departure_mean_cm": 100 * r.meta["com_departure_m"].get("mean", np.nan),
+           "com_departure_max_cm": 100 * r.meta["com_departure_m"].get("max", np.nan),
+           "force_line_outside_pct": fl["force_line_outside_pct"], "realtime_factor": r.meta["realtime_factor"],
+           "wall_s": time.perf_counter() - t0, "synthetic": r.meta["synthetic"]}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps(row))
+    return row
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _fmt(v):
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "-"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    return str(v)
+
+
+def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_dir: Path) -> tuple[Path, Path]:
+    df = pd.DataFrame(rows)[COLUMNS]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv = atomic_write_text(out_dir / f"{name}.csv", df.to_csv(index=False))
+    n, done, ok = len(df), int(df["completed"].sum()), int(df["success"].sum())
+    lines = [f"# {title}", "",
+             f"SYNTHETIC demonstrations (seeded generator): measured by this toolkit, not the paper's numbers. "
+             f"{done}/{n} executions completed, {ok}/{n} met the success criterion in physics "
+             f"(E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 over the safety interval).", ""]
+    lines += [f"- {x}" for x in notes]
+    lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |")
+    md = atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
+    return md, csv
+
+
+def _provenance(rows, wall_s: float) -> list[str]:
+    rtf = [r["realtime_factor"] for r in rows]
+    return [
+        "Executor: roofopt_rl.control (task-space inverse-dynamics QP at 500 Hz on the tracking env's MuJoCo "
+        "scene with the no-slip pass, contacts from the task spec, LIPM balance planner); deterministic, no pushes, "
+        "nominal model; no learning.",
+        "`completed`: no failure by the tracking env's termination rules (anchor height, anchor gravity, "
+        "end-effector height) through the clip's last frame. Metrics over the frames executed; MPJPE_b for "
+        "completed runs only, as in the paper.",
+        "`failure_*`: the first sign of trouble in the second before the fall (qp_infeasible, "
+        "torque_limit_saturated, friction_cone_saturated, com_task_residual_growing, else fall) and the "
+        "termination rule that ended the run.",
+        "`force_line_outside_pct`: the kinematic check of the same reference (roofopt.metrics.force_line_margins: "
+        "the net contact force through the CoM, outside the support polygon); it ignores angular momentum, "
+        "the load split between feet, torque limits and contact switches. The executor's balance planner moves "
+        "the CoM where the reference's own would need that (com_departure_*).",
+        f"Machine: {platform.node()} ({os.cpu_count()} cores), commit {_commit()}, "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; jobs' wall-clock {wall_s:.0f} s, "
+        f"real-time factor {min(rtf):.2f}-{max(rtf):.2f} (one core).",
+    ]
+
+
+def run_tasks(variants, runs: Path, force: bool) -> list[dict]:
+    from clips import task_clip
+
+    return [execute_clip(task_clip(t, runs, v), v, runs, force) for t in TASKS for v in variants]
+
+
+def library_names() -> list[str]:
+    from roofopt.demonstrations import LIBRARY_PITCHES_DEG, MOTION_TYPES, library_clip_name
+
+    return [library_clip_name(m, p, k) for m in MOTION_TYPES for p in LIBRARY_PITCHES_DEG for k in (1, 2, 3)]
+
+
+def run_library(runs: Path, force: bool, limit: int | None = None) -> tuple[list[dict], dict]:
+    from clips import library_clip, try_clips
+
+    names = library_names()[:limit]
+    clips, skipped = try_clips(names, lambda n: library_clip(n, runs))
+    return [execute_clip(c, "C", runs, force) for c in clips], skipped
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("table", choices=("tasks", "library"))
+    ap.add_argument("--variants", nargs="+", default=list("AMBC"), choices=list("AMBC"))
+    ap.add_argument("--limit", type=int, default=None, help="library: only the first N clips")
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
+    ap.add_argument("--out", default=str(ROOT / "paper_tables"))
+    ap.add_argument("--force", action="store_true", help="recompute finished jobs")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    runs, t0 = Path(args.runs), time.perf_counter()
+    if args.table == "tasks":
+        rows = run_tasks(args.variants, runs, args.force)
+        notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        md, csv = write_table(rows, "execution_tasks", "Executing the task collection's references in physics",
+                              notes, Path(args.out))
+    else:
+        rows, skipped = run_library(runs, args.force, args.limit)
+        notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        if skipped:
+            notes.append(f"{len(skipped)} clips yielded no reference (refinement infeasible before solving): "
+                         + "; ".join(f"{k}: {v[:120]}" for k, v in skipped.items()))
+        done = sum(r["completed"] for r in rows)
+        notes.insert(0, f"{done}/{len(rows)} library C references completed "
+                        f"({100.0 * done / max(len(rows), 1):.1f} %).")
+        md, csv = write_table(rows, "execution_library", "Executing the 81-clip library's C references in physics",
+                              notes, Path(args.out))
+    fig = {"table": args.table, "rows": len(rows), "completed": int(sum(r["completed"] for r in rows)),
+           "success": int(sum(r["success"] for r in rows)), "md": str(md), "csv": str(csv),
+           "wall_s": round(time.perf_counter() - t0, 1)}
+    print(json.dumps(fig) if args.json else f"{md}: {fig['completed']}/{fig['rows']} completed")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""The whole-body executor: dynamics agreement, the QP's limits, contact switching, balance,
+failure reporting, its artifact and command (on the shipped SYNTHETIC nailgun clip)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+
+from roofopt.geometry import Roof
+from roofopt_rl.control.executor import (CONTACT_NAMES, ExecutionResult, ExecutorConfig, Push,
+                                         WholeBodyExecutor)
+from roofopt_rl.control.planner import desired_zmp, project_into_polygon
+from roofopt_rl.control.plant import Dynamics, torque_plant
+from roofopt_rl.reference import standing_reference
+from roofopt_rl.scene import build_model
+
+
+@pytest.fixture(scope="module")
+def standing(nailgun_refined):
+    """The refined nailgun clip's frame 260 (both feet on the 17 deg roof) held for 3 s."""
+    return standing_reference(nailgun_refined, 3.0, frame=260)
+
+
+def test_controller_dynamics_agree_with_the_simulated_model():
+    """The controller's mass matrix, bias forces and CoM equal those of the tracking env's own
+    model (position servos, 200 Hz) at random configurations and velocities."""
+    roof = Roof.platform(17.0)
+    env_model, info = build_model(roof, visuals=False)
+    plant, _ = torque_plant(roof)
+    dyn = Dynamics(plant, info)
+    d = mujoco.MjData(env_model)
+    rng = np.random.default_rng(0)
+    jid = env_model.dof_jntid[info.joint_dof_adr]
+    lo, hi = env_model.jnt_range[jid, 0], env_model.jnt_range[jid, 1]
+    for _ in range(10):
+        q = env_model.qpos0.copy()
+        q[:3] = rng.uniform(-1, 1, 3) + [0, 0, 1.0]
+        quat = rng.normal(size=4)
+        q[3:7] = quat / np.linalg.norm(quat)
+        q[info.joint_qpos_adr] = rng.uniform(lo, hi)
+        v = rng.normal(size=env_model.nv)
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_forward(env_model, d)
+        M = np.zeros((env_model.nv, env_model.nv))
+        mujoco.mj_fullM(env_model, d, M)
+        dyn.update(q, v)
+        assert np.linalg.norm(dyn.M - M) <= 1e-6 * np.linalg.norm(M)
+        h = d.qfrc_bias - d.qfrc_passive
+        assert np.linalg.norm(dyn.h - h) <= 1e-6 * np.linalg.norm(h)
+        com, _, _ = dyn.com()
+        np.testing.assert_allclose(com, d.subtree_com[1], rtol=0, atol=1e-6 * np.linalg.norm(com))
+        assert dyn.mass_kg == pytest.approx(float(env_model.body_subtreemass[1]), rel=1e-9)
+
+
+def test_zmp_projection_onto_a_shrunk_polygon():
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_allclose(project_into_polygon(np.array([0.5, 0.5]), square, 0.1), [0.5, 0.5])
+    # shrunk by 0.1 toward the centroid: the right edge sits at x = 0.5 + 0.4 = 0.9
+    np.testing.assert_allclose(project_into_polygon(np.array([2.0, 0.5]), square, 0.1), [0.9, 0.5], atol=1e-12)
+
+
+def test_planner_puts_the_zmp_on_the_stance_foot(nailgun_refined):
+    ex = WholeBodyExecutor(nailgun_refined)
+    zmp, _, supported = desired_zmp(ex.track, ex.schedule)
+    single = ex.schedule.feet.sum(axis=1) == 1
+    assert single.sum() > 20                              # the walk-in steps
+    k = np.argmax(ex.schedule.feet[single], axis=1)
+    np.testing.assert_allclose(zmp[single], ex.track.sole_centre[single][np.arange(single.sum()), k, :2])
+    # the planned CoM's own LIPM ZMP stays near that target in single support
+    p = ex.plan
+    h = p.com[:, 2] - ex.track.sole_centre[:, :, 2].mean(axis=1)
+    lipm = p.com[:, :2] - (h / (9.81 + p.com_acc[:, 2]))[:, None] * p.com_acc[:, :2]
+    err = np.linalg.norm(lipm[single] - zmp[single], axis=1)
+    assert np.median(err) < 0.02
+
+
+def test_stands_on_the_17deg_roof_under_kicks(nailgun_refined):
+    """10 s on the roof with kicks of the base (uphill, downhill, both sides) at 1.5 s intervals."""
+    ref = standing_reference(nailgun_refined, 10.0, frame=260)
+    kicks = (Push(1.0, (0.25, 0.0, 0.0)), Push(2.5, (-0.2, 0.0, 0.0)), Push(4.0, (0.0, 0.3, 0.0)),
+             Push(5.5, (0.0, -0.3, 0.0)), Push(7.0, (0.0, 0.0, 0.0), (0.3, 0.3, 0.5)))
+    r = WholeBodyExecutor(ref, pushes=kicks).run()
+    assert r.completed, r.failure
+    assert r.frames == ref.num_frames
+    assert r.metrics["e_foot_cm"] < 2.0
+
+
+def test_a_foot_lifts_and_relands_when_its_contact_is_released(standing):
+    """Contact switching: the right foot's support is released for 1 s with its reference
+    raised 4 cm; the planner moves the CoM over the left foot, the right foot lifts, lands."""
+    ref = replace(standing, support=standing.support.copy(), body_pos_w=standing.body_pos_w.copy(),
+                  body_lin_vel_w=standing.body_lin_vel_w.copy())
+    swing = np.arange(60, 110)
+    ref.support[swing, 1] = False
+    k = 6  # right_ankle_roll_link in TRACKED_LINKS
+    bump = 0.04 * np.sin(np.pi * (swing - swing[0]) / (len(swing) - 1))
+    ref.body_pos_w[swing, k, 2] += bump
+    ref.body_lin_vel_w[:, k] = np.gradient(ref.body_pos_w[:, k], 1.0 / ref.fps, axis=0)
+    ex = WholeBodyExecutor(ref)
+    r = ex.run()
+    assert r.completed, r.failure
+    settle = int(round(ex.cfg.settle_s / ex.cfg.control_dt_s))
+    ticks = settle + np.arange(r.frames) * 10
+    active = r.contact_active[np.minimum(ticks, len(r.contact_active) - 1)]
+    right, left = CONTACT_NAMES.index("right_foot"), CONTACT_NAMES.index("left_foot")
+    assert not active[85, right] and active[85, left]
+    assert active[-1, right] and active[-1, left]
+    # the right foot left the roof and came back down
+    d = mujoco.MjData(ex.dyn.model)
+    z = []
+    for f in (85, r.frames - 1):
+        d.qpos[:] = r.qpos[f]
+        mujoco.mj_kinematics(ex.dyn.model, d)
+        z.append(ex.roof.signed_gap(d.site_xpos[ex.info.sole_site_ids[1, 4]]))
+    assert z[0] > 0.02 and abs(z[1]) < 0.01
+    # mid-swing the left foot carries the robot
+    fz = r.contact_force[ticks[85]].reshape(-1, 3)[:, 2]
+    assert fz[:4].sum() > 0.95 * fz.sum() > 0.8 * 9.81 * ex.dyn.mass_kg
+
+
+def test_torque_limits_hold_under_a_saturating_request(standing):
+    cfg = replace(ExecutorConfig(), hand_kp=1e5, hand_kd=1e3, w_task_hand=100.0, w_other_hand=100.0)
+    ex = WholeBodyExecutor(standing, cfg)
+    ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))  # a pull 5 m away
+    q, v = ex.initial_state()
+    ex.dyn.update(q, v)
+    ex._active, ex._loaded_at = {}, {}
+    contacts = ex._update_contacts(0.0, 1.0, {ex.foot_body["left"], ex.foot_body["right"]})
+    tasks = [t for t in ex._set_targets(0.0, True) if t is not ex.hand_task["right"]] + [ex.hand_task["right"]]
+    ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))
+    sol = ex.qp.solve(ex.dyn, tasks, contacts)
+    assert sol.ok
+    assert np.all(np.abs(sol.tau) <= ex.qp.tau_max + 1e-6)
+    assert np.any(np.abs(sol.tau) >= ex.qp.tau_max - 1e-3)          # the request does saturate
+    # closed loop with the saturating gains: commanded torques never exceed the motors'
+    r = ex.run(max_s=0.5)
+    assert np.all(np.abs(r.tau) <= ex.info.effort_limit + 1e-4)
+
+
+def test_an_impossible_request_is_reported_not_raised(standing):
+    """Motors at 1 % of their effort cannot hold the robot with its feet still: the QP has no
+    solution with hard contacts; the run ends with the cause named, not an exception."""
+    ex = WholeBodyExecutor(standing)
+    ex.qp.tau_max = ex.qp.tau_max * 0.01
+    r = ex.run()
+    assert not r.completed
+    # the torques saturate first, then the QP has no solution with hard contacts
+    assert r.failure["cause"] in ("torque_limit_saturated", "qp_infeasible")
+    assert "qp_infeasible" in r.failure["signs"]
+    assert np.any(r.qp_status != 0)
+    assert r.failure["time_s"] < 0.5
+
+
+def test_execution_result_round_trip(standing, tmp_path):
+    r = WholeBodyExecutor(standing).run(max_s=0.3)
+    path = r.save(tmp_path / "x.execution.npz")
+    back = ExecutionResult.load(path)
+    assert back.name == r.name and back.completed == r.completed and back.metrics == r.metrics
+    np.testing.assert_array_equal(back.qpos, r.qpos)
+    np.testing.assert_array_equal(back.contact_force, r.contact_force)
+    np.savez(tmp_path / "bad.npz", qpos=np.zeros(3))
+    with pytest.raises(ValueError, match="not an ExecutionResult"):
+        ExecutionResult.load(tmp_path / "bad.npz")
+
+
+def test_execute_command_writes_its_artifacts(nailgun_refined, tmp_path, capsys):
+    from roofopt_rl.control import cli
+
+    motion = tmp_path / "nailgun_17deg.ref_C.npz"
+    spec = tmp_path / "nailgun_17deg.taskspec.npz"
+    from roofopt_rl.evaluation import reference_motion, reference_task_spec
+
+    reference_motion(nailgun_refined).save(motion)
+    reference_task_spec(nailgun_refined).save(spec)
+    assert cli.main(["--motion", str(motion), "--spec", str(spec), "--out", str(tmp_path / "out"),
+                     "--max-s", "0.5", "--json"]) == 0
+    fig = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert fig["frames"] == 26 and not fig["failure"]
+    assert (tmp_path / "out" / "nailgun_17deg.ref_C.execution.npz").exists()
+    assert json.loads((tmp_path / "out" / "nailgun_17deg.ref_C.execution.json").read_text())["name"]
+    assert cli.main(["--motion", str(tmp_path / "missing.npz"), "--spec", str(spec), "--out", str(tmp_path)]) == 2
