@@ -13,7 +13,10 @@ Every execution is one job whose JSON is kept under ``<runs>/execution/``; a fin
 is not recomputed unless ``--force``. The executor is deterministic: same reference, same
 result.
 
-Usage: python studies/execution.py tasks|library [--variants A M B C] [--limit N] [--force] [--json]
+- ``robustness``: the five tasks' C references under the env's pushes, friction 0.6-1.0,
+  mass +-10 % and 20 ms command latency -> ``paper_tables/execution_robustness.{md,csv}``.
+
+Usage: python studies/execution.py tasks|library|robustness [--variants A M B C] [--limit N] [--force] [--json]
 """
 
 from __future__ import annotations
@@ -42,24 +45,29 @@ COLUMNS = ["clip", "task", "variant", "completed", "survived_s", "duration_s", "
            "com_departure_mean_cm", "com_departure_max_cm", "force_line_outside_pct", "realtime_factor"]
 
 
-def execute_clip(clip, variant: str, runs: Path, force: bool = False) -> dict:
-    """One execution job (cached): the reference ``clip`` (grid.Clip) of ``variant``."""
+def execute_clip(clip, variant: str, runs: Path, force: bool = False, condition: str = "nominal",
+                 perturbation=None, push_seed: int | None = None) -> dict:
+    """One execution job (cached): the reference ``clip`` (grid.Clip) of ``variant``, on the
+    nominal plant or under ``condition`` (a PlantPerturbation and/or the env's pushes)."""
     from reference_ablation import force_line_columns
 
     from roofopt.motion import RobotMotion
     from roofopt.semantics import TaskSpec
-    from roofopt_rl.control.executor import execute
+    from roofopt_rl.control.executor import PlantPerturbation, env_pushes, execute
     from roofopt_rl.reference import load_reference
 
-    out = Path(runs) / "execution" / f"{Path(clip.motion).name.split('.')[0]}_{variant}.json"
+    tag = "" if condition == "nominal" else f"_{condition}"
+    out = Path(runs) / "execution" / f"{Path(clip.motion).name.split('.')[0]}_{variant}{tag}.json"
     if out.exists() and not force:
         return json.loads(out.read_text())
     ref = load_reference(clip.motion, clip.spec)
     t0 = time.perf_counter()
-    r = execute(ref)
+    pushes = env_pushes(ref.duration_s, push_seed) if push_seed is not None else ()
+    r = execute(ref, perturbation=perturbation or PlantPerturbation(), pushes=pushes)
     m = r.metrics
     fl = force_line_columns(RobotMotion.load(clip.motion), TaskSpec.load(clip.spec))
     row = {"clip": Path(clip.motion).name.split(".")[0], "task": ref.meta.get("task"), "variant": variant,
+           "condition": condition, "pushes": len(pushes),
            "completed": r.completed, "survived_s": round((r.frames - 1) / r.fps, 2),
            "duration_s": round(ref.duration_s, 2), "e_foot_cm": m.get("e_foot_cm"), "e_work_cm": m.get("e_work_cm"),
            "d_handmesh_cm": m.get("d_handmesh_cm"), "success": bool(m.get("success")), "mpjpe_b_mm": m.get("mpjpe_b_mm"),
@@ -92,8 +100,9 @@ def _fmt(v):
     return str(v)
 
 
-def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_dir: Path) -> tuple[Path, Path]:
-    df = pd.DataFrame(rows)[COLUMNS]
+def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_dir: Path,
+                columns=COLUMNS) -> tuple[Path, Path]:
+    df = pd.DataFrame(rows)[list(columns)]
     out_dir.mkdir(parents=True, exist_ok=True)
     csv = atomic_write_text(out_dir / f"{name}.csv", df.to_csv(index=False))
     n, done, ok = len(df), int(df["completed"].sum()), int(df["success"].sum())
@@ -102,9 +111,9 @@ def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_d
              f"{done}/{n} executions completed, {ok}/{n} met the success criterion in physics "
              f"(E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 over the safety interval).", ""]
     lines += [f"- {x}" for x in notes]
-    lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for _, r in df.iterrows():
-        lines.append("| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |")
+        lines.append("| " + " | ".join(_fmt(r[c]) for c in columns) + " |")
     md = atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
     return md, csv
 
@@ -131,6 +140,29 @@ def _provenance(rows, wall_s: float) -> list[str]:
     ]
 
 
+ROBUSTNESS = {  # condition -> (PlantPerturbation kwargs, env-push seed)
+    "pushes_seed0": ({}, 0), "pushes_seed1": ({}, 1), "pushes_seed2": ({}, 2),
+    "friction_0.6": ({"friction": 0.6}, None), "friction_0.8": ({"friction": 0.8}, None),
+    "friction_1.0": ({"friction": 1.0}, None),
+    "mass_0.9": ({"mass_scale": 0.9}, None), "mass_1.1": ({"mass_scale": 1.1}, None),
+    "latency_20ms": ({"latency_s": 0.02}, None),
+}
+
+
+def run_robustness(runs: Path, force: bool, conditions=tuple(ROBUSTNESS)) -> list[dict]:
+    from clips import task_clip
+
+    from roofopt_rl.control.executor import PlantPerturbation
+
+    rows = []
+    for t in TASKS:
+        clip = task_clip(t, runs, "C")
+        for name in conditions:
+            kw, seed = ROBUSTNESS[name]
+            rows.append(execute_clip(clip, "C", runs, force, name, PlantPerturbation(**kw), seed))
+    return rows
+
+
 def run_tasks(variants, runs: Path, force: bool) -> list[dict]:
     from clips import task_clip
 
@@ -153,7 +185,7 @@ def run_library(runs: Path, force: bool, limit: int | None = None) -> tuple[list
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("table", choices=("tasks", "library"))
+    ap.add_argument("table", choices=("tasks", "library", "robustness"))
     ap.add_argument("--variants", nargs="+", default=list("AMBC"), choices=list("AMBC"))
     ap.add_argument("--limit", type=int, default=None, help="library: only the first N clips")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
@@ -167,6 +199,16 @@ def main(argv=None) -> int:
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
         md, csv = write_table(rows, "execution_tasks", "Executing the task collection's references in physics",
                               notes, Path(args.out))
+    elif args.table == "robustness":
+        rows = run_robustness(runs, args.force)
+        notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        notes.insert(0, "Each task's C reference under one change of the plant at a time (the controller keeps "
+                        "its nominal model and plans with mu = 0.6): the tracking env's training pushes (base "
+                        "velocity kicks U(-1,1) x (0.5, 0.5, 0.2) m/s and (0.52, 0.52, 0.78) rad/s every 1-3 s, "
+                        "three seeds), terrain friction 0.6 / 0.8 / 1.0, link masses x0.9 / x1.1, 20 ms command "
+                        "latency.")
+        md, csv = write_table(rows, "execution_robustness", "Executing the task references under perturbations",
+                              notes, Path(args.out), columns=["condition", "pushes"] + COLUMNS)
     else:
         rows, skipped = run_library(runs, args.force, args.limit)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))

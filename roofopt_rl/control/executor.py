@@ -40,10 +40,12 @@ from roofopt_rl.terminations import TerminationConfig, terminations
 from .contacts import Contact, PlanarContact, PointContact
 from .planner import ComPlan, ContactSchedule, ReferenceTrack, plan_com
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
+from .recovery import RecoveryConfig, Step, capture_point, outside_distance, plan_step
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, WholeBodyQP
 from .tasks import ComTask, FrameTask, OrientationTask, PositionTask, PostureTask
 
 SIDES = ("left", "right")
+GRAVITY_MPS2 = 9.81
 STATUS_CODES = {STATUS_OK: 0, STATUS_SOFT_CONTACTS: 1, STATUS_INFEASIBLE: 2}
 # contact slots of the per-tick force record: 4 corners per foot, then one point per knee
 FORCE_SLOTS = ("left_foot",) * 4 + ("right_foot",) * 4 + ("left_knee", "right_knee")
@@ -123,6 +125,7 @@ class ExecutorConfig:
     touchdown_reach_m: float = 0.02   # a late foot reaches this far below its reference...
     touchdown_reach_mps: float = 0.3  # ...and further at this speed until it touches
     max_infeasible_ticks: int = 25    # consecutive infeasible QPs that end the run (50 ms)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
 
 
@@ -281,8 +284,15 @@ class WholeBodyExecutor:
                 hold = (kind == "foot" and was and self.schedule.planned("knee", k, t_ref)
                         and not self._active.get(f"{s}_knee", False))
                 planned = planned or hold
+                step = self._step
+                if kind == "foot" and step is not None and step.side == k:
+                    # a recovery step: off until late in its swing, then down when it touches
+                    planned = t_clock >= step.t0_s + 0.7 * self.cfg.recovery.swing_s
+                    was = was and planned
                 now = planned and (was or not self.cfg.touchdown_confirm or body in touching)
                 if now and not was:
+                    if kind == "foot" and step is not None and step.side == k:
+                        self._land(t_clock)
                     p = (self.dyn.pose(body)[0] if kind == "foot" else self.dyn.site(contact.site))
                     contact.set_normal(self.roof.surface_normal(p[:2]))
                     if kind == "foot":
@@ -298,13 +308,27 @@ class WholeBodyExecutor:
                     active.append(contact)
         return active
 
-    def _set_targets(self, t_ref: float, frozen: bool) -> list:
+    def _set_targets(self, t_ref: float, frozen: bool, t_clock: float = 0.0) -> list:
         tr, c = self.track, self.cfg
         z3 = np.zeros(3)
         i, j, a = tr._ia(t_ref)
         p_com = (1 - a) * self.plan.com[i] + a * self.plan.com[j]
         p_com[2] = tr.sample(tr.com[:, 2], t_ref)
-        if frozen:
+        if self._step is not None:
+            # stepping: let the CoM fall over the stance foot as the pendulum does
+            com, vel, _ = self.dyn.com()
+            p_s = self.dyn.site(self.info.sole_site_ids[1 - self._step.side, 4])
+            omega2 = GRAVITY_MPS2 / max(com[2] - p_s[2], 0.2)
+            acc = np.zeros(3)
+            acc[:2] = omega2 * (com[:2] - p_s[:2])
+            self.com_task.set_target(np.array([com[0], com[1], p_com[2]]), np.array([vel[0], vel[1], 0.0]), acc)
+        elif self._com_hold is not None:
+            xy0, xy1, t0 = self._com_hold
+            b = np.clip((t_clock - t0) / c.recovery.settle_s, 0.0, 1.0)
+            b = b * b * (3 - 2 * b)
+            p_com[:2] = (1 - b) * xy0 + b * xy1
+            self.com_task.set_target(p_com, z3, z3)
+        elif frozen:
             self.com_task.set_target(p_com, z3, z3)
         else:
             self.com_task.set_target(p_com, tr.sample(self.plan.com_vel, t_ref), tr.sample(self.plan.com_acc, t_ref))
@@ -323,6 +347,12 @@ class WholeBodyExecutor:
                 if frozen:
                     v = w = acc = dw = z3
                 late = self._late_s(k, t_ref)
+                if self._step is not None and self._step.side == k:
+                    rc = c.recovery
+                    n = self._step.R_W[:, 2]
+                    p, v = self._step.pose(t_clock, rc.swing_s, rc.apex_m, n)
+                    R, w, acc, dw = self._step.R_W, z3, z3, z3
+                    late = max(0.0, t_clock - self._step.t0_s - rc.swing_s)
                 if late > 0.0:
                     # planned on the surface but not touching yet: reach down along the normal
                     n = self.roof.surface_normal(p[:2])
@@ -340,6 +370,40 @@ class WholeBodyExecutor:
                                 zj if frozen else tr.sample(tr.joint_acc, t_ref))
         tasks.append(self.posture)
         return tasks
+
+    def _check_recovery(self, t_ref: float, t_clock: float, last_forces: dict) -> None:
+        """Start a recovery step when both feet stand and the capture point has left them."""
+        rc = self.cfg.recovery
+        if not rc.enabled or self._step is not None:
+            return
+        if self._com_hold is not None and not self.schedule.feet[self.track.frame(t_ref)].all():
+            self._com_hold = None  # the reference's own contact plan resumes
+        if not all(self._active.get(f"{s}_foot", False) for s in SIDES):
+            return
+        com, vel, _ = self.dyn.com()
+        centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
+        xi = capture_point(com, vel, com[2] - centres[:, 2].mean())
+        corners = np.concatenate([self.foot_contact[s].corners_W(self.dyn)[:, :2] for s in SIDES])
+        from .planner import _hull_xy
+
+        if outside_distance(xi, _hull_xy(corners)) <= rc.trigger_margin_m:
+            return
+        origins = np.array([self.dyn.pose(self.foot_body[s])[0] for s in SIDES])
+        R = np.array([self.dyn.pose(self.foot_body[s])[1] for s in SIDES])
+        loads = np.array([last_forces.get(f"{s}_foot", np.zeros((1, 3)))[:, 2].sum() for s in SIDES])
+        sole_centre_B = np.asarray(g1.robot_points().sole_points[g1.robot_points().foot_bodies["left"]][4])
+        self._step = plan_step(xi, com[2] - centres[:, 2].mean(), centres, origins, R, sole_centre_B, loads, rc,
+                               lambda xy: float(self.roof.surface_height(xy)), self.roof.surface_normal, t_clock)
+        self._steps_taken.append({"t_s": round(t_ref, 3), "side": SIDES[self._step.side],
+                                  "to_W": [round(float(x), 3) for x in self._step.p1_W]})
+        self._active[f"{SIDES[self._step.side]}_foot"] = False
+
+    def _land(self, t_clock: float) -> None:
+        """The recovery step touched down: bring the CoM to the new stance's middle."""
+        com, _, _ = self.dyn.com()
+        centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
+        self._com_hold = (com[:2].copy(), centres[:, :2].mean(axis=0), t_clock)
+        self._step = None
 
     def _late_s(self, side: int, t_ref: float) -> float:
         """How long a planned foot contact has waited for its touch-down (0: not late)."""
@@ -360,6 +424,7 @@ class WholeBodyExecutor:
         d.qpos[:], d.qvel[:] = qpos0, qvel0
         mujoco.mj_forward(m, d)
         self._active, self._loaded_at = {}, {}
+        self._step, self._com_hold, self._steps_taken, last_forces = None, None, [], {}
         settle = int(round(cfg.settle_s / dt))
         per_frame = int(round(1.0 / (self.ref.fps * dt)))
         duration = self.ref.duration_s if max_s is None else min(max_s, self.ref.duration_s)
@@ -390,9 +455,12 @@ class WholeBodyExecutor:
                     term_name = fell
                     break
             self.dyn.update(d.qpos, d.qvel)
+            if not frozen:
+                self._check_recovery(t_ref, k * dt, last_forces)
             contacts = self._update_contacts(t_ref, k * dt, self._in_contact())
-            tasks = self._set_targets(t_ref, frozen)
+            tasks = self._set_targets(t_ref, frozen, k * dt)
             sol = self.qp.solve(self.dyn, tasks, contacts)
+            last_forces = sol.forces
             rec["qp_status"][k] = STATUS_CODES[sol.status]
             rec["contact_active"][k] = [self._active.get(n, False) for n in CONTACT_NAMES]
             if sol.ok:
@@ -443,7 +511,7 @@ class WholeBodyExecutor:
                   "wall_s": wall, "simulated_s": k_done * dt,
                   "realtime_factor": k_done * dt / max(wall, 1e-9), "settle_s": cfg.settle_s,
                   "perturbation": asdict(self.perturbation), "pushes": [asdict(p) for p in self.pushes],
-                  "balance_planner": cfg.balance_planner,
+                  "balance_planner": cfg.balance_planner, "recovery_steps": self._steps_taken,
                   "com_departure_m": _departure(np.array(frames_com), self.track.com[:n_frames])})
         result.metrics = self.score(result)
         return result
