@@ -28,7 +28,10 @@ SUCCESS = {"e_foot_max_cm": 2.0, "e_work_max_cm": 3.0, "d_handmesh_min_cm": 0.0}
 
 
 def support_gaps(motion: RobotMotion, roof, spec: TaskSpec) -> np.ndarray:
-    """Signed distances (N,) of every active support sole point to its assigned surface."""
+    """Signed distances (N,) of every active support point to its assigned surface.
+
+    Support points: the sole points, or for a sole clipped at an edge its part on the
+    surface (``SupportSegment.points_B``); a support on no surface (unmet) is left out."""
     pts = g1.robot_points()
     kin = shared_kinematics()
     out = []
@@ -36,9 +39,10 @@ def support_gaps(motion: RobotMotion, roof, spec: TaskSpec) -> np.ndarray:
     for seg in spec.support:
         body = pts.foot_bodies[seg.foot]
         end = min(seg.end, motion.num_frames)
-        if end <= seg.start:
+        if end <= seg.start or getattr(seg, "contact", None) == "off":
             continue
-        p = kin.points_W(q[seg.start:end], {body: pts.sole_points[body]})[body]
+        p_B = pts.sole_points[body] if getattr(seg, "points_B", None) is None else np.asarray(seg.points_B, float)
+        p = kin.points_W(q[seg.start:end], {body: p_B})[body]
         out.append(roof.signed_gap(p).ravel() if seg.surface == "roof" else p[..., 2].ravel())
     return np.concatenate(out) if out else np.zeros(0)
 
@@ -51,7 +55,13 @@ def hand_clearance(motion: RobotMotion, roof, side: str, frames: np.ndarray) -> 
     return roof.signed_gap(p)
 
 
-def hand_mesh_min_gap(motion: RobotMotion, roof, side: str, frames: np.ndarray) -> float:
+def hand_mesh_min_gap(motion: RobotMotion, roof, side: str, frames: np.ndarray, spec: TaskSpec | None = None) -> float:
+    """Minimum signed gap of the hand's hull vertices over ``frames``, leaving out the frames
+    of a planned hand contact in ``spec`` (a hand bearing weight is a contact); +inf if none left."""
+    if spec is not None and spec.hand_contact.get(side):
+        frames = np.asarray(frames)[~spec.hand_contact_mask(side)[np.asarray(frames)]]
+    if len(frames) == 0:
+        return float("inf")
     pts = g1.robot_points()
     body = pts.hand_bodies[side]
     p = shared_kinematics().points_W(motion.qpos()[frames], {body: pts.hand_hull_vertices[side]})[body]
@@ -72,14 +82,16 @@ def task_metrics(motion: RobotMotion, roof, spec: TaskSpec, completed_frames: in
         d = np.stack([hand_clearance(motion, roof, h, work) for h in spec.task_hands])  # (H, F)
         out["e_work_cm"] = 100 * float(np.mean(np.abs(d - spec.d_w_m)))
         out["mean_hand_gap_cm"] = 100 * float(np.mean(d))
-        out["d_handmesh_cm"] = 100 * min(hand_mesh_min_gap(motion, roof, h, work) for h in spec.task_hands)
+        out["d_handmesh_cm"] = 100 * min(hand_mesh_min_gap(motion, roof, h, work, spec) for h in spec.task_hands)
         out["target_clearance_cm"] = 100 * spec.d_w_m
     else:
         safe = np.flatnonzero(spec.safety_mask[:motion.num_frames])
         out["e_work_cm"] = None
         out["mean_hand_gap_cm"] = None
-        out["d_handmesh_cm"] = (100 * min(hand_mesh_min_gap(motion, roof, h, safe) for h in spec.safe_hands)
+        out["d_handmesh_cm"] = (100 * min(hand_mesh_min_gap(motion, roof, h, safe, spec) for h in spec.safe_hands)
                                 if len(safe) else None)
+        if out["d_handmesh_cm"] == float("inf"):
+            out["d_handmesh_cm"] = None        # every safety frame is a planned hand contact
         covered = done >= T
     ok = (out["e_foot_cm"] <= SUCCESS["e_foot_max_cm"]
           and (out["e_work_cm"] is None or out["e_work_cm"] <= SUCCESS["e_work_max_cm"])

@@ -164,9 +164,13 @@ def task_spec_for(motion: RobotMotion, roof: Roof, annotation: dict, cfg=None, s
     pts = g1.robot_points()
     kin = shared_kinematics()
     q = motion.qpos()
-    sole = {f: kin.points_W(q, {b: pts.sole_points[b][4:5]})[b][:, 0] for f, b in pts.foot_bodies.items()}
+    sole_W = {f: kin.points_W(q, {b: pts.sole_points[b]})[b] for f, b in pts.foot_bodies.items()}
+    sole = {f: p[:, 4] for f, p in sole_W.items()}
     knee = {s: kin.points_W(q, {b: pts.knee_patch_centers[s][None]})[b][:, 0] for s, b in pts.knee_bodies.items()}
-    return build_task_spec(sole, knee, motion.fps, roof, annotation, cfg or SemanticsConfig(), source=source)
+    palm = {s: kin.points_W(q, {b: pts.palm_centers[s][None]})[b][:, 0] for s, b in pts.hand_bodies.items()}
+    sole_B = {f: pts.sole_points[b] for f, b in pts.foot_bodies.items()}
+    return build_task_spec(sole, knee, motion.fps, roof, annotation, cfg or SemanticsConfig(), source=source,
+                           palm_W=palm, sole_W=sole_W, sole_B=sole_B)
 
 
 def roof_of(motion: RobotMotion) -> Roof:

@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from . import g1
 from .geometry import Roof
 from .motion import RobotMotion
-from .semantics import TaskSpec, project_to_surface
+from .semantics import TaskSpec, sole_anchor, support_anchor  # noqa: F401 (sole_anchor: API)
 
 LEGS = tuple(f"{s}_{j}_joint" for s in ("left", "right")
              for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll"))
@@ -141,16 +141,22 @@ class FrameTerm:
 
 
 class FootAnchorTerm(FrameTerm):
-    """L_foot: five sole points per foot on their segment's fixed anchors."""
+    """L_foot: five support points per foot on their segment's fixed anchors.
+
+    The support points are the sole points, or for a sole clipped at an edge the
+    points of its part on the surface (``points_B[foot]``: (T, 5, 3) in the foot frame).
+    """
 
     name = "foot"
 
-    def __init__(self, weight: float, anchors: dict[str, np.ndarray], active: dict[str, np.ndarray]):
-        # anchors[foot]: (T, 5, 3) anchor of each sole point (its segment's), active[foot]: (T,)
+    def __init__(self, weight: float, anchors: dict[str, np.ndarray], active: dict[str, np.ndarray],
+                 points_B: dict[str, np.ndarray] | None = None):
+        # anchors[foot]: (T, 5, 3) anchor of each support point (its segment's), active[foot]: (T,)
         self.weight, self.anchors, self.active_by_foot = weight, anchors, active
         self.active = np.any(np.stack(list(active.values())), axis=0)
         self.points = g1.robot_points().sole_points
         self.bodies = g1.robot_points().foot_bodies
+        self.points_B = points_B or {}
 
     def residual(self, t, kin, jacobian=True):
         rs, Js = [], []
@@ -159,7 +165,8 @@ class FootAnchorTerm(FrameTerm):
             if not on[t]:
                 continue
             body = self.bodies[foot]
-            p, J = kin.points(body, self.points[body], jacobian)
+            p_B = self.points_B[foot][t] if foot in self.points_B else self.points[body]
+            p, J = kin.points(body, p_B, jacobian)
             rs.append(w * (p - self.anchors[foot][t]).ravel())
             if jacobian:
                 Js.append(w * J.reshape(-1, kin.nx))
@@ -236,33 +243,6 @@ class MeshClearanceTerm(FrameTerm):
         return np.array([w * viol]), -w * (n @ J[0])[None]
 
 
-def sole_anchor(median_W: np.ndarray, sole_B: np.ndarray, projected_W: np.ndarray, n_W: np.ndarray) -> np.ndarray:
-    """Support anchors of one foot segment: the sole layout placed flat on the surface.
-
-    The paper projects each sole point's median onto the surface. Projected one by
-    one, the points of a foot that was tilted against the surface come out closer
-    together than the rigid sole allows, so no configuration reaches all five and
-    the solve ends with a residual. Here the rigid sole layout (coplanar points in
-    the foot frame) is laid flat on the surface at the in-plane pose that best fits
-    the projected medians (2-D Procrustes in the surface tangent plane): every anchor
-    still lies on the surface, and all five are reachable at once.
-    """
-    n = n_W / np.linalg.norm(n_W)
-    t1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(n, t1)
-    c_W = projected_W.mean(axis=0)
-    target = np.stack([(projected_W - c_W) @ t1, (projected_W - c_W) @ t2], axis=1)   # (5, 2)
-    local = sole_B[:, :2] - sole_B[:, :2].mean(axis=0)                               # (5, 2)
-    U, _, Vt = np.linalg.svd(local.T @ target)
-    R2 = (U @ Vt).T
-    if np.linalg.det(R2) < 0:   # a reflection would mirror the foot
-        U[:, -1] *= -1
-        R2 = (U @ Vt).T
-    placed = local @ R2.T                                                            # (5, 2)
-    return c_W + placed[:, :1] * t1 + placed[:, 1:] * t2
-
-
 # ----------------------------------------------------------------------------- trajectory terms
 
 class TrajectoryTerm:
@@ -335,7 +315,6 @@ class RefineConfig:
     max_iterations: int = 30
     tolerance: float = 1e-3                 # relative cost decrease that ends the solve
     infeasible_tol_m: float = 0.01          # work / support gap error that counts as unmet
-    max_anchor_shift_m: float = 0.08        # slide of a support anchor that straddles the roof edge
     mesh_candidates: int = 8
 
 
@@ -353,10 +332,14 @@ class RefineResult:
 class RefinementProblem:
     """The stacked program of one clip: frame terms, trajectory terms, bounds."""
 
-    def __init__(self, motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig):
+    def __init__(self, motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig,
+                 on_infeasible: str = "raise"):
         if spec.num_frames != motion.num_frames:
             raise ValueError(f"task spec has {spec.num_frames} frames, motion {motion.num_frames}")
         self.motion, self.roof, self.spec, self.cfg = motion, roof, spec, cfg
+        self.on_infeasible = on_infeasible
+        # requests found unmeetable while building the program (recorded, not raised, with "record")
+        self.unmet_setup: dict[str, np.ndarray] = {}
         w = cfg.weights
         arms = tuple(j for h in (spec.task_hands if cfg.variant == "C" else ()) for j in arm_joints(h))
         self.joints = LEGS + WAIST + arms
@@ -374,10 +357,14 @@ class RefinementProblem:
             for h in spec.task_hands:
                 if spec.work_mask.any():
                     self.frame_terms.append(self._work_term(h, w.work))
+            for h in ("left", "right"):
+                if spec.hand_contact_mask(h).any():
+                    self.frame_terms.append(self._hand_contact_term(h, w.knee))
             for h in spec.safe_hands:
+                # a hand bearing weight on the surface is a contact, not a penetration
                 self.frame_terms.append(MeshClearanceTerm(
                     f"mesh_{h}_hand", w.mesh, pts.hand_bodies[h], pts.hand_hull_vertices[h], roof,
-                    spec.config.mesh_margin_m, spec.safety_mask.copy(), cfg.mesh_candidates))
+                    spec.config.mesh_margin_m, spec.safety_mask & ~spec.hand_contact_mask(h), cfg.mesh_candidates))
             for side in ("left", "right"):
                 outside_contact = ~spec.knee_mask(side)
                 self.frame_terms.append(MeshClearanceTerm(
@@ -408,40 +395,31 @@ class RefinementProblem:
         for foot, body in pts.foot_bodies.items():
             sole[foot] = np.stack([self._raw_points(t, body, pts.sole_points[body]) for t in range(T)])
         anchors = {f: np.zeros((T, 5, 3)) for f in sole}
+        points_B = {f: np.repeat(pts.sole_points[b][None], T, axis=0) for f, b in pts.foot_bodies.items()}
         active = {f: np.zeros(T, bool) for f in sole}
+        self.support_plan = []
         for seg in self.spec.support:
             med = np.median(sole[seg.foot][seg.start:seg.end], axis=0)     # (5, 3)
             body = pts.foot_bodies[seg.foot]
-            anchors[seg.foot][seg.start:seg.end] = self._segment_anchor(seg, med, pts.sole_points[body])
+            a = support_anchor(med, pts.sole_points[body], seg.surface, self.roof, self.spec.config)
+            self.support_plan.append((seg, a))
+            if a.contact == "off":
+                self._unmet(f"support ({seg.foot} foot on no surface)", np.arange(seg.start, seg.end),
+                            f"support term: foot {seg.foot} in frames {seg.start}-{seg.end - 1} is assigned to the "
+                            f"{seg.surface} but its sole lies on no surface (off the {seg.surface} and not standing "
+                            f"on the other one)")
+                continue
+            anchors[seg.foot][seg.start:seg.end] = a.anchor_W
+            points_B[seg.foot][seg.start:seg.end] = a.points_B
             active[seg.foot][seg.start:seg.end] = True
         self.sole_raw = sole
-        return FootAnchorTerm(weight, anchors, active)
+        return FootAnchorTerm(weight, anchors, active, points_B)
 
-    def _segment_anchor(self, seg, median_W: np.ndarray, sole_B: np.ndarray) -> np.ndarray:
-        """The five anchors of a support segment, wholly on its assigned surface.
-
-        A foot planted across the roof's edge (part of the sole over the roof, part
-        over the floor) cannot lie flat on either; the anchor set is slid, in steps of
-        5 mm along the surface, to the nearest placement that lies wholly on the
-        assigned surface. Beyond ``max_anchor_shift_m`` the request is infeasible.
-        """
-        roof, cfg = self.roof, self.cfg
-        on_roof = seg.surface == "roof"
-        centre = roof.footprint_polygon().mean(axis=0)
-        n = roof.surface_normal(median_W.mean(axis=0)[:2]) if on_roof else np.array([0.0, 0.0, 1.0])
-        direction = (centre - median_W.mean(axis=0)) * (1 if on_roof else -1)
-        direction -= (direction @ n) * n
-        direction /= max(np.linalg.norm(direction), 1e-9)
-        for shift in np.arange(0.0, cfg.max_anchor_shift_m + 1e-9, 0.005):
-            med = median_W + shift * direction
-            anchor = sole_anchor(med, sole_B, project_to_surface(med, seg.surface, roof), n)
-            inside = roof.in_footprint(anchor)
-            if (inside.all() if on_roof else not inside.any()):
-                return anchor
-        raise RefinementInfeasible(
-            f"support term: foot {seg.foot} in frames {seg.start}-{seg.end - 1} is assigned to the {seg.surface} "
-            f"but its sole lies off it (or across the roof edge) by more than {100 * cfg.max_anchor_shift_m:.0f} cm "
-            f"(sole points outside the {seg.surface}: {np.flatnonzero(inside != on_roof).tolist()})")
+    def _unmet(self, request: str, frames: np.ndarray, message: str):
+        if self.on_infeasible == "raise":
+            raise RefinementInfeasible(message)
+        prev = self.unmet_setup.get(request, np.zeros(0, int))
+        self.unmet_setup[request] = np.union1d(prev, frames).astype(int)
 
     def _raw_points(self, t, body, p_B):
         self.kin.at(t, np.zeros(self.kin.nx))
@@ -457,10 +435,28 @@ class RefinementProblem:
         proj = self.roof.closest_point(p_h)
         over = self.roof.in_footprint(p_h)
         if not over.all():
-            raise RefinementInfeasible(f"work term: the {hand} hand is not over the roof in work frames "
-                                       f"{_frames_text(frames[~over])}")
+            self._unmet(f"work_{hand}_hand (hand over the roof)", frames[~over],
+                        f"work term: the {hand} hand is not over the roof in work frames {_frames_text(frames[~over])}")
         targets[frames] = proj + self.spec.d_w_m * self.n_W
-        return PointTargetTerm(f"work_{hand}_hand", weight, body, palm, targets, work.copy())
+        on = work.copy()
+        on[frames[~over]] = False
+        return PointTargetTerm(f"work_{hand}_hand", weight, body, palm, targets, on)
+
+    def _hand_contact_term(self, side: str, weight: float) -> PointTargetTerm:
+        """A planned hand contact: the palm centre at the surface point under it, raised so
+        that the hand's lowest hull vertex (at the raw hand orientation) touches the surface
+        plus the mesh margin."""
+        pts = g1.robot_points()
+        body, palm, hull = pts.hand_bodies[side], pts.palm_centers[side], pts.hand_hull_vertices[side]
+        mask = self.spec.hand_contact_mask(side)
+        frames = np.flatnonzero(mask)
+        targets = np.zeros((self.T, 3))
+        p = np.stack([self._raw_points(t, body, np.vstack([palm[None], hull])) for t in frames])  # (F, 1+V, 3)
+        q = self.roof.closest_point(p[:, 0])
+        n = self.roof.surface_normal(q[:, :2])
+        depth = np.einsum("fi,fvi->fv", n, p[:, :1] - p[:, 1:]).max(axis=1)    # palm centre above lowest vertex
+        targets[frames] = q + (depth + self.spec.config.mesh_margin_m)[:, None] * n
+        return PointTargetTerm(f"hand_contact_{side}", weight, body, palm, targets, mask)
 
     def _knee_term(self, side: str, weight: float) -> PointTargetTerm:
         pts = g1.robot_points()
@@ -801,21 +797,23 @@ def feasibility_violations(problem: RefinementProblem, refined: RobotMotion) -> 
     """
     from .kinematics import shared_kinematics
 
-    tol, spec, roof = problem.cfg.infeasible_tol_m, problem.spec, problem.roof
+    tol, roof = problem.cfg.infeasible_tol_m, problem.roof
     pts = g1.robot_points()
     kin = shared_kinematics()
     q = refined.qpos()
-    bad = {}
-    for foot, body in pts.foot_bodies.items():
-        frames = np.flatnonzero(spec.support_mask(foot))
-        if len(frames):
-            p = kin.points_W(q[frames], {body: pts.sole_points[body]})[body]
-            surface_is_roof = np.zeros(len(frames), bool)
-            for seg in spec.support:
-                if seg.foot == foot and seg.surface == "roof":
-                    surface_is_roof |= (frames >= seg.start) & (frames < seg.end)
-            gap = np.where(surface_is_roof[:, None], roof.signed_gap(p), p[..., 2])
-            bad[f"support ({foot} sole on its surface)"] = frames[np.abs(gap).max(axis=1) > tol]
+    bad = {k: v.copy() for k, v in problem.unmet_setup.items()}
+    off = {foot: [] for foot in pts.foot_bodies}
+    for seg, a in problem.support_plan:
+        if a.contact == "off":
+            continue
+        body = pts.foot_bodies[seg.foot]
+        frames = np.arange(seg.start, seg.end)
+        p = kin.points_W(q[frames], {body: a.points_B})[body]
+        gap = roof.signed_gap(p) if a.surface == "roof" else p[..., 2]
+        off[seg.foot].append(frames[np.abs(gap).max(axis=1) > tol])
+    for foot, frames in off.items():
+        if frames:
+            bad[f"support ({foot} sole on its surface)"] = np.concatenate(frames)
     for ft in problem.frame_terms:
         frames = np.flatnonzero(ft.active)
         if isinstance(ft, PointTargetTerm):
@@ -836,6 +834,9 @@ def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | 
     across a height step too tall for the robot's legs) raises RefinementInfeasible
     (``on_infeasible="raise"``), or with ``"record"`` returns the best-effort solution
     with the unmet requests and their frames in ``meta["refinement"]["infeasible"]``.
+    Requests that cannot be posed at all (a support foot on no surface, the work hand not
+    over the roof) raise, or with ``"record"`` are left out of the program and listed the
+    same way; ``meta["refinement"]["unmet_by_frame"]`` lists the unmet requests per frame.
     ``check=False`` skips the judgement."""
     if on_infeasible not in ("raise", "record"):
         raise ValueError(f"on_infeasible must be 'raise' or 'record', got {on_infeasible!r}")
@@ -845,11 +846,11 @@ def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | 
     if cfg.solver not in SOLVERS:
         raise ValueError(f"unknown solver {cfg.solver!r}; one of {sorted(SOLVERS)}")
     t0 = time.perf_counter()
-    problem = RefinementProblem(motion, roof, spec, cfg)
+    problem = RefinementProblem(motion, roof, spec, cfg, on_infeasible=on_infeasible)
     x, history, iters = SOLVERS[cfg.solver](problem, cfg)
     seconds = time.perf_counter() - t0
     out = problem.apply(x)
-    unmet = {}
+    unmet = {k: [int(i) for i in v] for k, v in problem.unmet_setup.items()}
     if check and on_infeasible == "raise":
         check_feasibility(problem, out)
     elif check:
@@ -858,8 +859,21 @@ def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | 
     out.meta["stage"] = f"refined_{cfg.variant}"
     out.meta["refinement"] = {"variant": cfg.variant, "solver": cfg.solver, "iterations": iters,
                               "seconds": seconds, "cost_history": history, "term_costs": terms,
-                              "joints": list(problem.joints), "infeasible": unmet}
+                              "joints": list(problem.joints), "infeasible": unmet,
+                              "unmet_by_frame": unmet_by_frame(unmet),
+                              "support_contacts": [{"foot": seg.foot, "start": seg.start, "end": seg.end,
+                                                    "surface": a.surface, "contact": a.contact}
+                                                   for seg, a in problem.support_plan if a.contact != "flat"]}
     return RefineResult(out, x, history, terms, seconds, iters, cfg.solver)
+
+
+def unmet_by_frame(unmet: dict[str, list[int]]) -> dict[str, list[str]]:
+    """{frame (as a string, for JSON): [unmet requests]} from {request: frames}."""
+    out: dict[int, list[str]] = {}
+    for request, frames in unmet.items():
+        for t in frames:
+            out.setdefault(int(t), []).append(request)
+    return {str(t): out[t] for t in sorted(out)}
 
 
 def uniform_offset(motion: RobotMotion, roof: Roof, spec: TaskSpec) -> RobotMotion:
@@ -870,11 +884,12 @@ def uniform_offset(motion: RobotMotion, roof: Roof, spec: TaskSpec) -> RobotMoti
     pts = g1.robot_points()
     kin = shared_kinematics()
     gaps, rates = [], []
-    for foot, body in pts.foot_bodies.items():
-        mask = spec.support_mask(foot)
-        if not mask.any():
+    for seg in spec.support:
+        if seg.contact == "off":
             continue
-        p = kin.points_W(motion.qpos()[mask], {body: pts.sole_points[body]})[body].reshape(-1, 3)
+        body = pts.foot_bodies[seg.foot]
+        p_B = pts.sole_points[body] if seg.points_B is None else np.asarray(seg.points_B, float)
+        p = kin.points_W(motion.qpos()[seg.start:seg.end], {body: p_B})[body].reshape(-1, 3)
         gaps.append(roof.signed_gap(p))
         # a vertical shift dz changes a gap by dz * n_z (roof: cos(pitch); floor: 1)
         rates.append(roof.surface_normal(p[:, :2])[:, 2])

@@ -3,8 +3,16 @@
 Foot support is inferred from the motion (sole-centre speed and acceleration under
 thresholds, short gaps filled, short intervals removed, each segment assigned to
 the floor or the roof by its smoothed sole centre). Knee contact likewise (a knee
-patch near the roof, slow, for long enough). Work phases, the target clearance and
-the task hand come from the annotation file. All thresholds live in
+patch near the roof, slow, for long enough), and planned hand contact (a palm at the
+surface, slow, for long enough: a hand bearing weight while climbing or bracing).
+Work phases, the target clearance and the task hand come from the annotation file.
+
+Where a support foot stands on its surface (:func:`support_anchor`): the rigid sole
+laid flat at the in-plane pose that best fits the foot's median sole points; a foot
+across an edge is slid onto its surface by at most a few cm, else anchored by the
+part of its sole that is on the surface (the support polygon clipped at the edge);
+a foot wholly off its assigned surface is reassigned to the other one when it stands
+on it, and is an unmet support only when it is off every surface. All thresholds live in
 :class:`SemanticsConfig`; :class:`TaskSpec` is the artifact saved beside the motion.
 """
 
@@ -37,6 +45,16 @@ class SemanticsConfig:
     safety_pad_s: float = 0.5           # approach/retraction added around the work phase when
                                         # the annotation gives no safety interval
     mesh_margin_m: float = 0.005        # m_b: clearance margin of the nonpenetration term
+    hand_contact_gap_m: float = 0.06    # palm centre within this of the surface -> candidate
+                                        # (the G1 hand is about 6 cm thick at the palm centre)
+    hand_contact_speed_mps: float = 0.10  # and slower than this
+    hand_contact_min_duration_s: float = 0.4  # and for at least this long
+    support_max_shift_m: float = 0.08   # slide of a sole across an edge before it is clipped
+    support_clip_grid_m: float = 0.01   # sample spacing of the clipped sole polygon
+    support_reassign_gap_m: float = 0.05  # a foot off its surface but this close to the
+                                          # other one stands on that one
+    support_max_gap_m: float = 0.15     # a still foot further than this from its surface stands
+                                        # on something the scene lacks: an unmet support
 
 
 # ----------------------------------------------------------------------------- intervals
@@ -99,6 +117,14 @@ class SupportSegment:
     start: int          # first frame
     end: int            # one past the last frame
     surface: str        # "floor" | "roof"
+    # How the sole meets its surface (set by :func:`resolve_support`): "flat" (whole sole),
+    # "slid" (moved onto the surface), "clipped" (the part on the surface), "off" (on no
+    # surface: an unmet support, not anchored); None: not resolved (the whole sole).
+    contact: str | None = None
+    # "clipped": the five support points in the foot frame (each sole point off the
+    # surface replaced by the nearest point of the sole on it); else None (the sole points).
+    points_B: list | None = None
+    region: int | None = None     # mesh roofs: the planar region the foot stands on
 
 
 def infer_support(p_sole_center_W: np.ndarray, fps: float, roof, cfg: SemanticsConfig = SemanticsConfig(),
@@ -129,6 +155,19 @@ def infer_knee_contact(p_knee_W: np.ndarray, fps: float, roof,
     return [(int(s), int(e)) for s, e in mask_to_intervals(cand)]
 
 
+def infer_hand_contact(p_palm_W: np.ndarray, fps: float, roof,
+                       cfg: SemanticsConfig = SemanticsConfig()) -> list[tuple[int, int]]:
+    """Planned hand-contact intervals [start, end) of one palm centre (T, 3): near the
+    surface (roof or floor), slow, for long enough."""
+    win = max(1, int(round(cfg.smooth_window_s * fps)))
+    p_s = moving_average(p_palm_W, win)
+    v, _ = speed_and_accel(p_s, fps)
+    near = np.abs(roof.signed_gap(p_s)) < cfg.hand_contact_gap_m
+    cand = near & (v < cfg.hand_contact_speed_mps)
+    cand = remove_short(cand, max(1, int(round(cfg.hand_contact_min_duration_s * fps))))
+    return [(int(s), int(e)) for s, e in mask_to_intervals(cand)]
+
+
 def project_to_surface(p_W: np.ndarray, surface: str, roof) -> np.ndarray:
     """Project points onto the named surface: the roof top patch, or the floor z = 0."""
     p = np.asarray(p_W, float)
@@ -139,6 +178,168 @@ def project_to_surface(p_W: np.ndarray, surface: str, roof) -> np.ndarray:
         out[..., 2] = 0.0
         return out
     raise ValueError(f"unknown surface {surface!r}")
+
+
+# ----------------------------------------------------------------------------- support anchors
+
+def _tangent_frame(n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = n_W / np.linalg.norm(n_W)
+    t1 = np.cross(n, [0.0, 1.0, 0.0]) if abs(n[1]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    return n, t1, np.cross(n, t1)
+
+
+def _sole_placement(sole_B: np.ndarray, projected_W: np.ndarray, n_W: np.ndarray):
+    """The in-plane rigid pose laying the sole layout on the projected medians:
+    a map from sole-local 2-D coordinates (sole_B[:, :2] minus their mean) to W."""
+    n, t1, t2 = _tangent_frame(n_W)
+    c_W = projected_W.mean(axis=0)
+    target = np.stack([(projected_W - c_W) @ t1, (projected_W - c_W) @ t2], axis=1)   # (5, 2)
+    local = sole_B[:, :2] - sole_B[:, :2].mean(axis=0)                               # (5, 2)
+    U, _, Vt = np.linalg.svd(local.T @ target)
+    R2 = (U @ Vt).T
+    if np.linalg.det(R2) < 0:   # a reflection would mirror the foot
+        U[:, -1] *= -1
+        R2 = (U @ Vt).T
+
+    def to_W(uv: np.ndarray) -> np.ndarray:
+        placed = uv @ R2.T
+        return c_W + placed[:, :1] * t1 + placed[:, 1:] * t2
+
+    return to_W, local
+
+
+def sole_anchor(median_W: np.ndarray, sole_B: np.ndarray, projected_W: np.ndarray, n_W: np.ndarray) -> np.ndarray:
+    """Support anchors of one foot segment: the sole layout placed flat on the surface.
+
+    The paper projects each sole point's median onto the surface. Projected one by
+    one, the points of a foot that was tilted against the surface come out closer
+    together than the rigid sole allows, so no configuration reaches all five and
+    the solve ends with a residual. Here the rigid sole layout (coplanar points in
+    the foot frame) is laid flat on the surface at the in-plane pose that best fits
+    the projected medians (2-D Procrustes in the surface tangent plane): every anchor
+    still lies on the surface, and all five are reachable at once.
+    """
+    to_W, local = _sole_placement(sole_B, projected_W, n_W)
+    return to_W(local)
+
+
+@dataclass
+class SupportAnchor:
+    anchor_W: np.ndarray     # (5, 3) where the support points go
+    points_B: np.ndarray     # (5, 3) the support points in the foot frame
+    surface: str             # the surface stood on (may differ from the one assigned)
+    contact: str             # "flat" | "slid" | "clipped" | "off"
+    shift_m: float = 0.0
+
+
+def _on_surface(p_W: np.ndarray, surface: str, roof) -> np.ndarray:
+    inside = roof.in_footprint(p_W)
+    return inside if surface == "roof" else ~inside
+
+
+def _surface_normal_at(p_W: np.ndarray, surface: str, roof) -> np.ndarray:
+    return roof.surface_normal(p_W.mean(axis=0)[:2]) if surface == "roof" else np.array([0.0, 0.0, 1.0])
+
+
+def _surface_distance(p_W: np.ndarray, surface: str, roof) -> float:
+    """Mean distance of points from the surface's plane at their closest surface points."""
+    if surface == "floor":
+        return float(np.abs(p_W[:, 2]).mean())
+    q = roof.closest_point(p_W)
+    n = roof.surface_normal(q[:, :2])
+    return float(np.abs(np.einsum("ij,ij->i", p_W - q, n)).mean())
+
+
+def _slid_anchor(median_W, sole_B, surface, roof, max_shift_m):
+    """The nearest placement, in 5 mm steps along the surface towards it, with the whole
+    sole on ``surface``; None beyond ``max_shift_m``."""
+    on_roof = surface == "roof"
+    centre = roof.footprint_polygon().mean(axis=0)
+    n = _surface_normal_at(median_W, surface, roof)
+    direction = (centre - median_W.mean(axis=0)) * (1 if on_roof else -1)
+    direction -= (direction @ n) * n
+    direction /= max(np.linalg.norm(direction), 1e-9)
+    for shift in np.arange(0.0, max_shift_m + 1e-9, 0.005):
+        med = median_W + shift * direction
+        anchor = sole_anchor(med, sole_B, project_to_surface(med, surface, roof), n)
+        if _on_surface(anchor, surface, roof).all():
+            return anchor, float(shift)
+    return None
+
+
+def _clipped_anchor(median_W, sole_B, surface, roof, grid_m):
+    """The sole at its fitted placement, clipped to the part on ``surface``: each sole point
+    off it is replaced by the nearest sample of the sole polygon that is on it. None when
+    no part of the sole is on the surface."""
+    from scipy.spatial import Delaunay
+
+    n = _surface_normal_at(median_W, surface, roof)
+    # onto the surface's tangent plane, not its closest points: those stop at the edge and
+    # would pull the placement off the foot's own position
+    q = project_to_surface(median_W, surface, roof)
+    in_plane = median_W - ((median_W - q) @ n)[:, None] * n
+    to_W, local = _sole_placement(sole_B, in_plane, n)
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    u, v = (np.arange(lo[i], hi[i] + 0.5 * grid_m, grid_m) for i in range(2))
+    grid = np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+    grid = grid[Delaunay(local).find_simplex(grid, tol=1e-9) >= 0]      # inside the sole polygon
+    samples = np.concatenate([local, grid])
+    on = _on_surface(to_W(samples), surface, roof)
+    if not on.any():
+        return None
+    keep = samples[on]
+    points = local.copy()
+    off = ~on[:len(local)]
+    for i in np.flatnonzero(off):
+        points[i] = keep[np.argmin(np.linalg.norm(keep - local[i], axis=1))]
+    points_B = sole_B.copy()
+    points_B[:, :2] = points + sole_B[:, :2].mean(axis=0)
+    anchor = to_W(points)
+    # the anchors lie on the tangent plane at the sole centre: put them on the surface
+    return project_to_surface(anchor, surface, roof), points_B
+
+
+def support_anchor(median_W: np.ndarray, sole_B: np.ndarray, surface: str, roof,
+                   cfg: "SemanticsConfig" = None) -> SupportAnchor:
+    """Where one support segment's sole meets its surface (see the module docstring).
+
+    median_W: (5, 3) median sole points of the segment in W; sole_B: (5, 3) the sole
+    points in the foot frame (coplanar)."""
+    cfg = cfg or SemanticsConfig()
+    other = "floor" if surface == "roof" else "roof"
+    for candidate in (surface, other):
+        # reassigned only when the foot stands on the other surface, not above it
+        limit = cfg.support_max_gap_m if candidate == surface else cfg.support_reassign_gap_m
+        if _surface_distance(median_W, candidate, roof) > limit:
+            continue
+        slid = _slid_anchor(median_W, sole_B, candidate, roof, cfg.support_max_shift_m)
+        if slid is not None:
+            anchor, shift = slid
+            return SupportAnchor(anchor, sole_B.copy(), candidate, "flat" if shift == 0.0 else "slid", shift)
+        clipped = _clipped_anchor(median_W, sole_B, candidate, roof, cfg.support_clip_grid_m)
+        if clipped is not None:
+            return SupportAnchor(clipped[0], clipped[1], candidate, "clipped")
+    return SupportAnchor(project_to_surface(median_W, surface, roof), sole_B.copy(), surface, "off")
+
+
+def resolve_support(support: list[SupportSegment], sole_W: dict[str, np.ndarray], sole_B: dict[str, np.ndarray],
+                    roof, cfg: "SemanticsConfig" = None) -> list[SupportSegment]:
+    """Each segment with how its sole meets the surface (:func:`support_anchor` on the
+    segment's median sole points). sole_W: foot -> (T, 5, 3) sole points of the motion in
+    W; sole_B: foot -> (5, 3) the sole points in the foot frame."""
+    cfg = cfg or SemanticsConfig()
+    out = []
+    for seg in support:
+        med = np.median(sole_W[seg.foot][seg.start:seg.end], axis=0)
+        a = support_anchor(med, sole_B[seg.foot], seg.surface, roof, cfg)
+        region = None
+        if a.surface == "roof" and hasattr(roof, "region_at") and a.contact != "off":
+            region = int(roof.region_at(a.anchor_W.mean(axis=0)[None])[0])
+        out.append(SupportSegment(seg.foot, seg.start, seg.end, a.surface, a.contact,
+                                  a.points_B.tolist() if a.contact == "clipped" else None,
+                                  region if region is None or region >= 0 else None))
+    return out
 
 
 # ----------------------------------------------------------------------------- the artifact
@@ -169,23 +370,31 @@ class TaskSpec:
     task_hands: tuple[str, ...]                      # hands with a work relation
     safe_hands: tuple[str, ...]                      # hands under the nonpenetration term
     config: SemanticsConfig = field(default_factory=SemanticsConfig)
+    # planned hand contact (a hand bearing weight on a surface), side -> intervals
+    hand_contact: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
 
     def support_mask(self, foot: str) -> np.ndarray:
+        """Frames the foot is a planned support (unmet supports, on no surface, included)."""
         return intervals_to_mask([(s.start, s.end) for s in self.support if s.foot == foot], self.num_frames)
 
     def knee_mask(self, side: str) -> np.ndarray:
         return intervals_to_mask(self.knee_contact.get(side, []), self.num_frames)
+
+    def hand_contact_mask(self, side: str) -> np.ndarray:
+        return intervals_to_mask(self.hand_contact.get(side, []), self.num_frames)
 
     def save(self, path) -> Path:
         meta = {
             "task": self.task, "fps": self.fps, "num_frames": self.num_frames,
             "support": [asdict(s) for s in self.support],
             "knee_contact": {k: [list(map(int, iv)) for iv in v] for k, v in self.knee_contact.items()},
+            "hand_contact": {k: [list(map(int, iv)) for iv in v] for k, v in self.hand_contact.items()},
             "d_w_m": self.d_w_m, "task_hands": list(self.task_hands), "safe_hands": list(self.safe_hands),
             "config": asdict(self.config),
         }
         masks = {f"support_{f}": self.support_mask(f) for f in FEET}
         masks.update({f"knee_{k}": self.knee_mask(k) for k in FEET})
+        masks.update({f"hand_contact_{k}": self.hand_contact_mask(k) for k in FEET})
         return atomic_savez(path, kind=np.array("TaskSpec"), work_mask=self.work_mask,
                             safety_mask=self.safety_mask, meta=_meta_to_array(meta), **masks)
 
@@ -198,7 +407,8 @@ class TaskSpec:
             return cls(m["task"], m["fps"], m["num_frames"], [SupportSegment(**s) for s in m["support"]],
                        {k: [tuple(iv) for iv in v] for k, v in m["knee_contact"].items()},
                        z["work_mask"], z["safety_mask"], m["d_w_m"], tuple(m["task_hands"]),
-                       tuple(m["safe_hands"]), SemanticsConfig(**m["config"]))
+                       tuple(m["safe_hands"]), SemanticsConfig(**m["config"]),
+                       {k: [tuple(iv) for iv in v] for k, v in m.get("hand_contact", {}).items()})
 
 
 def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: float) -> list[SupportSegment]:
@@ -208,7 +418,7 @@ def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: fl
         kneel = intervals_to_mask(knees.get(seg.foot, []), T)
         keep = intervals_to_mask([(seg.start, seg.end)], T) & ~kneel
         for a, b in mask_to_intervals(remove_short(keep, min_len)):
-            out.append(SupportSegment(seg.foot, int(a), int(b), seg.surface))
+            out.append(SupportSegment(seg.foot, int(a), int(b), seg.surface, seg.contact, seg.points_B, seg.region))
     return out
 
 
@@ -226,9 +436,16 @@ def _seconds_to_mask(intervals_s, fps: float, T: int, what: str, source: str) ->
 
 def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str, np.ndarray], fps: float,
                     roof, annotation: dict, cfg: SemanticsConfig = SemanticsConfig(),
-                    source: str = "annotation") -> TaskSpec:
+                    source: str = "annotation", palm_W: dict[str, np.ndarray] | None = None,
+                    sole_W: dict[str, np.ndarray] | None = None,
+                    sole_B: dict[str, np.ndarray] | None = None) -> TaskSpec:
     """Psi from a registered motion's sole centres and knee patches (side -> (T, 3)) and
-    its annotation (task, work phases in s, target clearance, task hand, safety interval)."""
+    its annotation (task, work phases in s, target clearance, task hand, safety interval).
+
+    palm_W (side -> (T, 3) palm centres): planned hand contacts are inferred from it unless
+    the annotation gives them (``hand_contact_s``: side -> [[start_s, end_s], ...]) or sets
+    ``infer_hand_contact`` false. sole_W (foot -> (T, 5, 3)) with sole_B (foot -> (5, 3)):
+    each support segment is resolved against its surface (:func:`resolve_support`)."""
     T = len(next(iter(sole_center_W.values())))
     task = annotation.get("task", "unknown")
     support = [s for f in FEET for s in infer_support(sole_center_W[f], fps, roof, cfg, foot=f)]
@@ -255,5 +472,20 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
         task_hands = ()
     bodies = SAFETY_BODIES.get(task, ("both_hands", "knees"))
     safe_hands = task_hands if "task_hand" in bodies and task_hands else ("left", "right")
+    if sole_W is not None and sole_B is not None:
+        support = resolve_support(support, sole_W, sole_B, roof, cfg)
+    hands = {}
+    given = annotation.get("hand_contact_s") or {}
+    for side in FEET:
+        if side in given:
+            mask = _seconds_to_mask(given[side], fps, T, f"{side} hand contact", source)
+        elif palm_W is not None and annotation.get("infer_hand_contact", True):
+            mask = intervals_to_mask(infer_hand_contact(palm_W[side], fps, roof, cfg), T)
+            if side in task_hands:
+                mask &= ~work      # the task hand at its working clearance is not a contact
+        else:
+            continue
+        if mask.any():
+            hands[side] = [(int(a), int(b)) for a, b in mask_to_intervals(mask)]
     return TaskSpec(task, fps, T, support, knees, work, safety, None if d_w is None else float(d_w),
-                    task_hands, safe_hands, cfg)
+                    task_hands, safe_hands, cfg, hands)

@@ -195,17 +195,72 @@ def test_unreachable_clearance_is_infeasible_naming_work_and_frames(registered, 
     assert f"frames {work[0]}-{work[-1]}" in lines[0], msg
 
 
-def test_support_anchor_off_the_roof_is_infeasible_naming_foot_and_frames(registered, roof, spec):
-    floor = [s for s in spec.support if s.surface == "floor" and s.start == 0]
-    assert floor, "the clip starts with a foot on the floor"
-    seg = floor[0]
-    lowered = [dataclasses.replace(s, surface="roof") if s is seg else s for s in spec.support]
-    bad = dataclasses.replace(spec, support=lowered)
+def test_a_foot_on_no_surface_is_infeasible_naming_foot_and_frames(registered, roof, spec):
+    # the whole motion 40 cm in the air: every planned support is on no surface
+    lifted = registered.replace(root_pos=registered.root_pos + [0.0, 0.0, 0.4])
+    seg = spec.support[0]
     with pytest.raises(RefinementInfeasible) as err:
-        refine(registered, roof, bad, RefineConfig(variant="C"))
+        refine(lifted, roof, spec, RefineConfig(variant="C"))
     msg = str(err.value)
     assert "support" in msg and f"foot {seg.foot}" in msg, msg
     assert f"frames {seg.start}-{seg.end - 1}" in msg, msg
+
+
+def test_with_record_a_foot_on_no_surface_still_yields_B_and_C_listing_it_per_frame(registered, roof, spec):
+    lifted = registered.replace(root_pos=registered.root_pos + [0.0, 0.0, 0.4])
+    refs = variants(lifted, roof, spec, on_infeasible="record")
+    seg = spec.support[0]
+    for name in "BC":
+        meta = refs[name].meta["refinement"]
+        frames = meta["infeasible"][f"support ({seg.foot} foot on no surface)"]
+        assert set(range(seg.start, seg.end)) <= set(frames)
+        assert f"support ({seg.foot} foot on no surface)" in meta["unmet_by_frame"][str(seg.start)]
+    # the work hand is still driven to its clearance: C differs from the lifted motion
+    assert np.abs(refs["C"].joint_pos - lifted.joint_pos).max() > 0.01
+
+
+def test_a_foot_across_the_edge_is_grounded_by_its_clipped_sole(registered, annotation):
+    """The roof's lower edge moved 15 cm uphill cuts the feet planted near it; with no slide
+    allowed their soles are clipped at the edge, and B puts the part on the roof onto it."""
+    from roofopt.geometry import Roof
+    from roofopt.semantics import SemanticsConfig
+
+    edge = Roof.platform(17.0, edge_x_m=0.15)
+    sp = task_spec_for(registered, edge, annotation, cfg=SemanticsConfig(support_max_shift_m=0.0))
+    clipped = [s for s in sp.support if s.contact == "clipped"]
+    assert clipped and all(s.surface == "roof" for s in clipped)
+    b = refine(registered, edge, sp, RefineConfig(variant="B")).motion      # raises if a support is unmet
+    assert np.abs(support_gaps(b, edge, sp)).mean() < 0.01
+    # the clipped support points lie on the roof side of the edge, at the roof
+    pts = g1.robot_points()
+    from roofopt.kinematics import shared_kinematics
+    seg = clipped[0]
+    body = pts.foot_bodies[seg.foot]
+    p = shared_kinematics().points_W(b.qpos()[seg.start:seg.end], {body: np.asarray(seg.points_B)})[body]
+    assert edge.in_footprint(p.reshape(-1, 3)).mean() > 0.95
+    assert np.abs(edge.signed_gap(p)).max() < 0.01
+
+
+def test_a_planned_hand_contact_is_a_contact_not_a_penetration(sliced, roof):
+    """A hand contact (annotated here) leaves the hand's frames out of the nonpenetration
+    term and of d_handmesh, and pulls the palm onto the surface."""
+    from roofopt.metrics import hand_mesh_min_gap
+
+    m, sp = sliced
+    contact = dataclasses.replace(sp, hand_contact={"right": [(0, 10)]}, safety_mask=np.ones(sp.num_frames, bool))
+    problem = RefinementProblem(m, roof, contact, RefineConfig(variant="C"))
+    names = {ft.name: ft for ft in problem.frame_terms}
+    assert "hand_contact_right" in names
+    assert not names["mesh_right_hand"].active[:10].any() and names["mesh_right_hand"].active[10:].all()
+    frames = np.arange(sp.num_frames)
+    assert hand_mesh_min_gap(m, roof, "right", frames, contact) == pytest.approx(
+        hand_mesh_min_gap(m, roof, "right", frames[10:]))
+    c = refine(m, roof, contact, RefineConfig(variant="C"), on_infeasible="record").motion
+    pts = g1.robot_points()
+    from roofopt.kinematics import shared_kinematics
+    hull = shared_kinematics().points_W(c.qpos()[:10], {pts.hand_bodies["right"]: pts.hand_hull_vertices["right"]})
+    lowest = roof.signed_gap(next(iter(hull.values()))).min(axis=1)
+    assert np.all(np.abs(lowest - sp.config.mesh_margin_m) < 0.01)     # resting on the roof
 
 
 def test_refine_rejects_unknown_variants_and_solvers(sliced, roof):

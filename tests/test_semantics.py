@@ -87,3 +87,80 @@ def test_task_spec_from_annotation_round_trip(tmp_path):
         build_task_spec(sole, knee, FPS, roof, {**ann, "work_phases_s": [[50.0, 51.0]]})
     with pytest.raises(ValueError, match="target_clearance_m"):
         build_task_spec(sole, knee, FPS, roof, {"task": "nailgun", "work_phases_s": [[0.5, 1.0]]})
+
+
+# ----------------------------------------------------------------------------- support anchors
+
+from roofopt import g1  # noqa: E402
+from roofopt.semantics import (SupportSegment, infer_hand_contact, resolve_support,  # noqa: E402
+                               support_anchor)
+
+SOLE_B = g1.robot_points().sole_points["left_ankle_roll_link"]     # x -0.05..0.12 in the foot frame
+
+
+def _sole_at(x0: float, z: float, y0: float = 0.0) -> np.ndarray:
+    """The sole points of a level foot, unrotated, with its frame origin at (x0, y0)."""
+    return np.column_stack([SOLE_B[:, 0] + x0, SOLE_B[:, 1] + y0, np.full(5, z)])
+
+
+def test_a_foot_over_the_edge_is_anchored_by_the_part_of_its_sole_on_the_surface():
+    # a flat 20 cm box top, x in [0, 2.44]; the toes 10 cm past its far edge: more than the
+    # 8 cm slide, so the sole is clipped at the edge
+    roof = Roof.platform(0.0, low_edge_height_m=0.2)
+    med = _sole_at(2.44 - 0.12 + 0.10, 0.2)
+    a = support_anchor(med, SOLE_B, "roof", roof)
+    assert a.contact == "clipped" and a.surface == "roof"
+    assert roof.in_footprint(a.anchor_W).all()
+    np.testing.assert_allclose(a.anchor_W[:, 2], 0.2, atol=1e-9)
+    # the heel points were on the box and stay where they were
+    np.testing.assert_allclose(a.anchor_W[:2], med[:2], atol=1e-9)
+    np.testing.assert_allclose(a.points_B[:2], SOLE_B[:2])
+    # the toe and centre points move back to the edge (within the 1 cm sampling), in the foot frame too
+    assert np.all((a.anchor_W[2:, 0] <= 2.44) & (a.anchor_W[2:, 0] >= 2.43 - 1e-9))
+    np.testing.assert_allclose(a.points_B[2:, 0] + (2.44 - 0.12 + 0.10), a.anchor_W[2:, 0], atol=1e-9)
+    # 7 cm past the edge: slid back wholly onto the top instead
+    slid = support_anchor(_sole_at(2.44 - 0.12 + 0.07, 0.2), SOLE_B, "roof", roof)
+    assert slid.contact == "slid" and 0.065 <= slid.shift_m <= 0.08
+    assert support_anchor(_sole_at(1.0, 0.2), SOLE_B, "roof", roof).contact == "flat"
+
+
+def test_a_foot_on_no_surface_is_off_and_a_foot_on_the_other_surface_is_reassigned():
+    roof = Roof.platform(0.0, low_edge_height_m=0.2)
+    # beyond the box, 50 cm above the floor: on no surface
+    air = support_anchor(_sole_at(3.0, 0.5), SOLE_B, "roof", roof)
+    assert air.contact == "off"
+    # assigned to the box but standing on the floor beside it: the floor
+    floor = support_anchor(_sole_at(3.0, 0.01), SOLE_B, "roof", roof)
+    assert floor.surface == "floor" and floor.contact == "flat"
+    np.testing.assert_allclose(floor.anchor_W[:, 2], 0.0, atol=1e-12)
+
+
+def test_resolve_support_records_clipped_points_and_the_spec_keeps_them(tmp_path):
+    roof = Roof.platform(0.0, low_edge_height_m=0.2)
+    T = 30
+    sole_W = {"left": np.repeat(_sole_at(2.42, 0.2)[None], T, 0), "right": np.repeat(_sole_at(1.0, 0.2, -0.2)[None], T, 0)}
+    sole_B = {"left": SOLE_B, "right": SOLE_B}
+    segs = resolve_support([SupportSegment("left", 0, T, "roof"), SupportSegment("right", 0, T, "roof")],
+                           sole_W, sole_B, roof)
+    assert [s.contact for s in segs] == ["clipped", "flat"]
+    assert segs[1].points_B is None and np.shape(segs[0].points_B) == (5, 3)
+    spec = TaskSpec("test", FPS, T, segs, {}, np.zeros(T, bool), np.ones(T, bool), None, (), ("left", "right"),
+                    hand_contact={"left": [(5, 20)]})
+    back = TaskSpec.load(spec.save(tmp_path / "spec.npz"))
+    assert back.support == segs and back.hand_contact == {"left": [(5, 20)]}
+    assert back.hand_contact_mask("left").sum() == 15 and not back.hand_contact_mask("right").any()
+
+
+def test_hand_contact_needs_a_slow_palm_at_the_surface_for_long_enough():
+    roof = Roof.platform(17.0)
+    t = np.arange(90) / FPS
+    on_roof = np.stack([0.8 + 0 * t, 0.1 + 0 * t, 0 * t], axis=1)
+    on_roof[:, 2] = roof.surface_height(on_roof[:, :2]) + 0.03      # palm centre 3 cm above the roof
+    away = on_roof[-1] + np.outer(np.arange(1, 31) / FPS, [0.0, 0.0, 1.0])   # then lifted at 1 m/s
+    iv = infer_hand_contact(np.concatenate([on_roof, away]), FPS, roof)
+    assert len(iv) == 1 and iv[0][0] == 0 and abs(iv[0][1] - 90) <= 4
+    high = on_roof + [0.0, 0.0, 0.20]
+    assert infer_hand_contact(high, FPS, roof) == []
+    assert infer_hand_contact(on_roof[:9], FPS, roof) == []          # 0.3 s < 0.4 s
+    # on the floor counts too (a hand braced on the ground)
+    assert infer_hand_contact(np.column_stack([-0.5 + 0 * t, 0 * t, 0.03 + 0 * t]), FPS, roof) == [(0, 90)]
