@@ -26,6 +26,7 @@ test: setup
 bench: setup
 	$(PY) benchmarks/bench_retarget.py
 	$(PY) benchmarks/bench_refine.py
+	$(PY) benchmarks/bench_mesh_roof.py
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_recipes.py
 	$(PY) benchmarks/bench_warp.py

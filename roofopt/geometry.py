@@ -25,7 +25,9 @@ The support rule (which surface a point is measured against):
   lower edge is never measured against the floor.
 - Over the footprint: ``signed_gap(p) = n^T (p - Pi_G(p))`` with ``Pi_G`` the
   closest point on the top patch (the paper's d_G). For a planar roof this is
-  exactly the signed distance to the roof plane.
+  exactly the signed distance to the roof plane; a mesh roof measures it from the
+  surface point vertically below, along its planar region's normal (the same on a
+  planar region, see :meth:`Roof.signed_gap`).
 - Elsewhere: ``signed_gap(p) = p_z`` (height above the floor).
 - Negative = penetration. Off the footprint the gap is *not* the distance to the
   roof's vertical side faces: a hand just beyond the high edge reports its
@@ -58,6 +60,15 @@ _FLOOR_FACE_MIN_NORMAL_Z = math.cos(math.radians(5.0))
 _FLOOR_TOL_M = 0.01
 # Below this pitch the uphill direction is undefined; fall back to +x.
 _FLAT_PITCH_RAD = math.radians(0.05)
+
+# Planar regions of a mesh's top patch: faces joined across shared edges while their
+# (neighbour-smoothed) normal stays within this angle of the region's mean normal. A
+# gable's two 17 deg slopes (34 deg apart) and a step's tread and riser separate; a
+# scan's facet noise of a few degrees does not.
+_REGION_MAX_ANGLE_DEG = 20.0
+# Ties between the largest regions (within this fraction of area): the one nearest -x,
+# the side clips approach from, is the roof's main plane.
+_REGION_AREA_TIE = 0.05
 
 _UNITS_TO_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
 _MESH_SUFFIXES = (".obj", ".stl", ".ply")
@@ -165,6 +176,77 @@ class _PlanarRoof:
 # ------------------------------------------------------------------------ mesh roof
 
 
+def segment_planar_regions(mesh_W: trimesh.Trimesh, face_ids: np.ndarray,
+                           max_angle_deg: float = _REGION_MAX_ANGLE_DEG) -> np.ndarray:
+    """(len(face_ids),) region label of each face: planar regions by normal and connectivity.
+
+    Faces are joined across shared edges (region growing from the largest face left)
+    while their normal stays within ``max_angle_deg`` of the region's area-weighted mean
+    normal. The normals are first smoothed twice over those edge neighbours that are
+    within ``max_angle_deg`` of them (so that a scan's facet noise does not split a
+    plane, while a ridge or a step edge is never averaged across). Disconnected patches (box tops, stair treads) are
+    separate regions whatever their normals.
+    """
+    import collections
+
+    import scipy.sparse as sp
+
+    F = len(face_ids)
+    local = np.full(len(mesh_W.faces), -1)
+    local[face_ids] = np.arange(F)
+    adj = mesh_W.face_adjacency
+    pairs = local[adj]
+    pairs = pairs[(pairs >= 0).all(axis=1)]
+    A = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(F, F))
+    A = (A + A.T).tocsr()
+    cos_max = math.cos(math.radians(max_angle_deg))
+    area = mesh_W.area_faces[face_ids]
+    n0 = mesh_W.face_normals[face_ids]
+    alike = pairs[np.einsum("ij,ij->i", n0[pairs[:, 0]], n0[pairs[:, 1]]) >= cos_max]
+    S = sp.coo_matrix((np.ones(len(alike)), (alike[:, 0], alike[:, 1])), shape=(F, F))
+    S = (S + S.T + sp.identity(F)).tocsr()
+    n = n0 * area[:, None]
+    for _ in range(2):
+        n = S @ n
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    labels = np.full(F, -1)
+    indptr, indices = A.indptr, A.indices
+    region = 0
+    for seed in np.argsort(-area, kind="stable"):
+        if labels[seed] >= 0:
+            continue
+        labels[seed] = region
+        total = n[seed] * area[seed]
+        mean = n[seed]
+        queue = collections.deque([seed])
+        while queue:
+            f = queue.popleft()
+            for g in indices[indptr[f]:indptr[f + 1]]:
+                if labels[g] < 0 and n[g] @ mean >= cos_max:
+                    labels[g] = region
+                    total = total + n[g] * area[g]
+                    mean = total / np.linalg.norm(total)
+                    queue.append(g)
+        region += 1
+    return labels
+
+
+class _Region:
+    """One planar region of a mesh roof: its least-squares plane and (t_u, t_v) bounds."""
+
+    def __init__(self, vertices_W: np.ndarray, area_m2: float):
+        self.area_m2 = float(area_m2)
+        self.p_WC = vertices_W.mean(axis=0)
+        if len(vertices_W) >= 3:
+            n = np.linalg.svd(vertices_W - self.p_WC, full_matrices=False)[2][-1]
+        else:
+            n = _Z_W
+        self.R_WG = _basis_from_normal(n if n[2] > 0 else -n)
+        uv = (vertices_W - self.p_WC) @ self.R_WG[:, :2]
+        self.uv_min, self.uv_max = uv.min(axis=0), uv.max(axis=0)
+        self.pitch_deg = math.degrees(math.acos(min(1.0, float(self.R_WG[2, 2]))))
+
+
 def _closest_point_on_triangles(p, a, b, c):
     """Closest point to p on triangle (a, b, c), row-wise over (K, 3) arrays.
 
@@ -225,14 +307,23 @@ class _MeshRoof:
         self.radius_max = float(self.radius.max())
         self.tree = cKDTree(self.centroid)
 
-        # Least-squares plane of the top patch (area-weighted triangle centroids
-        # would favour big faces; vertices treat the scan's samples equally).
-        verts = mesh_W.vertices[np.unique(mesh_W.faces[top_face_ids])]
-        self.p_WC = verts.mean(axis=0)
-        n = np.linalg.svd(verts - self.p_WC, full_matrices=False)[2][-1]
-        self.R_WG = _basis_from_normal(n if n[2] > 0 else -n)
+        # Planar regions; each one's least-squares plane through its vertices (area-
+        # weighted triangle centroids would favour big faces; vertices treat a scan's
+        # samples equally). The main region (the largest) gives the roof's basis.
+        self.face_region = segment_planar_regions(mesh_W, top_face_ids)
+        faces = mesh_W.faces[top_face_ids]
+        area = mesh_W.area_faces[top_face_ids]
+        self.regions = [_Region(mesh_W.vertices[np.unique(faces[self.face_region == r])],
+                                area[self.face_region == r].sum())
+                        for r in range(int(self.face_region.max()) + 1)]
+        areas = np.array([r.area_m2 for r in self.regions])
+        tied = np.flatnonzero(areas >= (1.0 - _REGION_AREA_TIE) * areas.max())
+        self.main_region = int(tied[np.argmin([self.regions[r].p_WC[0] for r in tied])])
+        self.region_n_W = np.array([r.R_WG[:, 2] for r in self.regions])
+        main = self.regions[self.main_region]
+        self.p_WC, self.R_WG, self.uv_min, self.uv_max = main.p_WC, main.R_WG, main.uv_min, main.uv_max
+        verts = mesh_W.vertices[np.unique(faces)]
         uv = (verts - self.p_WC) @ self.R_WG[:, :2]
-        self.uv_min, self.uv_max = uv.min(axis=0), uv.max(axis=0)
         hull = ConvexHull(uv) if len(verts) >= 3 else None
         self.footprint_W = verts[hull.vertices] if hull is not None else verts
         self._build_xy_grid()
@@ -243,8 +334,9 @@ class _MeshRoof:
         lo, hi = xy.min(axis=1), xy.max(axis=1)
         self.grid_lo, self.grid_hi = lo.min(axis=0), hi.max(axis=0)
         extent = np.maximum(hi.max(axis=0) - self.grid_lo, 1e-9)
-        # Cells about the size of a typical triangle, capped at 2048 per side.
-        cell = max(float(np.median((hi - lo).max(axis=1))), float(extent.max()) / 2048.0, 1e-9)
+        # Cells half the size of a typical triangle (a few candidates per cell), at most
+        # 2048 per side.
+        cell = max(0.5 * float(np.median((hi - lo).max(axis=1))), float(extent.max()) / 2048.0, 1e-9)
         self.cell_m = cell
         self.grid_n = np.maximum(np.ceil(extent / cell).astype(int), 1)
         i0 = np.clip(((lo - self.grid_lo) // cell).astype(int), 0, self.grid_n - 1)
@@ -257,45 +349,53 @@ class _MeshRoof:
         iy = i0[tri_id, 1] + k // span[tri_id, 0]
         cell_id = ix * self.grid_n[1] + iy
         order = np.argsort(cell_id, kind="stable")
-        self.cell_tri = tri_id[order]
-        self.cell_start = np.searchsorted(cell_id[order], np.arange(self.grid_n.prod() + 1))
+        cell_tri = tri_id[order]
+        cell_start = np.searchsorted(cell_id[order], np.arange(self.grid_n.prod() + 1))
+        per_cell = np.diff(cell_start)
+        K = max(1, int(per_cell.max()))
+        slot = np.arange(len(cell_tri)) - np.repeat(cell_start[:-1], per_cell)
+        self.cell_table = np.full((int(self.grid_n.prod()), K), -1, dtype=np.int32)
+        self.cell_table[cell_id[order], slot] = cell_tri
+        # per triangle: a_xy, e1 = b - a, e2 = c - a (xy), det (> 0: faces point up), a_z, dz_b, dz_c
+        a, b, c = self.tri[:, 0], self.tri[:, 1], self.tri[:, 2]
+        e1, e2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        self.tri_data = np.column_stack([a[:, :2], e1, e2, det, a[:, 2], b[:, 2] - a[:, 2], c[:, 2] - a[:, 2]])
 
-    def vertical_hit(self, xy: np.ndarray):
-        """For each (x, y): (hit bool, z of the highest top-patch face above/below, face id)."""
+    def vertical_hit(self, xy: np.ndarray, chunk_points: int = 65_536):
+        """For each (x, y): (hit bool, z of the highest top-patch face above/below, face id).
+
+        Each grid cell lists its candidate triangles in one padded row, so a query is a
+        fixed number of array operations on (N, K) candidates (no per-point lists)."""
         N = len(xy)
         hit = np.zeros(N, bool)
         z = np.zeros(N)
         face = np.full(N, -1)
         inside_grid = np.all((xy >= self.grid_lo) & (xy <= self.grid_hi), axis=1)
         pts = np.flatnonzero(inside_grid)
-        # Clip: a point on the grid's far boundary belongs to the last cell.
-        ij = np.clip(np.floor((xy[pts] - self.grid_lo) / self.cell_m).astype(int), 0, self.grid_n - 1)
         if len(pts) == 0:
             return hit, z, face
-        cid = ij[:, 0] * self.grid_n[1] + ij[:, 1]
-        start, stop = self.cell_start[cid], self.cell_start[cid + 1]
-        counts = stop - start
-        pair_pt = np.repeat(pts, counts)
-        k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-        pair_tri = self.cell_tri[np.repeat(start, counts) + k]
-
-        a, b, c = (self.tri[pair_tri, i] for i in range(3))
-        q = xy[pair_pt]
-        e1, e2, r = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2], q - a[:, :2]
-        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]  # > 0: faces point up
-        lb = (r[:, 0] * e2[:, 1] - r[:, 1] * e2[:, 0]) / det
-        lc = (e1[:, 0] * r[:, 1] - e1[:, 1] * r[:, 0]) / det
-        eps = 1e-12  # points on a shared edge count as inside (no cracks)
-        ok = (lb >= -eps) & (lc >= -eps) & (lb + lc <= 1 + eps)
-        pair_pt, pair_tri = pair_pt[ok], pair_tri[ok]
-        z_hit = (a[:, 2] + lb * (b[:, 2] - a[:, 2]) + lc * (c[:, 2] - a[:, 2]))[ok]
-        # Keep the highest hit per point: sort by (point, z) and take each point's last.
-        order = np.lexsort((z_hit, pair_pt))
-        pair_pt, pair_tri, z_hit = pair_pt[order], pair_tri[order], z_hit[order]
-        last = np.r_[pair_pt[1:] != pair_pt[:-1], True] if len(pair_pt) else np.zeros(0, bool)
-        hit[pair_pt[last]] = True
-        z[pair_pt[last]] = z_hit[last]
-        face[pair_pt[last]] = pair_tri[last]
+        for s in range(0, len(pts), chunk_points):
+            ids = pts[s:s + chunk_points]
+            # Clip: a point on the grid's far boundary belongs to the last cell.
+            ij = np.clip(np.floor((xy[ids] - self.grid_lo) / self.cell_m).astype(int), 0, self.grid_n - 1)
+            cand = self.cell_table[ij[:, 0] * self.grid_n[1] + ij[:, 1]]          # (n, K), -1 padded
+            valid = cand >= 0
+            c = np.where(valid, cand, 0)
+            T = self.tri_data[c]                                                  # (n, K, 10), one gather
+            rx, ry = xy[ids, 0, None] - T[..., 0], xy[ids, 1, None] - T[..., 1]
+            lb = (rx * T[..., 5] - ry * T[..., 4]) / T[..., 6]
+            lc = (T[..., 2] * ry - T[..., 3] * rx) / T[..., 6]
+            eps = 1e-12  # points on a shared edge count as inside (no cracks)
+            ok = valid & (lb >= -eps) & (lc >= -eps) & (lb + lc <= 1 + eps)
+            zk = T[..., 7] + lb * T[..., 8] + lc * T[..., 9]
+            zk = np.where(ok, zk, -np.inf)
+            best = np.argmax(zk, axis=1)                                          # the highest hit
+            row = np.arange(len(ids))
+            h = ok[row, best]
+            hit[ids] = h
+            z[ids] = np.where(h, zk[row, best], 0.0)
+            face[ids] = np.where(h, c[row, best], -1)
         return hit, z, face
 
     # -- closest point
@@ -422,6 +522,74 @@ class Roof:
         return cls(spec, planar=one._planar)
 
     @classmethod
+    def gable(cls, pitch_deg: float, run_m: float = 2.44, width_m: float = 1.22,
+              eave_height_m: float = 0.0, edge_x_m: float = 0.0, back_pitch_deg: float | None = None,
+              back_run_m: float | None = None) -> "Roof":
+        """A gable roof: two slopes meeting at a horizontal ridge parallel to y.
+
+        The front slope rises along +x from its eave (x = edge_x_m, height eave_height_m)
+        at pitch_deg over the horizontal run_m to the ridge; the back slope falls at
+        back_pitch_deg (default: the same pitch) to its own eave at the same height (its
+        run follows from the ridge height unless back_run_m is given, then its pitch does).
+        A closed solid down to the floor; its top is two planar regions, the front slope
+        the main one (the roof's basis and lower edge).
+        """
+        pitch_deg, run_m, width_m = float(pitch_deg), float(run_m), float(width_m)
+        eave_height_m, edge_x_m = float(eave_height_m), float(edge_x_m)
+        if not 0.0 < pitch_deg < 80.0:
+            raise ValueError(f"pitch_deg must be in (0, 80), got {pitch_deg}")
+        if run_m <= 0 or width_m <= 0 or eave_height_m < 0:
+            raise ValueError("run_m and width_m must be positive, eave_height_m >= 0")
+        ridge_h = eave_height_m + run_m * math.tan(math.radians(pitch_deg))
+        if back_run_m is None:
+            back_pitch = pitch_deg if back_pitch_deg is None else float(back_pitch_deg)
+            if not 0.0 < back_pitch < 80.0:
+                raise ValueError(f"back_pitch_deg must be in (0, 80), got {back_pitch}")
+            back_run = (ridge_h - eave_height_m) / math.tan(math.radians(back_pitch))
+        else:
+            back_run = float(back_run_m)
+            if back_run <= 0:
+                raise ValueError("back_run_m must be positive")
+        x0, x1, x2, w2 = edge_x_m, edge_x_m + run_m, edge_x_m + run_m + back_run, 0.5 * width_m
+        pts = [[x0, -w2, eave_height_m], [x0, w2, eave_height_m], [x1, -w2, ridge_h], [x1, w2, ridge_h],
+               [x2, -w2, eave_height_m], [x2, w2, eave_height_m], [x1, -w2, 0.0], [x1, w2, 0.0]]
+        if eave_height_m > 0.0:
+            pts += [[x0, -w2, 0.0], [x0, w2, 0.0], [x2, -w2, 0.0], [x2, w2, 0.0]]
+        spec = dict(kind="gable", pitch_deg=pitch_deg, run_m=run_m, width_m=width_m, eave_height_m=eave_height_m,
+                    edge_x_m=edge_x_m, back_pitch_deg=back_pitch_deg, back_run_m=back_run_m)
+        return cls._parametric_mesh(trimesh.convex.convex_hull(np.array(pts)), spec)
+
+    @classmethod
+    def hip(cls, pitch_deg: float, run_m: float = 1.5, length_m: float = 4.0, eave_height_m: float = 0.0,
+            edge_x_m: float = 0.0) -> "Roof":
+        """A hip roof: four slopes of one pitch over a rectangle, ridge parallel to y.
+
+        The rectangle spans x in [edge_x_m, edge_x_m + 2 run_m] and |y| <= length_m / 2;
+        every eave is at eave_height_m; the front slope rises along +x from x = edge_x_m
+        over the horizontal run_m, and the hip ends rise along -+y over the same run, so
+        the ridge is length_m - 2 run_m long (length_m > 2 run_m). The front slope is the
+        main region.
+        """
+        pitch_deg, run_m, length_m = float(pitch_deg), float(run_m), float(length_m)
+        eave_height_m, edge_x_m = float(eave_height_m), float(edge_x_m)
+        if not 0.0 < pitch_deg < 80.0:
+            raise ValueError(f"pitch_deg must be in (0, 80), got {pitch_deg}")
+        if run_m <= 0 or eave_height_m < 0 or length_m <= 2 * run_m:
+            raise ValueError("hip roof needs run_m > 0, eave_height_m >= 0 and length_m > 2 run_m")
+        h = eave_height_m + run_m * math.tan(math.radians(pitch_deg))
+        x0, x1, x2, l2, r2 = edge_x_m, edge_x_m + run_m, edge_x_m + 2 * run_m, 0.5 * length_m, 0.5 * length_m - run_m
+        pts = [[x0, -l2, eave_height_m], [x0, l2, eave_height_m], [x2, -l2, eave_height_m], [x2, l2, eave_height_m],
+               [x1, -r2, h], [x1, r2, h]]
+        pts += [[x, y, 0.0] for x in (x0, x2) for y in (-l2, l2)] if eave_height_m > 0.0 else []
+        spec = dict(kind="hip", pitch_deg=pitch_deg, run_m=run_m, length_m=length_m, eave_height_m=eave_height_m,
+                    edge_x_m=edge_x_m)
+        return cls._parametric_mesh(trimesh.convex.convex_hull(np.array(pts)), spec)
+
+    @classmethod
+    def _parametric_mesh(cls, mesh_W: trimesh.Trimesh, spec: dict) -> "Roof":
+        return cls(spec, mesh=_MeshRoof(mesh_W, cls._top_faces(mesh_W)))
+
+    @classmethod
     def from_mesh(cls, path_or_trimesh, up_axis: str = "z", units: str = "m") -> "Roof":
         """A roof from an OBJ / PLY / STL file (or a trimesh.Trimesh), e.g. a scanned roof.
 
@@ -476,6 +644,11 @@ class Roof:
                 f"the mesh is {extent_m * 1000:.1f} mm across with units={spec['units']!r}: a lab roof is a "
                 f"few metres, so the units are probably wrong (the file may be in metres: units='m')")
 
+        return cls(spec, mesh=_MeshRoof(mesh, cls._top_faces(mesh)))
+
+    @staticmethod
+    def _top_faces(mesh: trimesh.Trimesh) -> np.ndarray:
+        """Upward faces above floor level (see :meth:`from_mesh`)."""
         n_z = mesh.face_normals[:, 2]
         z_faces = mesh.triangles[:, :, 2]
         z_min = float(mesh.vertices[:, 2].min())
@@ -487,7 +660,7 @@ class Roof:
         if len(top) == 0:
             raise ValueError("the mesh has no upward-facing faces above floor level "
                              "(is it Y-up? pass up_axis='y')")
-        return cls(spec, mesh=_MeshRoof(mesh, top))
+        return top
 
     @classmethod
     def from_spec(cls, spec: dict) -> "Roof":
@@ -503,7 +676,8 @@ class Roof:
             if path.is_file() and _sha256(path) != spec["sha256"]:
                 raise ValueError(f"{path}: the roof mesh changed since this spec was written")
             return cls.from_mesh(path, up_axis=spec["up_axis"], units=spec["units"])
-        builders = {"platform": cls.platform, "wedge_mat": cls.wedge_mat, "two_module": cls.two_module}
+        builders = {"platform": cls.platform, "wedge_mat": cls.wedge_mat, "two_module": cls.two_module,
+                    "gable": cls.gable, "hip": cls.hip}
         if kind not in builders:
             raise ValueError(f"unknown roof kind {kind!r} (expected one of {sorted(builders) + ['mesh']})")
         try:
@@ -533,7 +707,7 @@ class Roof:
     def to_trimesh(self) -> trimesh.Trimesh:
         """The roof solid in W (for collision and visualization); the floor is not included.
 
-        Parametric roofs: a closed prism from the top patch down to the floor.
+        Parametric roofs: a closed solid from the top patch down to the floor.
         Mesh roofs: the loaded mesh, converted to W (closed only if the file was).
         """
         return self._planar.to_trimesh() if self._planar else self._mesh.mesh_W.copy()
@@ -555,8 +729,8 @@ class Roof:
     def lower_edge(self) -> np.ndarray:
         """(2, 3) endpoints of the lower edge in W, ordered along +t_v.
 
-        Mesh roofs: the u = min edge of the top patch's bounding rectangle in the
-        fitted plane's (t_u, t_v) coordinates.
+        Mesh roofs: the u = min edge of the main region's bounding rectangle in its
+        fitted plane's (t_u, t_v) coordinates (a gable or hip roof: the front eave).
         """
         if self._planar:
             fp = self._planar.footprint_polygon()
@@ -594,18 +768,27 @@ class Roof:
     def signed_gap(self, p_W) -> np.ndarray:
         """(...,) signed gap, metres; negative = penetration.
 
-        Over the footprint (vertically): n^T (p - Pi_G(p)), with the roof normal n
-        (mesh: the normal of the face holding Pi_G(p)). Elsewhere: p_z, the height
-        above the floor. See the module docstring for the rule's consequences.
+        Over the footprint (vertically): n^T (p - Pi_G(p)), with the roof normal n.
+        Mesh roofs: n^T (p - p_below), with p_below the top-patch point vertically
+        below (or above) p and n its planar region's normal: on a planar region exactly
+        the distance to its plane, as on a parametric roof (the two agree on a roof
+        exported to a mesh); on a curved or noisy patch the distance to the plane through
+        the surface point below, which tends to the exact distance near the surface.
+        One vertical lookup per point, so a dense scan costs about what a plane does.
+        Elsewhere: p_z, the height above the floor. See the module docstring for the
+        rule's consequences.
         """
         p, lead = _points(p_W)
-        over = self.in_footprint(p)
-        gap = p[:, 2].copy()
         if self._planar:
+            over = self._planar.in_footprint(p[:, :2])
+            gap = p[:, 2].copy()
             gap[over] = self._planar.roof_gap(p[over])
-        elif over.any():
-            q, f = self._mesh.closest(p[over])
-            gap[over] = np.einsum("ij,ij->i", self._mesh.n_W[f], p[over] - q)
+            return gap.reshape(lead)
+        m = self._mesh
+        hit, z, face = m.vertical_hit(p[:, :2])
+        n_z = m.region_n_W[m.face_region[face[hit]], 2]
+        gap = p[:, 2].copy()
+        gap[hit] = n_z * (p[hit, 2] - z[hit])
         return gap.reshape(lead)
 
     def surface_height(self, xy) -> np.ndarray:
@@ -616,14 +799,46 @@ class Roof:
         return self._mesh.vertical_hit(xy)[1].reshape(lead)
 
     def surface_normal(self, xy) -> np.ndarray:
-        """(..., 3) upward unit normal of the supporting surface under each (x, y) (floor: +z)."""
+        """(..., 3) upward unit normal of the supporting surface under each (x, y) (floor: +z).
+
+        Mesh roofs: the fitted plane's normal of the region under the point (a scan's
+        facet noise averaged out), not the facet's own."""
         xy, lead = _points(xy, 2, "xy")
         if self._planar:
             n = self._planar.surface_normal(xy)
         else:
-            hit, _, face = self._mesh.vertical_hit(xy)
-            n = np.where(hit[:, None], self._mesh.n_W[np.maximum(face, 0)], _Z_W)
+            m = self._mesh
+            hit, _, face = m.vertical_hit(xy)
+            n = np.where(hit[:, None], m.region_n_W[m.face_region[np.maximum(face, 0)]], _Z_W)
         return n.reshape(lead + (3,))
+
+    # ------------------------------------------------------------ planar regions
+    @property
+    def num_regions(self) -> int:
+        """Planar regions of the top patch (parametric platforms: 1)."""
+        return 1 if self._planar else len(self._mesh.regions)
+
+    def region_at(self, p_W) -> np.ndarray:
+        """(...,) int: the planar region under each point (vertically), -1 over the floor."""
+        xy, lead = _points(p_W, 2)
+        if self._planar:
+            return np.where(self._planar.in_footprint(xy), 0, -1).reshape(lead)
+        hit, _, face = self._mesh.vertical_hit(xy)
+        return np.where(hit, self._mesh.face_region[np.maximum(face, 0)], -1).reshape(lead)
+
+    def region_basis(self, region: int) -> np.ndarray:
+        """R_WG of one planar region (its fitted plane; -1: the floor, identity)."""
+        if region == -1:
+            return np.eye(3)
+        if not 0 <= region < self.num_regions:
+            raise ValueError(f"region {region} out of range (the roof has {self.num_regions})")
+        return self.basis() if self._planar else self._mesh.regions[region].R_WG.copy()
+
+    def region_pitch_deg(self) -> np.ndarray:
+        """(num_regions,) pitch of each region's plane, degrees."""
+        if self._planar:
+            return np.array([self.pitch_deg])
+        return np.array([r.pitch_deg for r in self._mesh.regions])
 
     # ------------------------------------------------------------ dimensions
     @property

@@ -301,11 +301,16 @@ def test_mesh_closest_point_is_exact_on_a_curved_patch():
         qq = _closest_point_on_triangles(p, *(np.broadcast_to(t[i], p.shape) for i in range(3)))
         best = np.minimum(best, np.linalg.norm(qq - p, axis=1))
     np.testing.assert_allclose(np.linalg.norm(q - p, axis=1), best, atol=1e-12)
-    # The gap is the per-face normal offset from Pi(p): |gap| equals the distance in
-    # the faces' interiors, and the sign says above / below.
+    # The gap is measured from the surface point vertically below along its region's
+    # normal: n_z (p_z - z(x, y)); near the surface it is the exact distance, signed.
     over = roof.in_footprint(p)
     gap = roof.signed_gap(p)
-    assert np.all(np.abs(gap[over]) <= best[over] + 1e-12)
+    dz = p[:, 2] - roof.surface_height(p[:, :2])
+    np.testing.assert_allclose(gap[over], roof.surface_normal(p[over, :2])[:, 2] * dz[over], atol=1e-12)
+    near = RNG.uniform([0.1, -0.5, -0.004], [1.9, 0.5, 0.004], (500, 3))
+    near[:, 2] += roof.surface_height(near[:, :2])
+    best_near = np.linalg.norm(roof.closest_point(near) - near, axis=1)
+    np.testing.assert_allclose(np.abs(roof.signed_gap(near)), best_near, atol=5e-4)
     np.testing.assert_allclose(gap[~over], p[~over, 2])
 
 
@@ -362,3 +367,94 @@ def test_parametric_errors():
         Roof.from_spec({"kind": "platform", "pitch_deg": 17, "colour": "red"})
     with pytest.raises(ValueError):
         Roof.platform(17).export("roof.glb")
+
+
+# ------------------------------------------------------------------ multi-plane roofs
+
+MESHES = __import__("pathlib").Path(__file__).resolve().parents[1] / "meshes"
+
+
+def test_gable_roof_has_two_slopes_meeting_at_the_ridge():
+    roof = Roof.gable(17.0, run_m=2.0, width_m=1.2, eave_height_m=0.3, back_pitch_deg=30.0)
+    th, tb = math.radians(17.0), math.radians(30.0)
+    ridge = 0.3 + 2.0 * math.tan(th)
+    assert roof.num_regions == 2
+    np.testing.assert_allclose(sorted(roof.region_pitch_deg()), [17.0, 30.0], atol=1e-9)
+    # the front slope is the main plane: the platform's basis, its eave the lower edge
+    np.testing.assert_allclose(roof.basis(), Roof.platform(17.0).basis(), atol=1e-9)
+    np.testing.assert_allclose(roof.lower_edge(), [[0.0, -0.6, 0.3], [0.0, 0.6, 0.3]], atol=1e-9)
+    back_run = (ridge - 0.3) / math.tan(tb)
+    xy = np.array([[0.5, 0.1], [1.999, 0.0], [2.0 + 0.5 * back_run, -0.2], [2.0 + back_run + 0.1, 0.0]])
+    np.testing.assert_allclose(roof.surface_height(xy),
+                               [0.3 + 0.5 * math.tan(th), 0.3 + 1.999 * math.tan(th),
+                                ridge - 0.5 * back_run * math.tan(tb), 0.0], atol=1e-9)
+    # the signed gap along each slope's own normal
+    p = np.c_[xy, roof.surface_height(xy) + 0.1]
+    np.testing.assert_allclose(roof.signed_gap(p)[[0, 2]], [0.1 * math.cos(th), 0.1 * math.cos(tb)], atol=1e-9)
+    n_back = roof.surface_normal(xy[2])
+    np.testing.assert_allclose(n_back, [math.sin(tb), 0.0, math.cos(tb)], atol=1e-9)
+    front, back = roof.region_at(p[[0, 2]])
+    assert front != back and roof.region_at(p[3]) == -1
+    np.testing.assert_allclose(roof.region_basis(int(back))[:, 2], n_back, atol=1e-9)
+    again = Roof.from_spec(json.loads(json.dumps(roof.spec)))
+    np.testing.assert_array_equal(again.signed_gap(p), roof.signed_gap(p))
+
+
+def test_hip_roof_has_four_slopes_of_one_pitch():
+    roof = Roof.hip(25.0, run_m=1.5, length_m=4.0)
+    t = math.tan(math.radians(25.0))
+    assert roof.num_regions == 4
+    np.testing.assert_allclose(roof.region_pitch_deg(), 25.0, atol=1e-9)
+    # front (-x side), back, and the two hip ends (+-y) are different regions
+    pts = np.array([[0.3, 0.0, 1.0], [2.7, 0.0, 1.0], [1.5, 1.8, 1.0], [1.5, -1.8, 1.0]])
+    assert len(set(roof.region_at(pts).tolist())) == 4
+    np.testing.assert_allclose(roof.surface_height(pts[:, :2]), [0.3 * t, 0.3 * t, 0.2 * t, 0.2 * t], atol=1e-9)
+    np.testing.assert_allclose(roof.surface_height([[1.5, 0.0]]), [1.5 * t], atol=1e-9)   # on the ridge
+    np.testing.assert_allclose(roof.surface_normal(pts[2, :2]), [0.0, math.sin(math.radians(25)),
+                                                                 math.cos(math.radians(25))], atol=1e-9)
+    with pytest.raises(ValueError, match="length_m > 2 run_m"):
+        Roof.hip(25.0, run_m=2.0, length_m=3.0)
+
+
+def test_steps_are_several_horizontal_regions():
+    roof = Roof.from_mesh(MESHES / "steps_3.obj")
+    assert roof.num_regions == 3
+    np.testing.assert_allclose(roof.region_pitch_deg(), 0.0, atol=1e-9)
+    p = np.array([[0.2, 0.0, 0.5], [0.6, 0.1, 0.5], [1.0, -0.1, 0.7], [1.5, 0.0, 0.1]])
+    regions = roof.region_at(p)
+    assert len(set(regions[:3].tolist())) == 3 and regions[3] == -1
+    np.testing.assert_allclose(roof.surface_height(p[:, :2]), [0.2, 0.4, 0.6, 0.0], atol=1e-12)
+    np.testing.assert_allclose(roof.signed_gap(p), [0.3, 0.1, 0.1, 0.1], atol=1e-12)
+    for r in regions[:3]:
+        np.testing.assert_allclose(roof.region_basis(int(r)), np.eye(3), atol=1e-12)
+
+
+def test_segmentation_by_normal_and_connectivity_on_a_noisy_scan():
+    """The scanned-roof stand-in (dense, noisy, SYNTHETIC): its two slopes come out as the
+    two large regions with the platform's pitch; the front one is the main plane."""
+    roof = Roof.from_mesh(MESHES / "scanned_gable_17deg.obj")
+    m = roof._mesh
+    areas = np.array([r.area_m2 for r in m.regions])
+    big = np.argsort(-areas)[:2]
+    assert areas[big].sum() > 0.97 * areas.sum()              # stray facets at the ridge and eave only
+    np.testing.assert_allclose(roof.region_pitch_deg()[big], 17.0, atol=0.3)
+    np.testing.assert_allclose(roof.basis(), Roof.platform(17.0).basis(), atol=0.01)
+    np.testing.assert_allclose(roof.lower_edge()[:, :2], [[0.0, -0.61], [0.0, 0.61]], atol=0.01)
+    # on the front slope its gap is the platform's, up to the scan's noise and sag
+    xy = RNG.uniform([0.2, -0.5], [2.2, 0.5], (2000, 2))
+    p = np.c_[xy, Roof.platform(17.0).surface_height(xy) + RNG.uniform(-0.05, 0.3, 2000)]
+    assert np.abs(roof.signed_gap(p) - Roof.platform(17.0).signed_gap(p)).max() < 0.012
+    # the ridge separates the slopes: points across it are in different regions
+    a, b = roof.region_at(np.array([[2.3, 0.0, 1.0], [2.6, 0.0, 1.0]]))
+    assert a != b and {int(a), int(b)} == set(big.tolist())
+
+
+def test_a_mesh_with_uniform_normals_far_apart_is_not_one_region():
+    # two coplanar platforms side by side with a gap: two regions by connectivity
+    one = Roof.platform(17.0).to_trimesh()
+    other = one.copy()
+    other.apply_translation([0.0, 1.5, 0.0])
+    roof = Roof.from_mesh(trimesh.util.concatenate([one, other]))
+    assert roof.num_regions == 2
+    np.testing.assert_allclose(roof.region_pitch_deg(), 17.0, atol=1e-9)
+    assert roof.region_at(np.array([[1.0, 0.0, 1.0], [1.0, 1.5, 1.0], [1.0, 0.75, 1.0]])).tolist()[2] == -1

@@ -164,3 +164,20 @@ def test_hand_contact_needs_a_slow_palm_at_the_surface_for_long_enough():
     assert infer_hand_contact(on_roof[:9], FPS, roof) == []          # 0.3 s < 0.4 s
     # on the floor counts too (a hand braced on the ground)
     assert infer_hand_contact(np.column_stack([-0.5 + 0 * t, 0 * t, 0.03 + 0 * t]), FPS, roof) == [(0, 90)]
+
+
+def test_support_on_a_gable_names_the_slope_and_lies_on_its_plane():
+    roof = Roof.gable(17.0)                       # ridge at x = 2.44, back slope beyond
+    T = 30
+    feet = {}
+    for foot, x in (("left", 1.0), ("right", 3.4)):
+        sole = _sole_at(x, 0.0, 0.1 if foot == "left" else -0.1)
+        sole[:, 2] = roof.surface_height(sole[:, :2])
+        feet[foot] = np.repeat(sole[None], T, 0)
+    segs = [SupportSegment(f, 0, T, "roof") for f in feet]
+    out = resolve_support(segs, feet, {"left": SOLE_B, "right": SOLE_B}, roof)
+    front, back = roof.region_at(np.array([[1.0, 0.1, 1.0], [3.4, -0.1, 1.0]]))
+    assert [s.region for s in out] == [int(front), int(back)] and front != back
+    assert [s.contact for s in out] == ["flat", "flat"]
+    a = support_anchor(feet["right"][0], SOLE_B, "roof", roof)
+    np.testing.assert_allclose(roof.signed_gap(a.anchor_W), 0.0, atol=1e-9)    # on the back slope's plane
