@@ -8,6 +8,15 @@ Sources accepted (see docs/capture_format.md for the exact format):
 - Generic world joint positions: ``.npz`` (``positions``, ``joint_names``,
   ``fps`` or ``timestamps``, optional ``up_axis``) or a bare ``.npy`` (T, J, 3)
   whose column names are given by the caller.
+- BVH motion files (``.bvh``; ``roofopt.bvh``): the skeleton's joint positions.
+
+Other skeletons' names reach SMPL24 through a joint map (``roofopt.joint_maps``: a
+preset such as ``smplx`` or ``mixamo``, a JSON file, or a dict). Units and the up axis
+are the caller's to give (``units``, ``up_axis``) and are checked against the body
+(bone lengths; the pelvis-to-head direction). A body stream that drops out for longer
+than ``max_gap_s`` (0.5 s) is never bridged: ``load_capture`` refuses it and
+``load_capture_segments`` splits the clip there; shorter gaps are interpolated and
+counted in ``meta["interpolated_gaps"]``.
 
 Frames and conventions
 - W is Z-up, metres, right-handed; quaternions inside roofopt are wxyz.
@@ -38,7 +47,7 @@ from roofopt.kinematics import quat_mul
 from roofopt.motion import SMPL24_JOINTS, HumanMotion
 
 __all__ = [
-    "CaptureError", "load_capture", "load_pico_log", "load_joint_positions",
+    "CaptureError", "load_capture", "load_capture_segments", "load_pico_log", "load_joint_positions",
     "write_pico_log", "pico_to_world", "world_to_pico", "parse_pose",
     "REQUIRED_JOINTS", "OPTIONAL_JOINTS", "DEVICE_NAMES", "R_WP",
 ]
@@ -70,6 +79,10 @@ MAX_ABS_POSITION_M = 100.0   # the tracking origin is the headset start pose
 MAX_BONE_M = 5.0             # hip->ankle / pelvis->head is ~0.4-1.0 m on a human
 QUAT_NORM_TOL = 1e-2         # |q| further than this from 1 is corrupt data, not rounding
 MAX_LISTED_WARNINGS = 20     # per kind, so a bad clip does not flood meta
+MAX_BRIDGED_GAP_S = 0.5      # longer dropouts split (or refuse) the clip: never invented motion
+UNITS_TO_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
+_LEG_JOINTS = ("Left_Hip", "Right_Hip", "Left_Knee", "Right_Knee", "Left_Ankle", "Right_Ankle",
+               "Left_Foot", "Right_Foot")
 
 _FRAME_KEYS = ("Head", "Body", "Controller", "Motion", "predictTime", "Hand", "Input")
 _PICO_SUFFIXES = (".txt", ".jsonl", ".gz")
@@ -236,8 +249,8 @@ def _check_units(path, p: np.ndarray, names: Sequence[str], where):
         line, first = where(0)
         raise CaptureError(
             path, f"median {label} distance is {bone:.4g}, a human's is ~0.5-1.0 m: "
-                  f"positions look like {unit}, not metres (divide by {factor}); "
-                  f"checked from {first} onwards", line)
+                  f"positions look like {unit}, not metres (divide by {factor}, or pass "
+                  f"units='{'mm' if factor == 1000 else 'cm'}' / --units); checked from {first} onwards", line)
     mag = np.linalg.norm(p, axis=-1)
     if (mag > MAX_ABS_POSITION_M).any():
         i, j = np.argwhere(mag > MAX_ABS_POSITION_M)[0]
@@ -245,6 +258,55 @@ def _check_units(path, p: np.ndarray, names: Sequence[str], where):
         raise CaptureError(
             path, f"{prefix}joint {names[j]} is {mag[i, j]:.4g} m from the origin "
                   f"(> {MAX_ABS_POSITION_M:g} m): wrong units (millimetres?) or corrupt data", line)
+
+
+def _check_up_axis(path, p_W: np.ndarray, names: Sequence[str], up_axis: str):
+    """After the up-axis conversion the body must stand along +z: the median direction
+    from the ankles to the head (or the upper spine) is compared with W's axes."""
+    top = next((n for n in ("Head", "Neck", "Spine3") if n in names), None)
+    feet = [n for n in ("Left_Ankle", "Right_Ankle") if n in names]
+    if top is None or not feet:
+        return
+    d = np.median(p_W[:, names.index(top)] - p_W[:, [names.index(f) for f in feet]].mean(axis=1), axis=0)
+    if np.linalg.norm(d) < 1e-6:
+        return
+    d = d / np.linalg.norm(d)
+    axis = int(np.argmax(np.abs(d)))
+    if axis == 2 and d[2] > 0:
+        return
+    # which source axis the body stands along: invert the conversion that was applied
+    src = d if str(up_axis).lower() == "z" else R_WP.T @ d
+    k = int(np.argmax(np.abs(src)))
+    guess = "xyz"[k] + ("" if src[k] > 0 else " (pointing down: upside down?)")
+    raise CaptureError(
+        path, f"the body stands along {'-' if d[axis] < 0 else '+'}{'xyz'[axis]} of W after the conversion "
+              f"from up_axis={up_axis!r} ({top} over the ankles): the file looks {guess}-up; pass the "
+              f"up axis it has (up_axis= / --up-axis)")
+
+
+def _gap_segments(path, t_s: np.ndarray, max_gap_s: float, on_gap: str, where) -> list[tuple[int, int]]:
+    """Native frame ranges [a, b) between dropouts longer than ``max_gap_s``;
+    ``on_gap="refuse"`` raises at the first one instead."""
+    if on_gap not in ("refuse", "split"):
+        raise ValueError(f"on_gap must be 'refuse' or 'split', got {on_gap!r}")
+    dt = np.diff(t_s)
+    cuts = np.flatnonzero(dt > max_gap_s) + 1
+    if len(cuts) and on_gap == "refuse":
+        i = int(cuts[0])
+        line, prefix = _error_site(where, i)
+        raise CaptureError(
+            path, f"{prefix}the body stream drops out for {dt[i - 1]:.2f} s (> {max_gap_s:g} s) before "
+                  f"t={t_s[i]:.2f} s; {len(cuts)} such gap(s). Interpolating would invent the motion: split "
+                  "the clip there (load_capture_segments / --on-gap split)", line)
+    bounds = [0, *cuts.tolist(), len(t_s)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def _interpolated_gaps(t_s: np.ndarray) -> dict:
+    """The short dropouts (MAX_GAP_S .. the split limit) that resampling bridges."""
+    dt = np.diff(t_s)
+    g = dt[dt > MAX_GAP_S]
+    return {"count": int(len(g)), "total_s": float(g.sum()), "longest_s": float(g.max()) if len(g) else 0.0}
 
 
 def _check_timestamps(path, t: np.ndarray, where, unit: str = "ns"):
@@ -506,7 +568,17 @@ def _sides_from_geometry(tracker_W: dict[str, tuple], body_line: np.ndarray,
 
 
 def load_pico_log(path, fps: float | None = 30.0, *,
-                  ankle_tracker_sn: Mapping[str, str] | None = None) -> HumanMotion:
+                  ankle_tracker_sn: Mapping[str, str] | None = None,
+                  max_gap_s: float = MAX_BRIDGED_GAP_S) -> HumanMotion:
+    """One HumanMotion from a PICO log (see :func:`_load_pico_segments`); a body-stream
+    dropout longer than ``max_gap_s`` is refused."""
+    return _load_pico_segments(path, fps, ankle_tracker_sn=ankle_tracker_sn, max_gap_s=max_gap_s,
+                               on_gap="refuse")[0]
+
+
+def _load_pico_segments(path, fps: float | None = 30.0, *,
+                        ankle_tracker_sn: Mapping[str, str] | None = None,
+                        max_gap_s: float = MAX_BRIDGED_GAP_S, on_gap: str = "refuse") -> list[HumanMotion]:
     """Load an XRoboToolkit PICO JSON Lines recording (optionally gzipped) into W.
 
     fps: output rate on a uniform grid from the first to the last body frame;
@@ -578,19 +650,32 @@ def load_pico_log(path, fps: float | None = 30.0, *,
     for sn, device in sides.items():
         device_W[device] = tracker_W[sn]
 
-    # Resample everything onto one grid (or keep the native body frames).
-    if fps is None:
-        t_out = t_s
-        p_out, q_out = p_W, _hemisphere_continuous(q_W)
-        out_fps = _native_rate_hz(t_s) or 30.0
-    else:
-        t_out = _uniform_grid(t_s, fps)
-        p_out, q_out = _resample_poses(t_s, p_W, q_W, t_out)
-        out_fps = float(fps)
-    devices = {name: _resample_device((t - t0_ns) / 1e9, pose, t_out)
-               for name, (t, _, pose) in device_W.items()}
+    # Resample everything onto one grid per segment (or keep the native body frames).
+    out = []
+    segments = _gap_segments(path, t_s, max_gap_s, on_gap, where)
+    for k, (a, b) in enumerate(segments):
+        ts = t_s[a:b]
+        if fps is None:
+            t_out = ts
+            p_out, q_out = p_W[a:b], _hemisphere_continuous(q_W[a:b])
+            out_fps = _native_rate_hz(ts) or 30.0
+        else:
+            t_out = _uniform_grid(ts - ts[0], fps) + ts[0]
+            p_out, q_out = _resample_poses(ts, p_W[a:b], q_W[a:b], t_out)
+            out_fps = float(fps)
+        devices = {name: _resample_device((t - t0_ns) / 1e9, pose, t_out)
+                   for name, (t, _, pose) in device_W.items()}
+        meta = _pico_meta(path, fps, header, frames, t_s, t0_ns, assignment, sides, warnings)
+        meta["interpolated_gaps"] = _interpolated_gaps(ts)
+        if len(segments) > 1:
+            meta.update(segment=k, num_segments=len(segments), segment_start_s=float(ts[0]),
+                        segment_native_frames=[int(a), int(b)])
+        out.append(HumanMotion(out_fps, names, p_out, q_out, devices, meta))
+    return out
 
-    meta = {
+
+def _pico_meta(path, fps, header, frames, t_s, t0_ns, assignment, sides, warnings) -> dict:
+    return {
         "source": str(path), "format": "pico_jsonl",
         "native_rate_hz": _native_rate_hz(t_s),
         "num_native_frames": int(len(t_s)), "num_file_frames": int(frames.num_frames),
@@ -599,9 +684,8 @@ def load_pico_log(path, fps: float | None = 30.0, *,
         "synthetic": bool(header.get("synthetic", False)), "header": header,
         "ankle_tracker_assignment": assignment,
         "ankle_tracker_sn": {dev.split("_")[0]: sn for sn, dev in sides.items()},
-        "warnings": warnings,
+        "warnings": list(warnings),
     }
-    return HumanMotion(out_fps, names, p_out, q_out, devices, meta)
 
 
 # --------------------------------------------------------------------------- #
@@ -615,13 +699,15 @@ def _map_joint_names(path, src_names: Sequence[str],
     A source name is used if joint_map maps it, or if it already is a SMPL24
     name; anything else is dropped. Missing required joints are an error.
     """
+    from .joint_maps import PRESETS, map_source_names
+
     joint_map = dict(joint_map or {})
     unknown = sorted(set(joint_map.values()) - set(SMPL24_JOINTS))
     if unknown:
         raise CaptureError(path, f"joint_map targets {unknown} are not SMPL24 joint names "
                                  f"(expected names from {SMPL24_JOINTS})")
     picked: dict[str, int] = {}
-    for col, src in enumerate(src_names):
+    for col, src in enumerate(map_source_names(src_names, joint_map)):
         target = joint_map.get(src, src if src in SMPL24_JOINTS else None)
         if target is None:
             continue
@@ -630,9 +716,26 @@ def _map_joint_names(path, src_names: Sequence[str],
                                      f"{src_names[picked[target]]!r} and {src!r}")
         picked[target] = col
     missing = [name for name in REQUIRED_JOINTS if name not in picked]
+    hint = ""
+    if missing:
+        for preset, table in PRESETS.items():
+            known = {table[n] for n in map_source_names(src_names, table) if n in table}
+            if set(REQUIRED_JOINTS) <= known:
+                hint = f" (the names look like the {preset!r} skeleton: pass joint_map={preset!r} / --joint-map {preset})"
+                break
+    if missing and not picked:
+        raise CaptureError(path, f"missing required joints {missing}: none of the source joint names "
+                                 f"({list(src_names)[:12]}{' ...' if len(src_names) > 12 else ''}) is a SMPL24 "
+                                 f"name or in the joint map; pass a joint map source->SMPL24 name (a preset: "
+                                 f"{', '.join(sorted(PRESETS))}, or a JSON file){hint}")
+    legs = [name for name in missing if name in _LEG_JOINTS]
+    if legs:
+        raise CaptureError(path, f"the skeleton has no legs as mapped: {legs} missing (source names: "
+                                 f"{list(src_names)}); a whole-body motion needs hips, knees, ankles and "
+                                 f"feet (check the joint map){hint}")
     if missing:
         raise CaptureError(path, f"missing required joints {missing} (source names: "
-                                 f"{list(src_names)}); pass a joint_map source->SMPL24 name")
+                                 f"{list(src_names)}); pass a joint_map source->SMPL24 name{hint}")
     return [(picked[name], name) for name in SMPL24_JOINTS if name in picked]
 
 
@@ -646,8 +749,11 @@ def _up_to_W(p: np.ndarray, up_axis: str, path) -> np.ndarray:
 
 
 def _joint_positions_motion(path, fmt: str, positions, src_names, t_s, up_axis,
-                            joint_map, fps) -> HumanMotion:
-    positions = np.asarray(positions, dtype=float)
+                            joint_map, fps, units: str = "m", max_gap_s: float = MAX_BRIDGED_GAP_S,
+                            on_gap: str = "refuse") -> list[HumanMotion]:
+    if units not in UNITS_TO_M:
+        raise CaptureError(path, f"units must be one of {sorted(UNITS_TO_M)}, got {units!r}")
+    positions = np.asarray(positions, dtype=float) * UNITS_TO_M[units]
     if positions.ndim != 3 or positions.shape[2] != 3 or positions.shape[0] == 0:
         raise CaptureError(path, f"positions must be (T, J, 3) with T >= 1, got {positions.shape}")
     if len(src_names) != positions.shape[1]:
@@ -659,31 +765,51 @@ def _joint_positions_motion(path, fmt: str, positions, src_names, t_s, up_axis,
     p_W = _up_to_W(positions[:, [c for c, _ in cols]], up_axis, path)
     _check_finite(path, p_W, names, where)
     _check_units(path, p_W, names, where)
+    _check_up_axis(path, p_W, names, up_axis)
     t_s = np.asarray(t_s, dtype=float)
     if not np.all(np.isfinite(t_s)):
         raise CaptureError(path, "timestamps contain NaN/Inf")
     _check_timestamps(path, t_s, where, unit="s")
     t_s = t_s - t_s[0]
     warnings = _motion_warnings(t_s, p_W, names, where)
-    if fps is None:
-        t_out, p_out, out_fps = t_s, p_W, _native_rate_hz(t_s) or 30.0
-    else:
-        t_out = _uniform_grid(t_s, fps)
-        p_out, out_fps = _lerp(t_s, p_W, t_out), float(fps)
-    q_out = np.full(p_out.shape[:2] + (4,), np.nan)          # position-only source
-    meta = {
-        "source": str(path), "format": fmt, "native_rate_hz": _native_rate_hz(t_s),
-        "num_native_frames": int(len(t_s)), "skipped_frames": 0,
-        "resampled": fps is not None, "up_axis": str(up_axis).lower(),
-        "source_joint_names": [str(s) for s in src_names], "synthetic": False,
-        "warnings": warnings,
-    }
-    return HumanMotion(out_fps, names, p_out, q_out, {}, meta)
+    segments = _gap_segments(path, t_s, max_gap_s, on_gap, where)
+    out = []
+    for k, (a, b) in enumerate(segments):
+        ts, ps = t_s[a:b], p_W[a:b]
+        if fps is None:
+            t_out, p_out, out_fps = ts, ps, _native_rate_hz(ts) or 30.0
+        else:
+            t_out = _uniform_grid(ts - ts[0], fps) + ts[0]
+            p_out, out_fps = _lerp(ts, ps, t_out), float(fps)
+        q_out = np.full(p_out.shape[:2] + (4,), np.nan)          # position-only source
+        meta = {
+            "source": str(path), "format": fmt, "native_rate_hz": _native_rate_hz(t_s),
+            "num_native_frames": int(len(t_s)), "skipped_frames": 0,
+            "resampled": fps is not None, "up_axis": str(up_axis).lower(), "units": units,
+            "source_joint_names": [str(s) for s in src_names], "synthetic": False,
+            "warnings": list(warnings), "interpolated_gaps": _interpolated_gaps(ts),
+        }
+        if len(segments) > 1:
+            meta.update(segment=k, num_segments=len(segments), segment_start_s=float(ts[0]),
+                        segment_native_frames=[int(a), int(b)])
+        out.append(HumanMotion(out_fps, names, p_out, q_out, {}, meta))
+    return out
 
 
 def load_joint_positions(path, fps: float | None = 30.0, joint_map: Mapping[str, str] | None = None,
-                         *, joint_names: Sequence[str] | None = None,
-                         native_fps: float | None = None, up_axis: str | None = None) -> HumanMotion:
+                         *, joint_names: Sequence[str] | None = None, native_fps: float | None = None,
+                         up_axis: str | None = None, units: str = "m",
+                         max_gap_s: float = MAX_BRIDGED_GAP_S) -> HumanMotion:
+    """One HumanMotion from joint positions (see :func:`_joint_position_segments`); a
+    dropout longer than ``max_gap_s`` is refused."""
+    return _joint_position_segments(path, fps, joint_map, joint_names=joint_names, native_fps=native_fps,
+                                    up_axis=up_axis, units=units, max_gap_s=max_gap_s, on_gap="refuse")[0]
+
+
+def _joint_position_segments(path, fps: float | None = 30.0, joint_map: Mapping[str, str] | None = None,
+                             *, joint_names: Sequence[str] | None = None, native_fps: float | None = None,
+                             up_axis: str | None = None, units: str = "m",
+                             max_gap_s: float = MAX_BRIDGED_GAP_S, on_gap: str = "refuse") -> list[HumanMotion]:
     """Load generic world joint positions (.npz or .npy) into W; orientations are NaN.
 
     .npz keys: positions (T, J, 3) metres, joint_names (J,), fps or timestamps (T,) s,
@@ -711,7 +837,8 @@ def load_joint_positions(path, fps: float | None = 30.0, joint_map: Mapping[str,
             raise CaptureError(path, "npz has no 'joint_names'")
         if np.shape(t_s) != (len(positions),):
             raise CaptureError(path, f"timestamps must be ({len(positions)},), got {np.shape(t_s)}")
-        return _joint_positions_motion(path, "npz", positions, src_names, t_s, axis, joint_map, fps)
+        return _joint_positions_motion(path, "npz", positions, src_names, t_s, axis, joint_map, fps,
+                                       units, max_gap_s, on_gap)
     if path.suffix == ".npy":
         positions = np.load(path, allow_pickle=False)
         src_names = joint_names if joint_names is not None else (list(joint_map) if joint_map else None)
@@ -721,19 +848,50 @@ def load_joint_positions(path, fps: float | None = 30.0, joint_map: Mapping[str,
         rate = native_fps if native_fps is not None else (fps or 30.0)
         t_s = np.arange(len(positions)) / float(rate)
         return _joint_positions_motion(path, "npy", positions, src_names, t_s,
-                                       up_axis or "z", joint_map, fps)
-    raise CaptureError(path, f"not a joint-position file (.npz/.npy): {path.suffix!r}")
+                                       up_axis or "z", joint_map, fps, units, max_gap_s, on_gap)
+    if path.suffix.lower() == ".bvh":
+        from .bvh import read_bvh
+
+        bvh = read_bvh(path)
+        # "Frame Time: 0.033333" is 30 Hz written with six decimals: snap to the whole rate
+        rate = 1.0 / bvh.frame_time_s
+        rate = float(round(rate)) if abs(rate - round(rate)) < 1e-3 * rate else rate
+        t_s = np.arange(bvh.num_frames) / (native_fps or rate)
+        if bvh.num_frames == 0:
+            raise CaptureError(path, "the BVH file has no frames")
+        return _joint_positions_motion(path, "bvh", bvh.positions(), joint_names or bvh.names, t_s,
+                                       up_axis or "y", joint_map, fps, units, max_gap_s, on_gap)
+    raise CaptureError(path, f"not a joint-position file (.npz/.npy/.bvh): {path.suffix!r}")
 
 
-def load_capture(path, fps: float | None = 30.0, joint_map: Mapping[str, str] | None = None,
+def load_capture(path, fps: float | None = 30.0, joint_map: Mapping[str, str] | str | None = None,
                  **options) -> HumanMotion:
     """Load any supported capture into a HumanMotion in W, resampled to ``fps``.
 
     Dispatch on the suffix: .txt / .jsonl / .gz -> ``load_pico_log`` (options:
-    ankle_tracker_sn); .npz / .npy -> ``load_joint_positions`` (options:
-    joint_names, native_fps, up_axis). fps=None keeps the native frames.
+    ankle_tracker_sn); .npz / .npy / .bvh -> ``load_joint_positions`` (options:
+    joint_names, native_fps, up_axis (BVH default 'y', else 'z'), units ('m', 'cm',
+    'mm', 'in', 'ft')). joint_map: a dict, a preset name or a JSON file
+    (``roofopt.joint_maps``). fps=None keeps the native frames. A body-stream dropout
+    longer than ``max_gap_s`` (0.5 s) raises CaptureError: see
+    :func:`load_capture_segments`.
     """
+    segments = load_capture_segments(path, fps, joint_map, on_gap="refuse", **options)
+    return segments[0]
+
+
+def load_capture_segments(path, fps: float | None = 30.0, joint_map: Mapping[str, str] | str | None = None,
+                          on_gap: str = "split", **options) -> list[HumanMotion]:
+    """:func:`load_capture`, split at every body-stream dropout longer than ``max_gap_s``
+    (0.5 s): one HumanMotion per piece (``meta["segment"]``, ``meta["segment_start_s"]``),
+    never motion interpolated across the dropout. ``on_gap="refuse"`` raises instead."""
+    from .joint_maps import load_joint_map
+
     path = Path(path)
+    try:
+        joint_map = load_joint_map(joint_map)
+    except ValueError as e:
+        raise CaptureError(path, str(e)) from None
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive or None, got {fps!r}")
     if not path.exists():
@@ -741,11 +899,15 @@ def load_capture(path, fps: float | None = 30.0, joint_map: Mapping[str, str] | 
     if path.suffix in _PICO_SUFFIXES:
         if joint_map:
             raise CaptureError(path, "joint_map does not apply to PICO logs (already SMPL24 names)")
-        return load_pico_log(path, fps, **options)
-    if path.suffix in (".npz", ".npy"):
-        return load_joint_positions(path, fps, joint_map, **options)
+        for key in ("units", "up_axis", "joint_names", "native_fps"):
+            if options.get(key) not in (None, "m"):
+                raise CaptureError(path, f"{key} does not apply to PICO logs (metres, Y-up by the format)")
+            options.pop(key, None)
+        return _load_pico_segments(path, fps, on_gap=on_gap, **options)
+    if path.suffix.lower() in (".npz", ".npy", ".bvh"):
+        return _joint_position_segments(path, fps, joint_map, on_gap=on_gap, **options)
     raise CaptureError(path, f"unsupported capture file type {path.suffix!r} "
-                             "(expected .txt/.jsonl/.gz PICO logs, or .npz/.npy joint positions)")
+                             "(expected .txt/.jsonl/.gz PICO logs, .npz/.npy joint positions or .bvh)")
 
 
 # --------------------------------------------------------------------------- #

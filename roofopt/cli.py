@@ -131,7 +131,12 @@ def _cmd_refine(args) -> int:
 
     path = Path(args.motion)
     motion = RobotMotion.load(path)
-    ann, _ = _load_annotation_for(path, args.annotation, motion)
+    if args.annotation or motion.meta.get("annotation"):
+        ann, _ = _load_annotation_for(path, args.annotation, motion)
+    else:   # a recording nobody annotated: contacts inferred from the motion on its roof
+        ann = {}
+        print(f"note: {path} names no annotation: support, knee and hand contacts are inferred; "
+              "no work phase or target clearance is given", file=sys.stderr)
     stem = path.name.split(".")[0]
     prog = _Progress(not args.json)
     res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog,
@@ -190,27 +195,95 @@ def _cmd_inspect(args) -> int:
         return 0
 
 
-def _cmd_ingest(args) -> int:
-    from .capture import load_capture
+def _capture_options(args) -> dict:
+    opts = {"joint_map": args.joint_map, "up_axis": args.up_axis, "native_fps": args.native_fps,
+            "max_gap_s": args.max_gap_s}
+    if args.units is not None:
+        opts["units"] = args.units
+    return {k: v for k, v in opts.items() if v is not None}
 
-    human = load_capture(args.log, fps=args.fps)
-    out = human.save(args.out)
-    info = {"out": str(out), "frames": human.num_frames, "fps": human.fps, "duration_s": human.duration_s,
-            "native_rate_hz": human.meta.get("native_rate_hz"), "synthetic": bool(human.meta.get("synthetic")),
-            "warnings": human.meta.get("warnings", [])}
+
+def _capture_pieces(args):
+    """The capture, or its pieces between dropouts longer than --max-gap-s (--on-gap split);
+    a split is said on stderr."""
+    from .capture import load_capture_segments
+
+    pieces = load_capture_segments(args.log, fps=args.fps, on_gap=args.on_gap, **_capture_options(args))
+    if len(pieces) > 1:
+        starts = ", ".join(f"{p.meta['segment_start_s']:.2f} s" for p in pieces)
+        from .capture import MAX_BRIDGED_GAP_S
+
+        limit = args.max_gap_s if args.max_gap_s is not None else MAX_BRIDGED_GAP_S
+        print(f"note: {args.log}: the body stream drops out for longer than {limit:g} s; "
+              f"split into {len(pieces)} clips starting at {starts} (nothing interpolated across the dropouts)",
+              file=sys.stderr)
+    return pieces
+
+
+def _part_path(path: Path, k: int, n: int) -> Path:
+    if n == 1:
+        return path
+    name = path.name
+    stem, dot, ext = name.partition(".")
+    return path.with_name(f"{stem}.part{k}{dot}{ext}")
+
+
+def _cmd_ingest(args) -> int:
+    pieces = _capture_pieces(args)
+    infos = []
+    for k, human in enumerate(pieces):
+        out = human.save(_part_path(Path(args.out), k, len(pieces)))
+        infos.append({"out": str(out), "frames": human.num_frames, "fps": human.fps, "duration_s": human.duration_s,
+                      "native_rate_hz": human.meta.get("native_rate_hz"),
+                      "synthetic": bool(human.meta.get("synthetic")),
+                      "interpolated_gaps": human.meta.get("interpolated_gaps"),
+                      "warnings": human.meta.get("warnings", [])})
+    info = infos[0] if len(infos) == 1 else {"pieces": infos}
     print(json.dumps(info) if args.json else "\n".join(f"{k}: {v}" for k, v in info.items()))
     return 0
 
 
 def _cmd_retarget(args) -> int:
-    from .pipeline import run_clip
+    from .pipeline import annotation_path_for, run_clip
 
-    prog = _Progress(not args.json)
-    outs, report = run_clip(args.log, args.out, annotation_path=args.annotation, progress=prog)
-    prog.close()
-    summary = {"outputs": {k: str(v) for k, v in vars(outs).items()}, **report}
+    if (args.toe_to_edge is None) != (args.lateral_offset is None):
+        raise ValueError("--toe-to-edge and --lateral-offset go together (the measured placement)")
+    if args.roof is None and (args.toe_to_edge is not None):
+        raise ValueError("--toe-to-edge / --lateral-offset need --roof (else the annotation gives both)")
+    placement = None if args.toe_to_edge is None else (args.toe_to_edge, args.lateral_offset)
+    pieces = _capture_pieces(args)
+    stem = annotation_path_for(Path(args.log)).name[: -len(".annotation.json")]
+    if args.annotation:
+        stem = Path(args.annotation).name[: -len(".annotation.json")] if args.annotation.endswith(
+            ".annotation.json") else stem
+    summaries = []
+    for k, human in enumerate(pieces):
+        prog = _Progress(not args.json)
+        outs, report = run_clip(args.log, args.out, annotation_path=args.annotation, progress=prog, roof=args.roof,
+                                placement=placement, human=human,
+                                stem=stem if len(pieces) == 1 else f"{stem}.part{k}")
+        prog.close()
+        summaries.append({"outputs": {k2: str(v) for k2, v in vars(outs).items()}, **report})
+    summary = summaries[0] if len(summaries) == 1 else {"pieces": summaries}
     print(json.dumps(summary) if args.json else json.dumps(summary, indent=2))
     return 0
+
+
+def _add_capture_options(parser):
+    from .joint_maps import PRESETS
+
+    parser.add_argument("--fps", type=float, default=30.0)
+    parser.add_argument("--joint-map", default=None,
+                        help=f"source joint names -> SMPL24: a preset ({', '.join(sorted(PRESETS))}) or a JSON file")
+    parser.add_argument("--up-axis", choices=("y", "z"), default=None,
+                        help="the file's up axis (default: z for .npz/.npy, y for .bvh; PICO logs: by the format)")
+    parser.add_argument("--units", choices=("m", "cm", "mm", "in", "ft"), default=None,
+                        help="the file's length unit (default m)")
+    parser.add_argument("--native-fps", type=float, default=None, help="the rate of a .npy (no timestamps)")
+    parser.add_argument("--max-gap-s", type=float, default=None,
+                        help="longest body-stream dropout bridged by interpolation (default 0.5 s)")
+    parser.add_argument("--on-gap", choices=("split", "refuse"), default="split",
+                        help="a longer dropout splits the clip (default; said on stderr) or refuses it")
 
 
 def _cmd_generate(args) -> int:
@@ -261,17 +334,26 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--html", default=None, help="write a self-contained HTML file instead of serving")
     ins.set_defaults(func=_cmd_inspect)
 
-    i = sub.add_parser("ingest", help="parse a capture log and resample it (HumanMotion .npz)")
+    i = sub.add_parser("ingest", help="parse a capture (PICO log, .npz/.npy joint positions, .bvh) and "
+                                      "resample it (HumanMotion .npz; clip.partK.npz per piece of a split)")
     i.add_argument("log")
     i.add_argument("--out", required=True)
-    i.add_argument("--fps", type=float, default=30.0)
+    _add_capture_options(i)
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=_cmd_ingest)
 
-    r = sub.add_parser("retarget", help="ingest, retarget and register one clip with its annotation")
+    r = sub.add_parser("retarget", help="ingest, retarget and register one clip (roof and placement from its "
+                                        "annotation, or --roof)")
     r.add_argument("log")
     r.add_argument("--annotation", default=None, help="default: <clip>.annotation.json beside the log")
     r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--roof", default=None,
+                   help="the roof without an annotation: a mesh (.obj/.ply/.stl), a spec .json, or a spec as JSON "
+                        "text, e.g. '{\"kind\": \"gable\", \"pitch_deg\": 30}'")
+    r.add_argument("--toe-to-edge", type=float, default=None, help="with --roof: measured toe-to-edge distance, m")
+    r.add_argument("--lateral-offset", type=float, default=None,
+                   help="with --roof: measured lateral offset, m (without both: the capture's own world frame)")
+    _add_capture_options(r)
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=_cmd_retarget)
 

@@ -25,13 +25,15 @@ from .retargeting import RetargetConfig, retarget
 def annotation_path_for(log_path: Path) -> Path:
     """``clip.txt.gz`` / ``clip.txt`` / ``clip.jsonl`` -> ``clip.annotation.json`` beside it."""
     name = log_path.name
-    for suffix in (".txt.gz", ".jsonl.gz", ".txt", ".jsonl", ".npz", ".npy"):
+    for suffix in (".txt.gz", ".jsonl.gz", ".txt", ".jsonl", ".npz", ".npy", ".bvh"):
         if name.endswith(suffix):
             return log_path.with_name(name[: -len(suffix)] + ".annotation.json")
     return log_path.with_name(name + ".annotation.json")
 
 
 def load_annotation(path: Path) -> dict:
+    """The annotation of a clip: roof, measured registration, and optionally the task, work
+    phases, target clearance, task hand, safety interval, planned contacts."""
     try:
         ann = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -94,20 +96,59 @@ class ClipOutputs:
     report: Path
 
 
-def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progress=None) -> tuple[ClipOutputs, dict]:
+def roof_from_argument(value) -> Roof:
+    """A roof from a ``Roof``, a spec dict, a mesh file, or a JSON file / string holding a spec
+    (e.g. ``{"kind": "gable", "pitch_deg": 30}``)."""
+    if isinstance(value, Roof):
+        return value
+    if isinstance(value, dict):
+        return Roof.from_spec(value)
+    text = str(value)
+    if text.lstrip().startswith("{"):
+        try:
+            return Roof.from_spec(json.loads(text))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"roof spec {text!r} is not valid JSON ({e})") from None
+    path = Path(text)
+    if path.suffix.lower() == ".json":
+        if not path.is_file():
+            raise FileNotFoundError(f"roof spec not found: {path}")
+        return Roof.from_spec(json.loads(path.read_text()))
+    return Roof.from_mesh(path)
+
+
+def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progress=None, *, roof=None,
+             placement: tuple[float, float] | None = None, capture_options: dict | None = None,
+             human: HumanMotion | None = None, stem: str | None = None) -> tuple[ClipOutputs, dict]:
     """Ingest -> retarget -> register one clip; write every artifact under ``out_dir``.
 
+    The roof and the measured placement come from the annotation beside the log, unless
+    ``roof`` is given (a Roof, a spec, a mesh or spec file): then no annotation is needed,
+    and the motion is placed by ``placement`` = (toe_to_edge_m, lateral_offset_m), or, with
+    no placement, kept in its own world frame (a capture made in the roof's frame).
+    ``capture_options``: passed to ``load_capture`` (joint_map, up_axis, units, ...);
+    ``human``: an already loaded capture (e.g. one piece of a split clip).
     ``progress``: optional callable(stage: str, done: int, total: int).
     """
     log_path, out_dir = Path(log_path), Path(out_dir)
-    ann_path = Path(annotation_path) if annotation_path else annotation_path_for(log_path)
-    ann = load_annotation(ann_path)
     say = progress or (lambda *a: None)
     timings = {}
+    if roof is None:
+        ann_path = Path(annotation_path) if annotation_path else annotation_path_for(log_path)
+        ann = load_annotation(ann_path)
+        roof_obj = Roof.from_spec(ann["roof"])
+        placement = (float(ann["registration"]["toe_to_edge_m"]), float(ann["registration"]["lateral_offset_m"]))
+        stem = stem or ann_path.name[: -len(".annotation.json")]
+    else:
+        ann_path = Path(annotation_path) if annotation_path else None
+        ann = load_annotation(ann_path) if ann_path else {}
+        roof_obj = roof_from_argument(roof)
+        stem = stem or annotation_path_for(log_path).name[: -len(".annotation.json")]
 
     t = time.perf_counter()
     say("ingest", 0, 1)
-    human: HumanMotion = load_capture(log_path, fps=fps)
+    if human is None:
+        human = load_capture(log_path, fps=fps, **(capture_options or {}))
     timings["ingest_s"] = time.perf_counter() - t
     say("ingest", 1, 1)
 
@@ -115,16 +156,21 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     timings["retarget_s"] = res.seconds
 
     t = time.perf_counter()
-    roof = Roof.from_spec(ann["roof"])
-    reg = register_motion(res.motion, roof, float(ann["registration"]["toe_to_edge_m"]),
-                          float(ann["registration"]["lateral_offset_m"]))
+    roof = roof_obj
+    if placement is not None:
+        reg = register_motion(res.motion, roof, float(placement[0]), float(placement[1]))
+    else:   # the capture's own world frame is the roof's
+        reg = res.motion.replace()
+        reg.meta["stage"] = "registered"
+        reg.meta["registration"] = None
+        reg.meta["roof"] = roof.spec
     reg.meta["task"] = ann.get("task")
-    reg.meta["annotation"] = str(ann_path.resolve())
+    if ann_path is not None:
+        reg.meta["annotation"] = str(ann_path.resolve())
     ref50 = to_tracking_reference(reg, fps=50.0)
     timings["register_and_resample_s"] = time.perf_counter() - t
     say("register", 1, 1)
 
-    stem = ann_path.name[: -len(".annotation.json")]
     out_dir.mkdir(parents=True, exist_ok=True)
     outs = ClipOutputs(
         human=human.save(out_dir / f"{stem}.human.npz"),
@@ -146,8 +192,12 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
         "registered_lowest_sole_gap_m": {"min": float(sole_gap.min(axis=1).min()),
                                          "max": float(sole_gap.min(axis=1).max())},
         "timings_s": timings,
+        "interpolated_gaps": human.meta.get("interpolated_gaps"),
+        "placement": "measured" if placement is not None else "capture world frame",
         "warnings": human.meta.get("warnings", []),
     }
+    if "segment" in human.meta:
+        report["segment"] = {k: human.meta[k] for k in ("segment", "num_segments", "segment_start_s")}
     tmp = outs.report.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(report, indent=2))
     tmp.replace(outs.report)
