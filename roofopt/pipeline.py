@@ -207,8 +207,9 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
 # ----------------------------------------------------------------------------- scene grounding
 
 def task_spec_for(motion: RobotMotion, roof: Roof, annotation: dict, cfg=None, source: str = "annotation"):
-    """Psi of a registered motion: support and knee contact inferred from its own sole
-    centres and knee patches, work and safety phases from the annotation."""
+    """Psi of a registered motion: support, knee and hand contact inferred from its own sole
+    centres, knee patches and palms, work and safety phases from the annotation (inferred
+    from the palms and the pelvis when the annotation is empty: a recording nobody annotated)."""
     from .semantics import SemanticsConfig, build_task_spec
 
     pts = g1.robot_points()
@@ -220,7 +221,7 @@ def task_spec_for(motion: RobotMotion, roof: Roof, annotation: dict, cfg=None, s
     palm = {s: kin.points_W(q, {b: pts.palm_centers[s][None]})[b][:, 0] for s, b in pts.hand_bodies.items()}
     sole_B = {f: pts.sole_points[b] for f, b in pts.foot_bodies.items()}
     return build_task_spec(sole, knee, motion.fps, roof, annotation, cfg or SemanticsConfig(), source=source,
-                           palm_W=palm, sole_W=sole_W, sole_B=sole_B)
+                           palm_W=palm, sole_W=sole_W, sole_B=sole_B, pelvis_z_m=motion.root_pos[:, 2])
 
 
 def roof_of(motion: RobotMotion) -> Roof:

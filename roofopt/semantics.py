@@ -55,6 +55,16 @@ class SemanticsConfig:
                                           # other one stands on that one
     support_max_gap_m: float = 0.15     # a still foot further than this from its surface stands
                                         # on something the scene lacks: an unmet support
+    # work phases inferred when no annotation gives them (see infer_work_phases)
+    work_max_gap_m: float = 0.22        # a working palm is within this of the roof
+    work_level_tol_m: float = 0.02      # and within this of its lowest steady clearance
+    work_still_pelvis_mps: float = 0.05  # while the pelvis holds its height (stooped, not moving down/up)
+    work_min_duration_s: float = 1.5    # a continuous work phase lasts at least this
+    work_gap_fill_s: float = 0.2        # interruptions of a work phase shorter than this are filled
+    work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
+    work_strike_tol_m: float = 0.01     # a strike: the frames within this of its minimum
+    work_min_strikes: int = 3
+    work_hand_tie_m: float = 0.015      # hands whose clearance is this close are both task hands
 
 
 # ----------------------------------------------------------------------------- intervals
@@ -166,6 +176,79 @@ def infer_hand_contact(p_palm_W: np.ndarray, fps: float, roof,
     cand = near & (v < cfg.hand_contact_speed_mps)
     cand = remove_short(cand, max(1, int(round(cfg.hand_contact_min_duration_s * fps))))
     return [(int(s), int(e)) for s, e in mask_to_intervals(cand)]
+
+
+@dataclass
+class WorkInference:
+    work_mask: np.ndarray            # (T,) bool
+    task_hands: tuple[str, ...]
+    clearance_m: float | None        # the task hands' median palm clearance in the work frames
+
+
+def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, fps: float, cfg: SemanticsConfig):
+    """(clearance level, work mask) of one hand, or None: repeated strikes (gap minima of
+    a swing, each the frames within a centimetre of its bottom) or a continuous dwell at
+    the hand's lowest steady clearance while the pelvis holds its height."""
+    from scipy.signal import find_peaks
+
+    T = len(g)
+    mins, _ = find_peaks(-np.where(near, g, 1.0), prominence=cfg.work_strike_swing_m,
+                         distance=max(1, int(0.3 * fps)))
+    mins = np.array([i for i in mins if near[i]], int)
+    if len(mins) >= cfg.work_min_strikes:
+        mins = mins[g[mins] <= np.median(g[mins]) + 2 * cfg.work_level_tol_m]
+    if len(mins) >= cfg.work_min_strikes:
+        mask = np.zeros(T, bool)
+        for i in mins:
+            a = i
+            while a > 0 and g[a - 1] <= g[i] + cfg.work_strike_tol_m:
+                a -= 1
+            b = i
+            while b < T - 1 and g[b + 1] <= g[i] + cfg.work_strike_tol_m:
+                b += 1
+            mask[a:b + 1] = True
+        return float(np.median(g[mins])), mask
+    dwell = near & still
+    if dwell.sum() < 3:
+        return None
+    level = float(np.percentile(g[dwell], 5))
+    at = fill_gaps(dwell & (g <= level + cfg.work_level_tol_m), int(round(cfg.work_gap_fill_s * fps)))
+    keep = [(a, b) for a, b in mask_to_intervals(at) if b - a >= cfg.work_min_duration_s * fps]
+    return (level, intervals_to_mask(keep, T)) if keep else None
+
+
+def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps: float, roof,
+                      cfg: SemanticsConfig = SemanticsConfig()) -> WorkInference:
+    """Work phases and the task hand(s) of a clip nobody annotated.
+
+    A hand works where it dwells near the roof (within ``work_max_gap_m``, over the roof):
+    either in repeated strikes (hammering: at least ``work_min_strikes`` gap minima of a
+    swing) or held at its lowest steady clearance for ``work_min_duration_s`` while the
+    pelvis holds its height (tool work, pushing; a brief reach down, as when picking
+    something up, is too short). The task hands are those working nearest the roof (within
+    ``work_hand_tie_m`` of the lowest: a hand holding the nail beside the hammer is higher),
+    and the work phase is where all of them work."""
+    T = len(pelvis_z_m)
+    vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], 5)[:, 0], 1.0 / fps)
+    still = np.abs(vz) < cfg.work_still_pelvis_mps
+    found, gaps = {}, {}
+    for side in FEET:
+        p = moving_average(palm_W[side], 3)
+        g = roof.signed_gap(p)
+        near = roof.in_footprint(p) & (g < cfg.work_max_gap_m)
+        gaps[side] = g
+        got = _hand_work(g, near, still, fps, cfg)
+        if got is not None and got[1].any():
+            found[side] = got
+    if not found:
+        return WorkInference(np.zeros(T, bool), (), None)
+    low = min(level for level, _ in found.values())
+    hands = tuple(s for s in FEET if s in found and found[s][0] <= low + cfg.work_hand_tie_m)
+    mask = np.logical_and.reduce([found[h][1] for h in hands])
+    if not mask.any():
+        return WorkInference(mask, (), None)
+    clearance = float(np.median(np.concatenate([gaps[h][mask] for h in hands])))
+    return WorkInference(mask, hands, clearance)
 
 
 def project_to_surface(p_W: np.ndarray, surface: str, roof) -> np.ndarray:
@@ -438,23 +521,33 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
                     roof, annotation: dict, cfg: SemanticsConfig = SemanticsConfig(),
                     source: str = "annotation", palm_W: dict[str, np.ndarray] | None = None,
                     sole_W: dict[str, np.ndarray] | None = None,
-                    sole_B: dict[str, np.ndarray] | None = None) -> TaskSpec:
+                    sole_B: dict[str, np.ndarray] | None = None,
+                    pelvis_z_m: np.ndarray | None = None) -> TaskSpec:
     """Psi from a registered motion's sole centres and knee patches (side -> (T, 3)) and
     its annotation (task, work phases in s, target clearance, task hand, safety interval).
 
     palm_W (side -> (T, 3) palm centres): planned hand contacts are inferred from it unless
     the annotation gives them (``hand_contact_s``: side -> [[start_s, end_s], ...]) or sets
     ``infer_hand_contact`` false. sole_W (foot -> (T, 5, 3)) with sole_B (foot -> (5, 3)):
-    each support segment is resolved against its surface (:func:`resolve_support`)."""
+    each support segment is resolved against its surface (:func:`resolve_support`).
+    An annotation that names neither a task nor work phases (a recording nobody
+    annotated): with palm_W and pelvis_z_m the work phases, the task hands and the
+    clearance (the demonstrated one) are inferred (:func:`infer_work_phases`)."""
     T = len(next(iter(sole_center_W.values())))
     task = annotation.get("task", "unknown")
     support = [s for f in FEET for s in infer_support(sole_center_W[f], fps, roof, cfg, foot=f)]
-    wants_knee = task == "kneeling" or bool(annotation.get("planned_knee_contact"))
+    # unannotated: knee contact is looked for too (the task is unknown)
+    wants_knee = task == "kneeling" or bool(annotation.get("planned_knee_contact")) or "task" not in annotation
     knees = {k: infer_knee_contact(knee_patch_W[k], fps, roof, cfg) for k in FEET} if wants_knee else {k: [] for k in FEET}
     # While a knee is down, that leg is supported by the knee: its foot rests on the
     # toes with the sole tilted, so a flat-sole anchor would fight the knee target.
     support = _without_kneeling_feet(support, knees, T, cfg, fps)
     work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source)
+    inferred = None
+    if ("work_phases_s" not in annotation and "task" not in annotation and palm_W is not None
+            and pelvis_z_m is not None):
+        inferred = infer_work_phases(palm_W, pelvis_z_m, fps, roof, cfg)
+        work = inferred.work_mask
     if annotation.get("safety_interval_s"):
         safety = _seconds_to_mask([annotation["safety_interval_s"]] if np.ndim(annotation["safety_interval_s"]) == 1
                                   else annotation["safety_interval_s"], fps, T, "safety", source)
@@ -466,6 +559,8 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     d_w = annotation.get("target_clearance_m")
     hand = annotation.get("task_hand", "right")
     task_hands = ("left", "right") if hand == "both" else (hand,)
+    if inferred is not None:
+        d_w, task_hands = inferred.clearance_m, inferred.task_hands
     if d_w is None:
         if work.any():
             raise ValueError(f"{source}: work phases given without 'target_clearance_m'")
