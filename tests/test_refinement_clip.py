@@ -313,3 +313,27 @@ def test_record_mode_keeps_the_best_effort_and_names_the_unmet_request(registere
     assert res.motion.num_frames == registered.num_frames
     with pytest.raises(ValueError):
         refine(registered, roof, sp, RefineConfig(variant="C"), on_infeasible="ignore")
+
+
+@pytest.mark.parametrize("mesh", ["gable_30deg_eave", "steps_3"])
+def test_any_mesh_scene_yields_B_and_C_unannotated(registered, mesh):
+    """The clip was recorded walking onto a platform from the floor; here it is placed
+    before a gable whose eaves are 30 cm up, or before three boxes, with no annotation:
+    nothing raises, and every request the scene makes unmeetable is listed per frame."""
+    from roofopt.geometry import Roof
+    from roofopt.pipeline import register_motion
+
+    roof = Roof.from_mesh(REPO / "meshes" / f"{mesh}.obj")
+    motion = register_motion(registered, roof, 0.165, 0.02)
+    sp = task_spec_for(motion, roof, {})
+    refs = variants(motion, roof, sp, on_infeasible="record")
+    assert list(refs) == ["A", "M", "B", "C"]
+    for name in "BC":
+        meta = refs[name].meta["refinement"]
+        listed = {r for reqs in meta["unmet_by_frame"].values() for r in reqs}
+        assert listed == set(meta["infeasible"])
+    off = [s for s in sp.support if s.contact == "off"]
+    for s in off:                       # a foot on no surface is an unmet support, not an anchor
+        assert f"support ({s.foot} foot on no surface)" in refs["B"].meta["refinement"]["infeasible"]
+    if mesh == "gable_30deg_eave":
+        assert off, "the clip's roof steps are 30 cm below this roof's eave: on no surface"
