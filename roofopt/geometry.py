@@ -66,6 +66,9 @@ _FLAT_PITCH_RAD = math.radians(0.05)
 # gable's two 17 deg slopes (34 deg apart) and a step's tread and riser separate; a
 # scan's facet noise of a few degrees does not.
 _REGION_MAX_ANGLE_DEG = 20.0
+# A region smaller than this (a scan's stray facets along a ridge or an eave) joins the
+# neighbouring region whose normal is closest; one standing alone stays a region.
+_REGION_MIN_AREA_M2 = 0.01
 # Ties between the largest regions (within this fraction of area): the one nearest -x,
 # the side clips approach from, is the roof's main plane.
 _REGION_AREA_TIE = 0.05
@@ -177,14 +180,17 @@ class _PlanarRoof:
 
 
 def segment_planar_regions(mesh_W: trimesh.Trimesh, face_ids: np.ndarray,
-                           max_angle_deg: float = _REGION_MAX_ANGLE_DEG) -> np.ndarray:
+                           max_angle_deg: float = _REGION_MAX_ANGLE_DEG,
+                           min_area_m2: float = _REGION_MIN_AREA_M2) -> np.ndarray:
     """(len(face_ids),) region label of each face: planar regions by normal and connectivity.
 
     Faces are joined across shared edges (region growing from the largest face left)
     while their normal stays within ``max_angle_deg`` of the region's area-weighted mean
     normal. The normals are first smoothed twice over those edge neighbours that are
     within ``max_angle_deg`` of them (so that a scan's facet noise does not split a
-    plane, while a ridge or a step edge is never averaged across). Disconnected patches (box tops, stair treads) are
+    plane, while a ridge or a step edge is never averaged across). Regions under
+    ``min_area_m2`` (stray facets of a scan along a ridge) then join the adjacent region
+    with the closest mean normal. Disconnected patches (box tops, stair treads) are
     separate regions whatever their normals.
     """
     import collections
@@ -228,7 +234,28 @@ def segment_planar_regions(mesh_W: trimesh.Trimesh, face_ids: np.ndarray,
                     mean = total / np.linalg.norm(total)
                     queue.append(g)
         region += 1
-    return labels
+    # small regions join their closest-normal neighbour, smallest first
+    lp_pairs = pairs
+    while True:
+        areas = np.bincount(labels, weights=area)
+        means = np.zeros((len(areas), 3))
+        np.add.at(means, labels, n0 * area[:, None])
+        means /= np.maximum(np.linalg.norm(means, axis=1, keepdims=True), 1e-12)
+        lp = labels[lp_pairs]
+        lp = lp[lp[:, 0] != lp[:, 1]]
+        merged = False
+        for r in np.argsort(areas):
+            if areas[r] >= min_area_m2 or areas[r] == 0:
+                continue
+            touch = np.unique(np.r_[lp[lp[:, 0] == r, 1], lp[lp[:, 1] == r, 0]])
+            if len(touch) == 0:
+                continue
+            labels[labels == r] = touch[np.argmax(means[touch] @ means[r])]
+            merged = True
+            break
+        if not merged:
+            break
+    return np.unique(labels, return_inverse=True)[1]
 
 
 class _Region:

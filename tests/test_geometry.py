@@ -433,10 +433,8 @@ def test_segmentation_by_normal_and_connectivity_on_a_noisy_scan():
     """The scanned-roof stand-in (dense, noisy, SYNTHETIC): its two slopes come out as the
     two large regions with the platform's pitch; the front one is the main plane."""
     roof = Roof.from_mesh(MESHES / "scanned_gable_17deg.obj")
-    m = roof._mesh
-    areas = np.array([r.area_m2 for r in m.regions])
-    big = np.argsort(-areas)[:2]
-    assert areas[big].sum() > 0.97 * areas.sum()              # stray facets at the ridge and eave only
+    assert roof.num_regions == 2                  # stray facets at the ridge and eave joined their slope
+    big = np.arange(2)
     np.testing.assert_allclose(roof.region_pitch_deg()[big], 17.0, atol=0.3)
     np.testing.assert_allclose(roof.basis(), Roof.platform(17.0).basis(), atol=0.01)
     np.testing.assert_allclose(roof.lower_edge()[:, :2], [[0.0, -0.61], [0.0, 0.61]], atol=0.01)
