@@ -437,7 +437,8 @@ class RefinementProblem:
         if not over.all():
             self._unmet(f"work_{hand}_hand (hand over the roof)", frames[~over],
                         f"work term: the {hand} hand is not over the roof in work frames {_frames_text(frames[~over])}")
-        targets[frames] = proj + self.spec.d_w_m * self.n_W
+        # along the surface's own normal there (a multi-plane roof: the region under the hand)
+        targets[frames] = proj + self.spec.d_w_m * self.roof.surface_normal(proj[:, :2])
         on = work.copy()
         on[frames[~over]] = False
         return PointTargetTerm(f"work_{hand}_hand", weight, body, palm, targets, on)
@@ -465,7 +466,8 @@ class RefinementProblem:
         targets = np.zeros((self.T, 3))
         frames = np.flatnonzero(mask)
         p_k = np.stack([self._raw_points(t, body, c[None])[0] for t in frames])
-        targets[frames] = self.roof.closest_point(p_k) + self.spec.config.knee_contact_margin_m * self.n_W
+        q = self.roof.closest_point(p_k)
+        targets[frames] = q + self.spec.config.knee_contact_margin_m * self.roof.surface_normal(q[:, :2])
         return PointTargetTerm(f"knee_{side}", weight, body, c, targets, mask)
 
     # -- evaluation

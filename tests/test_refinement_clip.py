@@ -337,3 +337,26 @@ def test_any_mesh_scene_yields_B_and_C_unannotated(registered, mesh):
         assert f"support ({s.foot} foot on no surface)" in refs["B"].meta["refinement"]["infeasible"]
     if mesh == "gable_30deg_eave":
         assert off, "the clip's roof steps are 30 cm below this roof's eave: on no surface"
+
+
+def test_work_target_lies_along_the_normal_of_the_slope_under_the_hand(sliced, annotation):
+    """On a gable whose ridge is just behind the feet, the work hand is over the back
+    slope: its target is the clearance along that slope's normal, not the front one's."""
+    from roofopt.geometry import Roof
+
+    m, _ = sliced
+    ann = copy.deepcopy(annotation)
+    ann["work_phases_s"] = SLICE_WORK_S
+    ann.pop("safety_interval_s")
+    gable = Roof.gable(17.0, run_m=0.32)
+    sp = task_spec_for(m, gable, ann)
+    problem = RefinementProblem(m, gable, sp, RefineConfig(variant="C"), on_infeasible="record")
+    work = next(ft for ft in problem.frame_terms if ft.name == "work_right_hand")
+    frames = np.flatnonzero(work.active)
+    targets = work.targets_W[frames]
+    n_back = gable.region_basis(int(gable.region_at(np.array([[0.5, 0.0, 1.0]]))[0]))[:, 2]
+    assert n_back[0] > 0.2                              # the back slope falls along +x
+    over_back = gable.region_at(targets) == gable.region_at(np.array([[0.5, 0.0, 1.0]]))[0]
+    assert over_back.any()
+    offset = targets[over_back] - gable.closest_point(targets[over_back] - sp.d_w_m * n_back)
+    np.testing.assert_allclose(offset, np.broadcast_to(sp.d_w_m * n_back, offset.shape), atol=1e-6)
