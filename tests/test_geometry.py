@@ -456,3 +456,16 @@ def test_a_mesh_with_uniform_normals_far_apart_is_not_one_region():
     assert roof.num_regions == 2
     np.testing.assert_allclose(roof.region_pitch_deg(), 17.0, atol=1e-9)
     assert roof.region_at(np.array([[1.0, 0.0, 1.0], [1.0, 1.5, 1.0], [1.0, 0.75, 1.0]])).tolist()[2] == -1
+
+
+def test_the_committed_meshes_are_what_make_meshes_writes(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_meshes", MESHES / "make_meshes.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--out", str(tmp_path)]) == 0
+    written = sorted(p.name for p in tmp_path.glob("*.obj"))
+    assert written == sorted(p.name for p in MESHES.glob("*.obj"))
+    for name in written:
+        assert (tmp_path / name).read_bytes() == (MESHES / name).read_bytes(), name
