@@ -135,8 +135,8 @@ def _cmd_refine(args) -> int:
         ann, _ = _load_annotation_for(path, args.annotation, motion)
     else:   # a recording nobody annotated: contacts inferred from the motion on its roof
         ann = {}
-        print(f"note: {path} names no annotation: support, knee and hand contacts are inferred; "
-              "no work phase or target clearance is given", file=sys.stderr)
+        print(f"note: {path} names no annotation: support, knee and hand contacts, work phases, task hand "
+              "and clearance (the demonstrated one) are inferred from the motion", file=sys.stderr)
     stem = path.name.split(".")[0]
     prog = _Progress(not args.json)
     res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog,
