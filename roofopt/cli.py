@@ -250,7 +250,7 @@ def _cmd_retarget(args) -> int:
         raise ValueError("--toe-to-edge and --lateral-offset go together (the measured placement)")
     if args.roof is None and (args.toe_to_edge is not None):
         raise ValueError("--toe-to-edge / --lateral-offset need --roof (else the annotation gives both)")
-    placement = None if args.toe_to_edge is None else (args.toe_to_edge, args.lateral_offset)
+    placement = None if args.toe_to_edge is None else (args.toe_to_edge, args.lateral_offset, args.initial_facing)
     pieces = _capture_pieces(args)
     stem = annotation_path_for(Path(args.log)).name[: -len(".annotation.json")]
     if args.annotation:
@@ -353,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--toe-to-edge", type=float, default=None, help="with --roof: measured toe-to-edge distance, m")
     r.add_argument("--lateral-offset", type=float, default=None,
                    help="with --roof: measured lateral offset, m (without both: the capture's own world frame)")
+    r.add_argument("--initial-facing", choices=("uphill", "downhill"), default="uphill",
+                   help="with --roof: the demonstrator's heading at the start")
     _add_capture_options(r)
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=_cmd_retarget)

@@ -62,15 +62,17 @@ def initial_foot_points(motion: RobotMotion, frames: int = 5) -> dict[str, np.nd
 
 
 def register_motion(motion: RobotMotion, roof: Roof, toe_to_edge_m: float,
-                    lateral_offset_m: float) -> RobotMotion:
+                    lateral_offset_m: float, initial_facing: str = "uphill") -> RobotMotion:
     """Place the motion relative to the roof from the hand-measured quantities.
 
-    Heading: the initial facing direction of the pelvis (its +x axis, horizontal).
+    Heading: the initial facing direction of the pelvis (its +x axis, horizontal), turned
+    uphill, or downhill for a take that starts facing down the roof.
     Toe: the front-most toe point (along that heading) of the first frames.
-    Vertical: the lowest sole point of the first frames lands on the floor, since the
-    demonstrator starts standing on it; every later error (drift, sinking feet) is
-    kept for the refinement to fix.
+    Vertical: the lowest sole point of the first frame lands on the surface under it (the
+    floor, or the roof for a take that starts on it); every later error (drift, sinking
+    feet) is kept for the refinement to fix.
     """
+    import dataclasses
     from .kinematics import quat_wxyz_to_rot
 
     feet = initial_foot_points(motion, frames=1)   # what was measured: the first frame
@@ -81,7 +83,13 @@ def register_motion(motion: RobotMotion, roof: Roof, toe_to_edge_m: float,
     p_toe = toes[np.argmax(toes @ heading)]
     p_mid = feet["sole"].mean(axis=(0, 1))
     sole_min_z = float(feet["sole"][..., 2].min())
-    reg = register(p_toe, p_mid, heading, toe_to_edge_m, lateral_offset_m, roof, sole_min_z_m=sole_min_z)
+    reg = register(p_toe, p_mid, heading, toe_to_edge_m, lateral_offset_m, roof, sole_min_z_m=sole_min_z,
+                   facing=initial_facing)
+    sole_G = feet["sole"][0] @ reg.R_GM.T + reg.p_GM
+    over = roof.in_footprint(sole_G)
+    if over.any():      # standing on the roof at the start: land on it, not on the floor below
+        lift = float(-(sole_G[:, 2] - roof.surface_height(sole_G[:, :2])).min())
+        reg = dataclasses.replace(reg, p_GM=reg.p_GM + [0.0, 0.0, lift])
     out = apply_registration(motion, reg)
     out.meta["stage"] = "registered"
     return out
@@ -124,7 +132,7 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
 
     The roof and the measured placement come from the annotation beside the log, unless
     ``roof`` is given (a Roof, a spec, a mesh or spec file): then no annotation is needed,
-    and the motion is placed by ``placement`` = (toe_to_edge_m, lateral_offset_m), or, with
+    and the motion is placed by ``placement`` = (toe_to_edge_m, lateral_offset_m[, initial_facing]), or, with
     no placement, kept in its own world frame (a capture made in the roof's frame).
     ``capture_options``: passed to ``load_capture`` (joint_map, up_axis, units, ...);
     ``human``: an already loaded capture (e.g. one piece of a split clip).
@@ -137,7 +145,8 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
         ann_path = Path(annotation_path) if annotation_path else annotation_path_for(log_path)
         ann = load_annotation(ann_path)
         roof_obj = Roof.from_spec(ann["roof"])
-        placement = (float(ann["registration"]["toe_to_edge_m"]), float(ann["registration"]["lateral_offset_m"]))
+        placement = (float(ann["registration"]["toe_to_edge_m"]), float(ann["registration"]["lateral_offset_m"]),
+                     ann["registration"].get("initial_facing", "uphill"))
         stem = stem or ann_path.name[: -len(".annotation.json")]
     else:
         ann_path = Path(annotation_path) if annotation_path else None
@@ -158,7 +167,8 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     t = time.perf_counter()
     roof = roof_obj
     if placement is not None:
-        reg = register_motion(res.motion, roof, float(placement[0]), float(placement[1]))
+        reg = register_motion(res.motion, roof, float(placement[0]), float(placement[1]),
+                              placement[2] if len(placement) > 2 else "uphill")
     else:   # the capture's own world frame is the roof's
         reg = res.motion.replace()
         reg.meta["stage"] = "registered"

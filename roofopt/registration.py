@@ -72,6 +72,7 @@ class Registration:
     p_feet_mid_M: np.ndarray
     heading_M: np.ndarray
     roof_spec: dict
+    facing: str = "uphill"     # the demonstrator's initial facing on the roof (uphill | downhill)
 
     def to_meta(self) -> dict:
         """JSON-serializable record (rotation, translation, measurements, roof spec)."""
@@ -80,7 +81,7 @@ class Registration:
             toe_to_edge_m=self.toe_to_edge_m, lateral_offset_m=self.lateral_offset_m,
             sole_min_z_m=self.sole_min_z_m, p_toe_M=self.p_toe_M.tolist(),
             p_feet_mid_M=self.p_feet_mid_M.tolist(), heading_M=self.heading_M.tolist(),
-            roof=self.roof_spec,
+            roof=self.roof_spec, facing=self.facing,
             convention=("p_G = R_GM p_M + p_GM; toe_to_edge_m > 0: toe downhill of the lower edge; "
                         "lateral_offset_m > 0: feet midpoint on the +t_v side (left, facing uphill)"))
 
@@ -91,12 +92,17 @@ class Registration:
                    float(meta["lateral_offset_m"]),
                    None if meta["sole_min_z_m"] is None else float(meta["sole_min_z_m"]),
                    np.asarray(meta["p_toe_M"], float), np.asarray(meta["p_feet_mid_M"], float),
-                   np.asarray(meta["heading_M"], float), dict(meta["roof"]))
+                   np.asarray(meta["heading_M"], float), dict(meta["roof"]), meta.get("facing", "uphill"))
 
 
 def register(p_toe_W, p_feet_mid_W, heading_W, toe_to_edge_m: float, lateral_offset_m: float,
-             roof: Roof, sole_min_z_m: float | None = None) -> Registration:
-    """Like :func:`registration_transform`, but returns the full :class:`Registration` record."""
+             roof: Roof, sole_min_z_m: float | None = None, facing: str = "uphill") -> Registration:
+    """Like :func:`registration_transform`, but returns the full :class:`Registration` record.
+
+    facing: the demonstrator's heading at the first frame, "uphill" (turned onto h_u) or
+    "downhill" (onto -h_u, e.g. a take that starts on the roof walking down)."""
+    if facing not in ("uphill", "downhill"):
+        raise ValueError(f"facing must be 'uphill' or 'downhill', got {facing!r}")
     p_toe_M = _point3(p_toe_W, "p_toe_W")
     p_mid_M = _point3(p_feet_mid_W, "p_feet_mid_W")
     heading_M = np.asarray(heading_W, dtype=float).ravel()
@@ -107,7 +113,8 @@ def register(p_toe_W, p_feet_mid_W, heading_W, toe_to_edge_m: float, lateral_off
 
     # Yaw only: the capture is gravity aligned, so a tilt would only add error.
     h_u, h_v = roof_uphill_horizontal(roof)
-    yaw = math.atan2(h_u[1], h_u[0]) - math.atan2(h_M[1], h_M[0])
+    h_f = h_u if facing == "uphill" else -h_u
+    yaw = math.atan2(h_f[1], h_f[0]) - math.atan2(h_M[1], h_M[0])
     yaw = math.atan2(math.sin(yaw), math.cos(yaw))  # wrap to (-pi, pi]
     c, s = math.cos(yaw), math.sin(yaw)
     R_GM = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -124,7 +131,7 @@ def register(p_toe_W, p_feet_mid_W, heading_W, toe_to_edge_m: float, lateral_off
         sole_min_z_m = float(sole_min_z_m)
         p_GM[2] = -sole_min_z_m            # the lowest sole point of frame 0 lands on z = 0
     return Registration(R_GM, p_GM, yaw, toe_to_edge_m, lateral_offset_m, sole_min_z_m,
-                        p_toe_M, p_mid_M, heading_M, roof.spec)
+                        p_toe_M, p_mid_M, heading_M, roof.spec, facing)
 
 
 def registration_transform(p_toe_W, p_feet_mid_W, heading_W, toe_to_edge_m: float,

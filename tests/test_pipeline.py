@@ -216,3 +216,29 @@ def test_annotation_lacking_a_required_key_is_a_value_error(tmp_path, annotation
         run_clip(CLIP, out, annotation_path=path)
     assert key in str(err.value) and str(path) in str(err.value)
     assert not out.exists()
+
+
+def test_a_take_that_starts_on_the_roof_facing_downhill_is_placed_on_it(tmp_path):
+    """A synthetic downhill take (annotation: initial_facing downhill, toe 1.8 m past the
+    lower edge): it walks down the roof (-x), with its planted feet on the roof within a few
+    cm (the take's own capture errors), not below it as when it was turned uphill and put
+    on the floor."""
+    from roofopt import demonstrations
+    from roofopt.pipeline import roof_of, task_spec_for
+
+    log, ann_path = demonstrations.generate_clip("downhill", 9.0, 1, seed=0).write(tmp_path)
+    ann = json.loads(Path(ann_path).read_text())
+    assert ann["registration"]["initial_facing"] == "downhill" and ann["registration"]["toe_to_edge_m"] < -1.0
+    outs, _ = run_clip(log, tmp_path)
+    m = RobotMotion.load(outs.registered)
+    roof = roof_of(m)
+    assert m.meta["registration"]["facing"] == "downhill"
+    assert m.root_pos[-1, 0] < m.root_pos[0, 0] - 1.0            # walks down the roof
+    spec = task_spec_for(m, roof, ann)
+    assert spec.support and all(s.contact != "off" for s in spec.support)
+    first = [s for s in spec.support if s.start == 0]
+    assert first and all(s.surface == "roof" for s in first)
+    pts = g1.robot_points()
+    sole = shared_kinematics().points_W(m.qpos()[:1], pts.sole_points)
+    gaps = np.concatenate([roof.signed_gap(p[0]) for p in sole.values()])
+    assert gaps.min() == pytest.approx(0.0, abs=1e-9) and gaps.max() < 0.06   # frame 0 stands on the roof
