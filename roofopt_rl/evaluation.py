@@ -116,9 +116,8 @@ def score_rollouts(ref: PolicyReference, motions: list[RobotMotion], completed: 
 
 def _truncate(spec: TaskSpec, n: int) -> TaskSpec:
     """The spec restricted to the first n frames (a rollout that fell early)."""
-    segs = [SupportSegment(s.foot, s.start, min(s.end, n), s.surface) for s in spec.support if s.start < n]
-    return TaskSpec(spec.task, spec.fps, spec.num_frames, segs, spec.knee_contact, spec.work_mask,
-                    spec.safety_mask, spec.d_w_m, spec.task_hands, spec.safe_hands, spec.config)
+    segs = [replace(s, end=min(s.end, n)) for s in spec.support if s.start < n]
+    return replace(spec, support=segs)
 
 
 def run_env_config(run_dir) -> EnvConfig:

@@ -128,7 +128,6 @@ def test_torque_limits_hold_under_a_saturating_request(standing):
     ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))  # a pull 5 m away
     q, v = ex.initial_state()
     ex.dyn.update(q, v)
-    ex._active, ex._loaded_at = {}, {}
     contacts = ex._update_contacts(0.0, 1.0, {ex.foot_body["left"], ex.foot_body["right"]})
     tasks = [t for t in ex._set_targets(0.0, True) if t is not ex.hand_task["right"]] + [ex.hand_task["right"]]
     ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))

@@ -203,6 +203,12 @@ class WholeBodyExecutor:
                               else ComPlan(self.track.com, self.track.com_vel, self.track.com_acc,
                                            self.track.com[:, :2], self.track.com[:, :2]))
         self._build_tasks()
+        self.reset_state()
+
+    def reset_state(self) -> None:
+        """Forget the contacts, recovery steps and CoM holds of a previous run."""
+        self._active, self._loaded_at = {}, {}
+        self._step, self._com_hold, self._steps_taken = None, None, []
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -423,8 +429,8 @@ class WholeBodyExecutor:
         qpos0, qvel0 = self.initial_state()
         d.qpos[:], d.qvel[:] = qpos0, qvel0
         mujoco.mj_forward(m, d)
-        self._active, self._loaded_at = {}, {}
-        self._step, self._com_hold, self._steps_taken, last_forces = None, None, [], {}
+        self.reset_state()
+        last_forces = {}
         settle = int(round(cfg.settle_s / dt))
         per_frame = int(round(1.0 / (self.ref.fps * dt)))
         duration = self.ref.duration_s if max_s is None else min(max_s, self.ref.duration_s)
