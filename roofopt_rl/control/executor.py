@@ -353,18 +353,23 @@ class WholeBodyExecutor:
                 if frozen:
                     v = w = acc = dw = z3
                 late = self._late_s(k, t_ref)
+                reach_mps = c.touchdown_reach_mps
                 if self._step is not None and self._step.side == k:
                     rc = c.recovery
                     n = self._step.R_W[:, 2]
                     p, v = self._step.pose(t_clock, rc.swing_s, rc.apex_m, n)
+                    p = p - n * rc.land_depth_m
                     R, w, acc, dw = self._step.R_W, z3, z3, z3
                     late = max(0.0, t_clock - self._step.t0_s - rc.swing_s)
+                    reach_mps = rc.reach_mps
                 if late > 0.0:
                     # planned on the surface but not touching yet: reach down along the normal
                     n = self.roof.surface_normal(p[:2])
-                    p = p - n * (c.touchdown_reach_m + c.touchdown_reach_mps * late)
-                    v = v - n * c.touchdown_reach_mps
+                    p = p - n * (c.touchdown_reach_m + reach_mps * late)
+                    v = v - n * reach_mps
                 self.foot_task[s].set_target(p, R, v, w, acc, dw)
+                self.foot_task[s].weight = (c.recovery.w_swing_foot if self._step is not None and self._step.side == k
+                                            else c.w_swing_foot)
                 tasks.append(self.foot_task[s])
             name = self.hand_link[s]
             p, _ = tr.link_pose(name, t_ref)

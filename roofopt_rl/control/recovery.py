@@ -37,6 +37,9 @@ class RecoveryConfig:
     overshoot_m: float = 0.04      # land this far beyond the predicted capture point
     min_width_m: float = 0.16
     settle_s: float = 0.6            # CoM moved to the new stance's middle over this long
+    land_depth_m: float = 0.01       # the swing aims this far into the surface...
+    reach_mps: float = 1.0           # ...and reaches further down at this speed once late
+    w_swing_foot: float = 10.0       # the stepping foot's task weight (the CoM is left to fall)
 
 
 @dataclass
