@@ -40,6 +40,8 @@ sys.path.insert(0, str(ROOT / "studies"))
 
 import numpy as np  # noqa: E402
 
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
 COMMITTED = ROOT / "models" / "base_policy"
 RUNS = ROOT / "runs" / "base_policy"
 HELD_OUT = ROOT / "data" / "synthetic" / "uphill_17deg_rep3"
@@ -171,23 +173,37 @@ def criterion(ev: dict, assist_scale: float | None) -> dict:
             "met": bool(ok)}
 
 
+CURVE_COLUMNS = ["time/total_iterations", "time/total_timesteps", "time/wall_clock_s", "episode/length_mean",
+                 "episode/timeout_fraction", "curriculum/assist_scale", "rollout/ep_rew_mean",
+                 "train/learning_rate"]
+
+
+def _read_progress(path: Path):
+    """The rows of an SB3 progress CSV; none when the run logged no iteration (an empty file:
+    a segment capped or killed before its first log row)."""
+    import pandas as pd
+
+    try:
+        return pd.read_csv(path)
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame(columns=CURVE_COLUMNS)
+
+
 def _append_curve(runs: Path, committed: Path, wall0: float) -> None:
+    """Append the newest run's rows logged after ``wall0`` to committed/curve.csv (written
+    even when there are none, so the curve exists beside every committed state)."""
     import pandas as pd
 
     logs = sorted((runs / "logs").glob("progress_*.csv"))
-    if not logs:
-        return
-    cols = ["time/total_iterations", "time/total_timesteps", "time/wall_clock_s", "episode/length_mean",
-            "episode/timeout_fraction", "curriculum/assist_scale", "rollout/ep_rew_mean", "train/learning_rate"]
-    new = pd.read_csv(logs[-1])
-    new = new[[c for c in cols if c in new.columns]]
+    new = _read_progress(logs[-1]) if logs else pd.DataFrame(columns=CURVE_COLUMNS)
+    new = new[[c for c in CURVE_COLUMNS if c in new.columns]]
     new = new[new.get("time/wall_clock_s", pd.Series(np.inf, index=new.index)) >= wall0 - 1e-6]
     path = committed / "curve.csv"
-    old = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=new.columns)
-    out = pd.concat([old, new], ignore_index=True).drop_duplicates("time/total_iterations", keep="last")
-    tmp = path.with_name("curve.csv.tmp")
-    out.to_csv(tmp, index=False)
-    tmp.replace(path)
+    old = _read_progress(path) if path.exists() else pd.DataFrame(columns=new.columns)
+    parts = [df for df in (old, new) if len(df)]
+    out = (pd.concat(parts, ignore_index=True).drop_duplicates("time/total_iterations", keep="last")
+           if parts else pd.DataFrame(columns=new.columns))
+    atomic_write_text(path, out.to_csv(index=False))
 
 
 def plot_curve(committed: Path = COMMITTED) -> Path | None:
@@ -261,9 +277,7 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
     record["latest"] = {k: seg[k] for k in ("total_steps", "total_wall_clock_s", "assist_scale", "criterion")}
     _append_curve(runs, committed, wall0)
     plot_curve(committed)
-    tmp = committed / "record.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2))
-    tmp.replace(committed / "record.json")
+    atomic_write_text(committed / "record.json", json.dumps(record, indent=2))
     return seg
 
 

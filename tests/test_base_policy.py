@@ -34,4 +34,28 @@ def test_segments_continue_from_the_committed_state(tmp_path):
     assert {"criterion", "evaluation"} <= set(record["segments"][1])
     curve = pd.read_csv(committed / "curve.csv")
     assert curve["time/total_iterations"].is_monotonic_increasing
-    assert curve["time/total_iterations"].iloc[-1] == read_state(committed / "checkpoint")["iterations"]
+    iterations = read_state(committed / "checkpoint")["iterations"]
+    # a 3 s segment may finish no PPO iteration (then it logs no row, and the curve is empty)
+    assert (curve["time/total_iterations"].iloc[-1] == iterations) if iterations else curve.empty
+
+
+def test_a_segment_that_logged_no_iteration_keeps_the_curve(tmp_path):
+    """SB3 leaves an empty progress CSV when a run ends before its first log row."""
+    import base_policy
+
+    runs, committed = tmp_path / "runs", tmp_path / "committed"
+    (runs / "logs").mkdir(parents=True)
+    committed.mkdir()
+    (runs / "logs" / "progress_0.csv").write_text("")
+    base_policy._append_curve(runs, committed, wall0=0.0)
+    assert pd.read_csv(committed / "curve.csv").empty           # written, with its header
+
+    rows = pd.DataFrame({"time/total_iterations": [1, 2], "time/total_timesteps": [10, 20],
+                         "time/wall_clock_s": [5.0, 9.0]})
+    rows.to_csv(runs / "logs" / "progress_0.csv", index=False)
+    base_policy._append_curve(runs, committed, wall0=0.0)
+    (runs / "logs" / "progress_1.csv").write_text("")               # the next segment logged nothing
+    base_policy._append_curve(runs, committed, wall0=9.0)
+    curve = pd.read_csv(committed / "curve.csv")
+    assert curve["time/total_iterations"].tolist() == [1, 2]
+    assert curve["time/wall_clock_s"].tolist() == [5.0, 9.0]
