@@ -51,13 +51,13 @@ def survival_s(policy, ref, env_over) -> float:
 
 def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> dict:
     from roofopt_rl import learning
-    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.env import TrackingVecEnv, env_config_from_dict
 
     env_over, settings = recipe(name)
     zero = survival_s(lambda obs: np.zeros((len(obs), 29), np.float32), ref, env_over)
 
     def factory(config, n, s):
-        return TrackingVecEnv([ref], n, EnvConfig(**env_over), seed=s)
+        return TrackingVecEnv([ref], n, env_config_from_dict(env_over), seed=s)
 
     best, hit, it = 0.0, None, 0
     wall = 0.0
@@ -94,14 +94,14 @@ def run_offpolicy(name, learner, ref, minutes, eval_steps, seed=0) -> dict:
     """SAC / TQC on recipe ``name``'s env options: train ``eval_steps`` transitions (or until
     the wall-clock budget is spent), evaluate, repeat."""
     from roofopt_rl import offpolicy
-    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.env import TrackingVecEnv, env_config_from_dict
 
     env_over, _ = recipe(name)
     zero = survival_s(lambda obs: np.zeros((len(obs), 29), np.float32), ref, env_over)
     settings = offpolicy.settings_for(learner)
     budget_s = 60.0 * minutes
     t0 = time.monotonic()   # the budget counts env construction and setup, as PPO's does
-    run = offpolicy.start(TrackingVecEnv([ref], settings.num_envs, EnvConfig(**env_over), seed=seed),
+    run = offpolicy.start(TrackingVecEnv([ref], settings.num_envs, env_config_from_dict(env_over), seed=seed),
                           settings, seed)
     setup_s = time.monotonic() - t0
     best, hit, curve = 0.0, None, []

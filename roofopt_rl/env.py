@@ -15,7 +15,7 @@ motor table). Resets start near the reference state at a sampled phase.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import gymnasium as gym
 import mujoco
@@ -33,25 +33,11 @@ from .assist import AssistConfig, hoist_wrench, next_scale
 from .balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
 from .batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
 from .reference import PolicyReference
+from .scene import RandomizationConfig
 from .rotations import cross, quat_apply, quat_apply_inverse, quat_mul
 
 DECIMATION = 4
 POLICY_DT = 0.02
-
-
-@dataclass
-class DomainRandomization:
-    enabled: bool = True
-    friction: tuple[float, float] = (0.3, 1.6)          # static; MuJoCo has one sliding coefficient
-    dynamic_friction: tuple[float, float] = (0.3, 1.2)
-    gain_scale: tuple[float, float] = (0.9, 1.1)
-    mass_scale: tuple[float, float] = (0.9, 1.1)
-    torso_com_m: tuple[float, float, float] = (0.025, 0.05, 0.05)
-    push_interval_s: tuple[float, float] = (1.0, 3.0)
-    push_lin_mps: tuple[float, float, float] = (0.5, 0.5, 0.2)
-    push_ang_rps: tuple[float, float, float] = (0.52, 0.52, 0.78)
-    action_delay_steps: tuple[int, int] = (0, 1)
-    resample_models_every: int = 0                      # 0: models drawn once at construction
 
 
 @dataclass
@@ -65,10 +51,13 @@ class ResetNoise:
 
 @dataclass
 class EnvConfig:
+    """Every option of the tracking environment, typed. A JSON/CLI dict becomes one through
+    :func:`env_config_from_dict` (the only place dicts are accepted)."""
+
     condition: str = "C"                       # A/M/B/C: tracking only; D: + clearance and penetration
     episode_s: float = 10.0
-    obs: object = None                         # observations.ObservationConfig (default if None)
-    dr: DomainRandomization = field(default_factory=DomainRandomization)
+    obs: obs_terms.ObservationConfig = field(default_factory=obs_terms.ObservationConfig)
+    dr: RandomizationConfig = field(default_factory=RandomizationConfig)
     reset_noise: ResetNoise = field(default_factory=ResetNoise)
     nthread: int = 2
     action_clip: float = 10.0
@@ -82,23 +71,58 @@ class EnvConfig:
                                                # "reference_residual": target = reference joints + scale a
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
                                                # offsets to the reference joints (roofopt_rl.feedforward)
-    assist: AssistConfig | dict | None = None  # training-only hoist on the pelvis (roofopt_rl.assist)
-    balance: BalanceConfig | dict | None = None  # reference_residual: ankle CoM feedback (roofopt_rl.balance)
-    terminations: dict | None = None           # TerminationConfig overrides (e.g. pure RL: no hand-height term)
+    assist: AssistConfig | None = None         # training-only hoist on the pelvis (roofopt_rl.assist)
+    balance: BalanceConfig | None = None       # reference_residual: ankle CoM feedback (roofopt_rl.balance)
+    terminations: term_mod.TerminationConfig = field(default_factory=term_mod.TerminationConfig)
     backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.warp_backend)
     warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
 
     def __post_init__(self):
-        if isinstance(self.assist, dict):
-            self.assist = AssistConfig(**self.assist)
-        if isinstance(self.balance, dict):
-            self.balance = BalanceConfig(**self.balance)
+        for name, kind in _NESTED.items():
+            value = getattr(self, name)
+            if not (isinstance(value, kind) or (value is None and name in _OPTIONAL)):
+                raise TypeError(f"EnvConfig.{name} must be a {kind.__name__}, not {type(value).__name__} "
+                                "(build the config from a dict with env_config_from_dict)")
         if self.balance is not None and self.action_mode != "reference_residual":
             raise ValueError("balance needs action_mode='reference_residual' (it corrects the reference's targets)")
         if self.action_mode not in ("default", "reference_residual"):
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
         if self.backend not in ("cpu", "warp"):
             raise ValueError(f"unknown backend {self.backend!r}: 'cpu' or 'warp'")
+
+
+_NESTED = {"obs": obs_terms.ObservationConfig, "dr": RandomizationConfig, "reset_noise": ResetNoise,
+           "assist": AssistConfig, "balance": BalanceConfig, "terminations": term_mod.TerminationConfig}
+_OPTIONAL = ("assist", "balance")       # None: the option is off
+
+
+def _dataclass_from_dict(kind, values: dict, where: str):
+    """``kind(**values)`` with JSON lists as tuples where the field is a tuple; an unknown key is an error."""
+    if not isinstance(values, dict):
+        raise TypeError(f"{where} must be a dict of {kind.__name__} fields, not {type(values).__name__}")
+    known = {f.name: f for f in fields(kind)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f"unknown {where} option(s) {', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, list) and str(known[k].type).startswith("tuple"):
+            v = tuple(v)
+        out[k] = v
+    return kind(**out)
+
+
+def env_config_from_dict(values: dict, condition: str | None = None) -> EnvConfig:
+    """An :class:`EnvConfig` from the dict form a run's config.json, a recipe or the CLI carries:
+    nested options as dicts of their dataclass's fields (``{"balance": {}}``: the balance layer
+    with its defaults). ``condition`` (the run config's top-level key) overrides the dict's."""
+    values = dict(values)
+    if condition is not None:
+        values["condition"] = condition
+    for name, kind in _NESTED.items():
+        if isinstance(values.get(name), dict):
+            values[name] = _dataclass_from_dict(kind, values[name], f"env {name}")
+    return _dataclass_from_dict(EnvConfig, values, "env")
 
 
 @dataclass
@@ -180,7 +204,7 @@ class TrackingCore:
         self.N = num_envs
         self.rng = np.random.default_rng(seed)
         self.roof: Roof = references[0].roof()
-        self.obs_cfg = self.cfg.obs or obs_terms.ObservationConfig()
+        self.obs_cfg = self.cfg.obs
         # no visual meshes: each randomized copy then costs ~0.6 MB instead of ~74 MB
         self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False,
                                                        camera=self.obs_cfg.include_depth)
@@ -188,7 +212,7 @@ class TrackingCore:
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
         self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
-        self.term_cfg = term_mod.TerminationConfig(**(self.cfg.terminations or {}))
+        self.term_cfg = self.cfg.terminations
         if self.cfg.action_mode == "reference_residual":
             self._stack_residual_base()
         if self.cfg.balance is not None:
@@ -236,10 +260,7 @@ class TrackingCore:
         if self.cfg.evaluation or not dr.enabled:
             self.models = [self.model] * self.N
         else:
-            rc = scene_mod.RandomizationConfig(
-                friction_range=dr.friction, kp_scale_range=dr.gain_scale, kd_scale_range=dr.gain_scale,
-                mass_scale_range=dr.mass_scale, torso_com_offset_m=dr.torso_com_m)
-            self.models = scene_mod.randomized_models(self.model, self.N, self.rng, rc)
+            self.models = scene_mod.randomized_models(self.model, self.N, self.rng, dr)
         if self.cfg.backend == "warp":
             _check_backend_options(self.cfg)
             from .warp_backend import WarpPhysics
@@ -422,11 +443,7 @@ class TrackingCore:
         ref_len = self.ref_len[self.clip_id]
         exhausted = (self.frame >= ref_len - 1) | (self.steps >= self.max_steps)
         terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), self.term_cfg)
-        failed = np.zeros(self.N, bool)
-        for name, v in terms.items():
-            if name != "time_out":
-                failed |= v
-        truncated = exhausted & ~failed
+        failed, truncated = term_mod.any_termination(terms, self.term_cfg)
         self._falls_since_update += int(failed.sum())
         self._steps_since_update += self.N
         return b, total, per_term, failed, truncated, terms
@@ -646,7 +663,7 @@ class TrackingCore:
 
 
 def _check_backend_options(cfg: EnvConfig) -> None:
-    if cfg.backend == "warp" and cfg.obs is not None and getattr(cfg.obs, "include_depth", False):
+    if cfg.backend == "warp" and cfg.obs.include_depth:
         raise ValueError("the warp backend does not render depth images; use backend='cpu'")
     if cfg.backend == "warp" and cfg.balance is not None:
         raise ValueError("the warp backend has no CoM kinematics for the balance layer; use backend='cpu'")
@@ -914,8 +931,7 @@ def make_vec_env(config: dict, num_envs: int, seed: int):
     from .reference import reference_from_entry
 
     refs = [reference_from_entry(m) for m in config["motions"]]
-    overrides = dict(config.get("env", {}))
-    cfg = EnvConfig(condition=config.get("condition", "C"), **overrides)
+    cfg = env_config_from_dict(config.get("env", {}), config.get("condition", "C"))
     by_roof: dict[str, list[PolicyReference]] = {}
     for r in refs:
         by_roof.setdefault(repr(r.roof_spec), []).append(r)

@@ -54,6 +54,6 @@ def evaluation_env(env_over: dict) -> dict:
 def evaluation_config(env_over: dict, condition: str = "C"):
     """The ``EnvConfig`` a policy trained with ``env_over`` is evaluated in (evaluation mode
     itself is set by ``roofopt_rl.evaluation.rollout_policy``)."""
-    from .env import EnvConfig
+    from .env import env_config_from_dict
 
-    return EnvConfig(condition=condition, **evaluation_env(env_over))
+    return env_config_from_dict(evaluation_env(env_over), condition)

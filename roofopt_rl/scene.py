@@ -570,28 +570,42 @@ def standing_qpos(model: mujoco.MjModel, info: SceneInfo, base_xy=(0.0, 0.0), gr
 
 @dataclass(frozen=True)
 class RandomizationConfig:
-    """Ranges of the per-environment physics randomization (None: leave the model's value).
+    """The domain randomization of the tracking task, physics and events (None: leave the model's value).
 
+    enabled:             False: nominal models, no pushes, no action delay.
     friction_range:      sliding friction coefficient, uniform; one value per environment.
+                         MuJoCo has one coefficient per contact for sticking and sliding
+                         alike, so there is no separate dynamic range (see sample_friction).
     kp_scale_range:      per-actuator factor on the position gain, uniform.
     kd_scale_range:      per-actuator factor on the velocity gain, uniform.
     mass_scale_range:    per-body factor on mass and rotational inertia (uniform density).
     mass_scaled_bodies:  body names whose mass is scaled; None = every robot body.
     torso_com_offset_m:  half-widths (x, y, z) of a uniform offset of the torso's COM,
                          in the torso frame.
+    push_interval_s:     time between velocity pushes on the pelvis, uniform.
+    push_lin_mps:        half-widths of a push's linear velocity change (x, y, z), uniform.
+    push_ang_rps:        half-widths of a push's angular velocity change, uniform.
+    action_delay_steps:  policy steps of action delay, drawn per episode (inclusive range).
+
+    The models are drawn once, when the environment is built.
     """
 
+    enabled: bool = True
     friction_range: tuple[float, float] | None = (0.3, 1.6)
     kp_scale_range: tuple[float, float] | None = (0.9, 1.1)
     kd_scale_range: tuple[float, float] | None = (0.9, 1.1)
     mass_scale_range: tuple[float, float] | None = (0.9, 1.1)
     mass_scaled_bodies: tuple[str, ...] | None = None
     torso_com_offset_m: tuple[float, float, float] | None = (0.025, 0.05, 0.05)
+    push_interval_s: tuple[float, float] = (1.0, 3.0)
+    push_lin_mps: tuple[float, float, float] = (0.5, 0.5, 0.2)
+    push_ang_rps: tuple[float, float, float] = (0.52, 0.52, 0.78)
+    action_delay_steps: tuple[int, int] = (0, 1)
 
     @classmethod
     def nominal(cls) -> "RandomizationConfig":
         """No randomization: every copy equals the model (evaluation)."""
-        return cls(friction_range=None, kp_scale_range=None, kd_scale_range=None,
+        return cls(enabled=False, friction_range=None, kp_scale_range=None, kd_scale_range=None,
                    mass_scale_range=None, torso_com_offset_m=None)
 
 
@@ -684,28 +698,6 @@ def apply_domain_params(model: mujoco.MjModel, params: DomainParams) -> mujoco.M
     return m
 
 
-def as_randomization_config(cfg) -> RandomizationConfig:
-    """A RandomizationConfig from ``cfg``, which may also be another config object.
-
-    Accepted foreign fields (e.g. roofopt_rl.env.DomainRandomization): ``enabled``
-    (False: nominal), ``friction`` (static range), ``gain_scale`` (kp and kd),
-    ``mass_scale``, ``torso_com_m``. Fields without a MuJoCo counterpart here
-    (``dynamic_friction``) are ignored; see :func:`sample_friction`.
-    """
-    if isinstance(cfg, RandomizationConfig):
-        return cfg
-    if not getattr(cfg, "enabled", True):
-        return NOMINAL
-    default = RandomizationConfig()
-    gain = getattr(cfg, "gain_scale", default.kp_scale_range)
-    return RandomizationConfig(
-        friction_range=getattr(cfg, "friction", default.friction_range),
-        kp_scale_range=gain, kd_scale_range=gain,
-        mass_scale_range=getattr(cfg, "mass_scale", default.mass_scale_range),
-        mass_scaled_bodies=getattr(cfg, "mass_scaled_bodies", None),
-        torso_com_offset_m=getattr(cfg, "torso_com_m", default.torso_com_offset_m))
-
-
 # A copy of a model bigger than this (bytes) is most likely carrying the visual meshes.
 _LARGE_MODEL_BYTES = 20_000_000
 
@@ -718,7 +710,8 @@ def randomized_models(model: mujoco.MjModel, n: int, rng: np.random.Generator,
     ``cfg=NOMINAL`` for evaluation (exact copies), and build ``model`` with
     ``visuals=False``: each copy then takes ~0.6 MB instead of ~75 MB.
     """
-    cfg = as_randomization_config(cfg)
+    if not cfg.enabled:
+        cfg = NOMINAL
     if n > 1 and model.nbuffer > _LARGE_MODEL_BYTES:
         warnings.warn(f"randomized_models: {n} copies of a {model.nbuffer / 1e6:.0f} MB model; "
                       "build it with build_model(..., visuals=False) for ~0.6 MB copies", stacklevel=2)

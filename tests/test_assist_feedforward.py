@@ -9,6 +9,7 @@ import pytest
 from roofopt_rl.assist import AssistConfig, hoist_wrench, next_scale
 from roofopt_rl.env import EnvConfig, MultiRoofVecEnv, ResetNoise, TrackingCore, make_vec_env, split_envs
 from roofopt_rl.feedforward import feedforward_offsets
+from roofopt_rl.scene import RandomizationConfig
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +64,8 @@ def test_feedforward_holds_a_horizontal_link_by_hand():
 
 
 def _standing_error(reference, **cfg):
-    c = EnvConfig(action_mode="reference_residual", nthread=1, reset_noise=ResetNoise(0, 0, 0, 0, 0), **cfg)
-    c.dr.enabled = False
+    c = EnvConfig(action_mode="reference_residual", nthread=1, reset_noise=ResetNoise(0, 0, 0, 0, 0),
+                  dr=RandomizationConfig(enabled=False), **cfg)
     core = TrackingCore([reference], 1, c, seed=0)
     core._sample_start = lambda ids: (np.zeros(len(ids), int), np.zeros(len(ids), int))
     core.reset([0])
@@ -78,7 +79,7 @@ def _standing_error(reference, **cfg):
 def test_feedforward_and_hoist_hold_the_reference_better(reference):
     plain, _ = _standing_error(reference, feedforward=False)
     ff, _ = _standing_error(reference)
-    hoisted, core = _standing_error(reference, assist={})
+    hoisted, core = _standing_error(reference, assist=AssistConfig())
     assert ff < 0.8 * plain
     assert hoisted < ff
     assert core.assist_active

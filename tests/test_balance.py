@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from roofopt_rl.balance import BalanceConfig, ankle_offsets, posture_offsets, reference_com
-from roofopt_rl.env import POLICY_DT, EnvConfig, TrackingCore
+from roofopt_rl.env import POLICY_DT, EnvConfig, TrackingCore, env_config_from_dict
 from roofopt_rl.recipes import RECIPES, evaluation_env, recipe
 from roofopt_rl.reference import standing_reference
 
@@ -49,7 +49,7 @@ def test_posture_offsets_by_hand():
 
 
 def test_reference_com_is_the_models_com(reference):
-    core = TrackingCore([reference], 1, EnvConfig(action_mode="reference_residual", balance={}, evaluation=True),
+    core = TrackingCore([reference], 1, EnvConfig(action_mode="reference_residual", balance=BalanceConfig(), evaluation=True),
                         seed=0)
     com, vel = reference_com(core.model, reference, core.info)
     assert com.shape == (reference.num_frames, 3) and vel.shape == com.shape
@@ -74,20 +74,23 @@ def _survival_s(ref, balance, seconds):
 
 
 def test_balance_layer_stands_the_standing_reference_with_zero_actions(reference):
-    """The criterion of issue 7's first milestone, by design instead of by learning: the
+    """The base policy's first milestone, by design instead of by learning: the
     first frame held still, a = 0 on the residual + feedforward base. Without the layer the
     robot falls about its ankles within a few seconds; with it, it stands 10 s."""
     stand = standing_reference(reference, 12.0)
     assert _survival_s(stand, None, 10.0) < 5.0
-    assert _survival_s(stand, {}, 10.0) == 10.0
+    assert _survival_s(stand, BalanceConfig(), 10.0) == 10.0
 
 
 def test_balance_options_are_checked():
     with pytest.raises(ValueError, match="reference_residual"):
-        EnvConfig(balance={})
-    with pytest.raises(TypeError):
-        EnvConfig(action_mode="reference_residual", balance={"kp": 1.0})
-    assert isinstance(EnvConfig(action_mode="reference_residual", balance={}).balance, BalanceConfig)
+        EnvConfig(balance=BalanceConfig())
+    with pytest.raises(ValueError, match="unknown env balance option.*'kp'"):
+        env_config_from_dict({"action_mode": "reference_residual", "balance": {"kp": 1.0}})
+    with pytest.raises(TypeError, match="env_config_from_dict"):   # dicts only at the JSON edge
+        EnvConfig(action_mode="reference_residual", balance={})
+    cfg = env_config_from_dict({"action_mode": "reference_residual", "balance": {}})
+    assert cfg.balance == BalanceConfig()
 
 
 def test_recipes_keep_controller_options_in_evaluation():
@@ -98,7 +101,7 @@ def test_recipes_keep_controller_options_in_evaluation():
     with pytest.raises(ValueError, match="unknown recipe"):
         recipe("nope")
     for name, (env_over, _) in RECIPES.items():   # every recipe builds a valid env config
-        EnvConfig(**env_over)
+        env_config_from_dict(env_over)
 
 
 def test_cli_evaluation_uses_the_runs_controller_options(tmp_path):

@@ -157,3 +157,40 @@ def test_reference_residual_actions_follow_the_reference(reference):
     plain.reset()
     plain.step(np.zeros((2, 29), np.float32))
     assert np.allclose(plain.core.applied_target, plain.core.info.default_joint_pos)
+
+
+def test_termination_config_decides_what_is_a_time_out(reference):
+    """``TerminationConfig.time_out_terms`` reaches the env's failure / time-out split."""
+    from roofopt_rl.env import TrackingCore
+    from roofopt_rl.terminations import TerminationConfig
+
+    def split(time_out_terms):
+        # a negative margin puts the whole terrain "outside": only outside_terrain fires
+        cfg = EnvConfig(evaluation=True, terrain_margin_m=-1e3, nthread=1,
+                        terminations=TerminationConfig(time_out_terms=time_out_terms))
+        core = TrackingCore([reference], 2, cfg, seed=0)
+        *_, failed, truncated, terms = core.step(np.zeros((2, 29)))
+        assert terms["outside_terrain"].all() and not terms["anchor_gravity"].any()
+        return failed.tolist(), truncated.tolist()
+
+    assert split(("time_out",)) == ([True, True], [False, False])
+    assert split(("time_out", "outside_terrain")) == ([False, False], [True, True])
+
+
+def test_env_config_from_dict_types_every_option():
+    from roofopt_rl.assist import AssistConfig
+    from roofopt_rl.env import env_config_from_dict
+    from roofopt_rl.scene import RandomizationConfig
+    from roofopt_rl.terminations import TerminationConfig
+
+    cfg = env_config_from_dict({"assist": {}, "terminations": {"time_out_terms": ["time_out", "outside_terrain"]},
+                                "dr": {"friction_range": [0.5, 0.9]}}, condition="D")
+    assert cfg.condition == "D" and cfg.assist == AssistConfig()
+    assert cfg.terminations == TerminationConfig(time_out_terms=("time_out", "outside_terrain"))
+    assert cfg.dr == RandomizationConfig(friction_range=(0.5, 0.9))
+    with pytest.raises(ValueError, match="unknown env dr option.*'dynamic_friction'"):
+        env_config_from_dict({"dr": {"dynamic_friction": [0.3, 1.2]}})
+    with pytest.raises(ValueError, match="unknown env option.*'resample_models_every'"):
+        env_config_from_dict({"resample_models_every": 10})
+    with pytest.raises(TypeError, match="EnvConfig.terminations"):
+        EnvConfig(terminations={"anchor_height_m": 0.3})

@@ -303,14 +303,14 @@ def test_randomized_models_differ_within_ranges_and_nominal_does_not(platform_sc
             np.testing.assert_array_equal(getattr(m, field), getattr(model, field), err_msg=field)
 
 
-def test_foreign_config_objects_are_accepted(platform_scene):
-    from types import SimpleNamespace
-
+def test_disabled_randomization_gives_nominal_copies(platform_scene):
     _, model, _ = platform_scene
-    off = SimpleNamespace(enabled=False, friction=(0.3, 1.6))
-    assert scene.as_randomization_config(off) == scene.NOMINAL
-    narrow = SimpleNamespace(enabled=True, friction=(0.5, 0.5), gain_scale=(1.0, 1.0),
-                             mass_scale=(1.0, 1.0), torso_com_m=(0.0, 0.0, 0.0))
+    off = scene.RandomizationConfig(enabled=False, friction_range=(0.5, 0.5))
+    (m,) = scene.randomized_models(model, 1, np.random.default_rng(0), off)
+    np.testing.assert_array_equal(m.geom_friction, model.geom_friction)
+    narrow = scene.RandomizationConfig(friction_range=(0.5, 0.5), kp_scale_range=(1.0, 1.0),
+                                       kd_scale_range=(1.0, 1.0), mass_scale_range=(1.0, 1.0),
+                                       torso_com_offset_m=(0.0, 0.0, 0.0))
     (m,) = scene.randomized_models(model, 1, np.random.default_rng(0), narrow)
     colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
     np.testing.assert_allclose(m.geom_friction[colliding, 0], 0.5)

@@ -5,6 +5,7 @@ import pytest
 
 pytest.importorskip("mujoco_warp")
 
+from roofopt_rl.assist import AssistConfig  # noqa: E402
 from roofopt_rl.env import EnvConfig, TrackingCore  # noqa: E402
 
 
@@ -14,7 +15,7 @@ def reference(nailgun_clip):
 
 
 def test_warp_and_cpu_agree_on_a_randomized_rollout(reference):
-    cfg = dict(action_mode="reference_residual", assist={})
+    cfg = dict(action_mode="reference_residual", assist=AssistConfig())
     cpu = TrackingCore([reference], 3, EnvConfig(**cfg), seed=5)
     warp = TrackingCore([reference], 3, EnvConfig(backend="warp", warp_device="cpu", **cfg), seed=5)
     # the same randomized parameters reach the device's batched model fields
