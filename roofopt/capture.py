@@ -34,7 +34,10 @@ from typing import Iterable, Iterator, Mapping, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from roofopt.kinematics import quat_mul
+from roofopt.spatial import continuous_quats as _hemisphere_continuous  # NaN rows keep the running sign
+from roofopt.spatial import quat_mul
+from roofopt.spatial import wxyz_to_xyzw as _wxyz_to_xyzw
+from roofopt.spatial import xyzw_to_wxyz as _xyzw_to_wxyz
 from roofopt.motion import SMPL24_JOINTS, HumanMotion
 
 __all__ = [
@@ -93,14 +96,6 @@ class CaptureError(ValueError):
 # Quaternion and frame helpers (pure)
 # --------------------------------------------------------------------------- #
 
-def _xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
-
-
-def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
-    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
-
-
 def pico_to_world(pose_P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """PICO poses (..., 7) [x, y, z, qx, qy, qz, qw] in P -> (p_W (..., 3), q_W wxyz (..., 4)).
 
@@ -118,20 +113,6 @@ def world_to_pico(p_W: np.ndarray, q_W: np.ndarray) -> np.ndarray:
     q_PW = _Q_WP * np.array([1.0, -1.0, -1.0, -1.0])   # conjugate = inverse of a unit quat
     q_P = quat_mul(q_PW, np.asarray(q_W, dtype=float))
     return np.concatenate([p_P, _wxyz_to_xyzw(q_P)], axis=-1)
-
-
-def _hemisphere_continuous(q: np.ndarray) -> np.ndarray:
-    """Flip signs along axis 0 so consecutive quaternions have a non-negative dot.
-
-    q and -q are the same rotation; downstream finite differences want no jumps.
-    NaN rows (untracked devices) leave the running sign unchanged.
-    """
-    if len(q) < 2:
-        return q
-    dots = np.sum(q[1:] * q[:-1], axis=-1)
-    step = np.where(dots < 0, -1.0, 1.0)          # NaN dot -> no flip
-    sign = np.concatenate([np.ones_like(step[:1]), np.cumprod(step, axis=0)], axis=0)
-    return q * sign[..., None]
 
 
 # --------------------------------------------------------------------------- #

@@ -69,12 +69,13 @@ from scipy.spatial.transform import Rotation
 from roofopt.atomic import atomic_write_bytes
 from roofopt.geometry import Roof
 from roofopt.motion import SMPL24_JOINTS
+from roofopt.spatial import continuous_quats, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
 __all__ = [
     "GENERATOR", "GENERATOR_VERSION", "DEMONSTRATOR_HEIGHT_M", "MOTION_TYPES", "TASKS",
     "LIBRARY_PITCHES_DEG", "TASK_PITCH_DEG", "TARGET_CLEARANCE_M", "PAPER_TASK_FRAMES",
     "Skeleton", "demonstrator_skeleton", "forward_kinematics", "two_link_ik", "leg_ik", "arm_ik",
-    "flat_foot_pose", "sole_points_W", "rotation_to_quat_wxyz", "ErrorModel",
+    "flat_foot_pose", "sole_points_W", "ErrorModel",
     "GroundTruth", "Demonstration", "generate_clip", "generate_task_clip",
     "generate_library", "generate_task_collection", "library_clip_name", "task_clip_name", "main",
 ]
@@ -232,30 +233,6 @@ def _frame_from_axes(a_rest, a_W, b_rest, b_W) -> np.ndarray:
     a_rest = np.broadcast_to(np.asarray(a_rest, float), a_W.shape)
     b_rest = np.broadcast_to(np.asarray(b_rest, float), b_W.shape)
     return _orthonormal_frame(a_W, b_W) @ np.swapaxes(_orthonormal_frame(a_rest, b_rest), -1, -2)
-
-
-def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) -> (..., 4) wxyz, w >= 0."""
-    lead = R.shape[:-2]
-    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()        # xyzw
-    q = np.concatenate([q[:, 3:], q[:, :3]], axis=1)
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    return q.reshape(lead + (4,))
-
-
-def _quat_wxyz_to_rotation(q: np.ndarray) -> np.ndarray:
-    lead = q.shape[:-1]
-    q = q.reshape(-1, 4)
-    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix().reshape(lead + (3, 3))
-
-
-def _continuous_in_time(q: np.ndarray) -> np.ndarray:
-    """Flip signs along axis 0 so consecutive wxyz quaternions have non-negative dots."""
-    if len(q) < 2:
-        return q
-    step = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0, -1.0, 1.0)
-    sign = np.concatenate([np.ones_like(step[:1]), np.cumprod(step, axis=0)], axis=0)
-    return q * sign[..., None]
 
 
 def _slerp_matrices(R_a: np.ndarray, R_b: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -1605,9 +1582,9 @@ def _apply_capture_errors(rng: np.random.Generator, t_s: np.ndarray, pos_W: np.n
         pose = devices_W[name]
         p = pose[:, :3] + drift + _ar1_noise(rng, t_s, (3,), model.device_jitter_m, model.jitter_tau_s)
         R = _rotation_noise(rng, t_s, (), model.device_orientation_jitter_deg, model.jitter_tau_s) \
-            @ _quat_wxyz_to_rotation(pose[:, 3:])
+            @ quat_wxyz_to_matrix(pose[:, 3:])
         devices_C[name] = np.concatenate(
-            [(p - p_WC) @ R_CW.T, _continuous_in_time(rotation_to_quat_wxyz(R_CW @ R))], axis=1)
+            [(p - p_WC) @ R_CW.T, continuous_quats(matrix_to_quat_wxyz(R_CW @ R))], axis=1)
     return _Capture(pos_C=(noisy - p_WC) @ R_CW.T, R_C=R_CW @ R_noisy, devices_C=devices_C,
                     R_WC=R_WC, p_WC=p_WC, body_offset_W=body_offset, device_offset_W=drift,
                     jitter_sigma_m=sigma, jumps=jumps)
@@ -1622,7 +1599,7 @@ def _device_poses_W(pos_W: np.ndarray, R_W: np.ndarray, skel: Skeleton) -> dict[
     def attach(joint: str, frame_joint: str, offset) -> np.ndarray:
         R = R_W[:, J[frame_joint]]
         p = pos_W[:, J[joint]] + R @ (np.asarray(offset, float) * s)
-        return np.concatenate([p, _continuous_in_time(rotation_to_quat_wxyz(R))], axis=1)
+        return np.concatenate([p, continuous_quats(matrix_to_quat_wxyz(R))], axis=1)
 
     return {
         "head": attach("Head", "Head", (0.10, 0.0, 0.08)),                       # visor, at the eyes
@@ -1824,7 +1801,7 @@ def _make_clip(name: str, collection: str, kind: str, pitch_deg: float, repetiti
     skel = demonstrator_skeleton()
     plan = _Builder(kind, roof, skel, ss_plan, options).build(float(t_s[-1]))
     pos_W, R_W, stance, residual = evaluate_plan(plan, t_s)
-    quat_W = _continuous_in_time(rotation_to_quat_wxyz(R_W))
+    quat_W = continuous_quats(matrix_to_quat_wxyz(R_W))
     devices_W = _device_poses_W(pos_W, R_W, skel)
     cap = _apply_capture_errors(np.random.default_rng(ss_err), t_s, pos_W, R_W, devices_W, model)
 
@@ -1879,7 +1856,7 @@ def _make_clip(name: str, collection: str, kind: str, pitch_deg: float, repetiti
     return Demonstration(
         name=name, collection=collection, motion_type=kind, pitch_deg=float(pitch_deg), repetition=repetition,
         seed=int(seed), t_ns=t_ns, body_pos_W=np.round(cap.pos_C, 6),
-        body_quat_W=np.round(_continuous_in_time(rotation_to_quat_wxyz(cap.R_C)), 6),
+        body_quat_W=np.round(continuous_quats(matrix_to_quat_wxyz(cap.R_C)), 6),
         devices={k: np.round(v, 6) for k, v in cap.devices_C.items()}, roof_spec=roof.spec,
         annotation=annotation, header=header, truth=truth)
 

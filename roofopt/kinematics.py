@@ -1,8 +1,8 @@
-"""Forward kinematics of the G1 over whole clips, and small rotation helpers.
+"""Forward kinematics of the G1 over whole clips, and pose resampling.
 
 MuJoCo's kinematics is used here because it is the fastest FK available from
 Python; Drake evaluates the same description (tests/test_g1.py checks that both
-agree to 1e-6 m). Quaternions are wxyz.
+agree to 1e-6 m). Quaternions are wxyz (roofopt.spatial).
 """
 
 from __future__ import annotations
@@ -10,46 +10,10 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Slerp
 
 from . import g1
-
-
-# ----------------------------------------------------------------------------- rotations
-
-def quat_mul(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Hamilton product q1 * q2 of wxyz quaternions (apply q2 first), broadcast over
-    leading axes. Indexing, not np.moveaxis: this runs in the simulator step."""
-    q1, q2 = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
-    w1, x1, y1, z1 = q1[..., 0], q1[..., 1], q1[..., 2], q1[..., 3]
-    w2, x2, y2, z2 = q2[..., 0], q2[..., 1], q2[..., 2], q2[..., 3]
-    return np.stack([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ], axis=-1)
-
-
-def quat_wxyz_to_rot(q_wxyz: np.ndarray) -> Rotation:
-    q = np.asarray(q_wxyz, float)
-    return Rotation.from_quat(np.concatenate([q[..., 1:], q[..., :1]], axis=-1))
-
-
-def rot_to_quat_wxyz(R: Rotation) -> np.ndarray:
-    q = R.as_quat()
-    q = np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
-    # One hemisphere (w >= 0) so stored trajectories have no sign flips.
-    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
-
-
-def continuous_quats(q_wxyz: np.ndarray) -> np.ndarray:
-    """Flip signs along time so consecutive quaternions are in the same hemisphere."""
-    q = np.array(q_wxyz, float)
-    for t in range(1, len(q)):
-        if np.dot(q[t], q[t - 1]) < 0:
-            q[t] = -q[t]
-    return q
+from .spatial import angular_velocity_W, continuous_quats, quat_wxyz_to_rot, rot_to_quat_wxyz
 
 
 def resample_poses(t_src, p_src, q_src_wxyz, t_new):
@@ -57,21 +21,6 @@ def resample_poses(t_src, p_src, q_src_wxyz, t_new):
     p_new = np.stack([np.interp(t_new, t_src, p_src[:, i]) for i in range(p_src.shape[1])], axis=1)
     slerp = Slerp(t_src, quat_wxyz_to_rot(q_src_wxyz))
     return p_new, continuous_quats(rot_to_quat_wxyz(slerp(t_new)))
-
-
-def angular_velocity_W(q_wxyz: np.ndarray, dt: float) -> np.ndarray:
-    """(T, 3) world angular velocity by central differences of rotations (one-sided at ends)."""
-    R = quat_wxyz_to_rot(q_wxyz)
-    T = len(q_wxyz)
-    w = np.zeros((T, 3))
-    if T < 2:
-        return w
-    idx_prev = np.r_[0, np.arange(T - 2), T - 2]
-    idx_next = np.r_[1, np.arange(2, T), T - 1]
-    span = (idx_next - idx_prev) * dt
-    # R_next = Exp(w * span) R_prev, w expressed in W.
-    w = (R[idx_next] * R[idx_prev].inv()).as_rotvec() / span[:, None]
-    return w
 
 
 # ----------------------------------------------------------------------------- FK

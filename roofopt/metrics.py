@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import g1
-from .kinematics import quat_wxyz_to_rot, shared_kinematics
+from .kinematics import shared_kinematics
+from .spatial import quat_wxyz_to_rot
 from .motion import RobotMotion
 from .semantics import TaskSpec
 

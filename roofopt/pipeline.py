@@ -69,7 +69,7 @@ def register_motion(motion: RobotMotion, roof: Roof, toe_to_edge_m: float,
     demonstrator starts standing on it; every later error (drift, sinking feet) is
     kept for the refinement to fix.
     """
-    from .kinematics import quat_wxyz_to_rot
+    from .spatial import quat_wxyz_to_rot
 
     feet = initial_foot_points(motion, frames=1)   # what was measured: the first frame
     heading = quat_wxyz_to_rot(motion.root_quat[0]).apply([1.0, 0.0, 0.0])

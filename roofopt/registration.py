@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from roofopt.geometry import Roof
-from roofopt.kinematics import quat_mul
+from roofopt.spatial import quat_mul
 from roofopt.motion import RobotMotion
 
 _Z = np.array([0.0, 0.0, 1.0])

@@ -299,7 +299,7 @@ def retarget(human: HumanMotion, cfg: RetargetConfig | None = None, progress=Non
     for k, kp in enumerate(kps):
         e = np.linalg.norm(pts[:, k] - targets[:, k], axis=-1)
         err[kp.human] = np.where(valid_all[:, k] > 0, e, np.nan)
-    from .kinematics import continuous_quats
+    from .spatial import continuous_quats
 
     meta = {
         "source": human.meta.get("source"),

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotations import quat_mul
+from roofopt.spatial import quat_conj, quat_mul, quat_to_rotvec
 
 
 @dataclass
@@ -48,14 +48,6 @@ class AssistConfig:
     off_below: float = 0.02           # a scale under this is set to 0 (the hoist is gone)
 
 
-def rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis * angle, rad) of unit quaternions wxyz (..., 4), angle in [0, pi]."""
-    q = np.where(q[..., :1] < 0, -q, q)
-    s = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, q[..., :1])
-    return np.where(s > 1e-12, q[..., 1:] / np.maximum(s, 1e-12), 0.0) * angle
-
-
 def hoist_wrench(p_W, v_W, q_W, w_W, p_ref_W, v_ref_W, q_ref_W, w_ref_W, cfg: AssistConfig,
                  scale) -> np.ndarray:
     """(N, 6) [force N, torque N m] in the world frame pulling the pelvis toward the reference.
@@ -63,9 +55,9 @@ def hoist_wrench(p_W, v_W, q_W, w_W, p_ref_W, v_ref_W, q_ref_W, w_ref_W, cfg: As
     p, v: pelvis position (m) and linear velocity (m/s); q: orientation wxyz; w: angular
     velocity (rad/s), all world frame, (N, 3) / (N, 4); ``scale``: scalar or (N,)."""
     s = np.broadcast_to(np.asarray(scale, float), (len(p_W),))[:, None]
-    conj = q_W * np.array([1.0, -1.0, -1.0, -1.0])
+    conj = quat_conj(q_W)
     force = cfg.kp_n_per_m * (p_ref_W - p_W) + cfg.kd_n_s_per_m * (v_ref_W - v_W)
-    torque = cfg.kr_nm_per_rad * rotvec(quat_mul(q_ref_W, conj)) + cfg.dr_nm_s_per_rad * (w_ref_W - w_W)
+    torque = cfg.kr_nm_per_rad * quat_to_rotvec(quat_mul(q_ref_W, conj)) + cfg.dr_nm_s_per_rad * (w_ref_W - w_W)
     return s * np.concatenate([force, torque], axis=1)
 
 

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotations import quat_apply_inverse, yaw_quat
+from roofopt.spatial import quat_apply_inverse, yaw_quat
 
 ANKLE_JOINTS = ("left_ankle_pitch_joint", "right_ankle_pitch_joint",
                 "left_ankle_roll_joint", "right_ankle_roll_joint")

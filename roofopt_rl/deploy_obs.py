@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from roofopt.kinematics import shared_kinematics
+from roofopt.spatial import quat_conj, quat_mul, yaw_quat
 
 from . import observations as obs_terms
 from .batch import TRACKED_LINKS, StepBatch
 from .reference import PolicyReference
-from .rotations import quat_conj, quat_mul, yaw_quat
 
 HORIZON_STEP = 5  # 0.1 s at 50 Hz
 

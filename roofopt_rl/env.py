@@ -24,6 +24,7 @@ from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from roofopt.geometry import Roof
+from roofopt.spatial import angular_velocity_between, quat_apply, quat_apply_inverse, quat_mul, rpy_to_quat
 
 from . import observations as obs_terms
 from . import rewards as reward_terms
@@ -34,7 +35,6 @@ from .balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets
 from .batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
 from .reference import PolicyReference
 from .scene import RandomizationConfig
-from .rotations import cross, quat_apply, quat_apply_inverse, quat_mul
 
 DECIMATION = 4
 POLICY_DT = 0.02
@@ -310,7 +310,7 @@ class TrackingCore:
                 p[:2] += self.rng.uniform(-noise.pos_xy_m, noise.pos_xy_m, 2)
                 p[2] += self.rng.uniform(0.0, noise.pos_z_m)   # never start inside the roof
                 rpy = self.rng.uniform(-1, 1, 3) * [noise.roll_pitch_rad, noise.roll_pitch_rad, noise.yaw_rad]
-                q = quat_mul(_rpy_quat(rpy), q)
+                q = quat_mul(rpy_to_quat(rpy), q)
                 joints = np.clip(joints + self.rng.uniform(-noise.joint_rad, noise.joint_rad, self.J),
                                  info.joint_lo, info.joint_hi)
             qpos[info.free_qpos_adr:info.free_qpos_adr + 3] = p
@@ -584,7 +584,7 @@ class TrackingCore:
         # link velocities by finite differences over the policy step (cheaper than mj_comVel
         # per env; a half-step lag that the velocity kernels tolerate)
         lin_vel = (body["pos"] - prev["pos"]) / POLICY_DT
-        ang_vel = _quat_rate(prev["quat"], body["quat"], POLICY_DT)
+        ang_vel = angular_velocity_between(prev["quat"], body["quat"], POLICY_DT)
         K, step = self.obs_cfg.horizon, int(round(0.1 * 50))
         offsets = step * (np.arange(K) + 1)
         roof = self.roof
@@ -683,26 +683,6 @@ def g1_joint_names():
     return g1.robot_points().joint_names
 
 
-def _rpy_quat(rpy):
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r / 2), np.sin(r / 2), np.cos(p / 2), np.sin(p / 2), np.cos(y / 2), np.sin(y / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
-def _quat_rate(q0, q1, dt):
-    """World angular velocity taking q0 to q1 over dt (batched wxyz, ... x 4)."""
-    w0, v0 = q0[..., :1], q0[..., 1:]
-    # dq = q1 * conj(q0)
-    w1, v1 = q1[..., :1], q1[..., 1:]
-    dw = w1 * w0 + np.sum(v1 * v0, axis=-1, keepdims=True)
-    dv = -w1 * v0 + w0 * v1 - cross(v1, v0)
-    sign = np.where(dw < 0, -1.0, 1.0)
-    dw, dv = dw * sign, dv * sign
-    s = np.linalg.norm(dv, axis=-1, keepdims=True)
-    angle = 2 * np.arctan2(s, dw)
-    axis = np.where(s > 1e-12, dv / np.maximum(s, 1e-12), 0.0)
-    return axis * angle / dt
 
 
 # ============================================================================ SB3 VecEnv

@@ -26,7 +26,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .rotations import quat_apply_inverse
+from roofopt.spatial import quat_apply_inverse
 
 
 def feedforward_offsets(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray,

@@ -48,8 +48,9 @@ from typing import Mapping
 
 import numpy as np
 
+from roofopt.spatial import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
+
 from .batch import ANCHOR, StepBatch
-from .rotations import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
 
 # Uniform-noise half-widths per actor term (BeyondMimic / Isaac Lab defaults). Reference
 # commands computed only from the clip (joint horizons) are exact on the robot too; the

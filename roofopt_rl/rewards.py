@@ -34,8 +34,9 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from roofopt.spatial import quat_angle_between, quat_apply, quat_conj, quat_mul, yaw_quat
+
 from .batch import ANCHOR, StepBatch
-from .rotations import quat_angle_between, quat_apply, quat_conj, quat_mul, yaw_quat
 
 TermFn = Callable[[StepBatch, Mapping[str, float]], np.ndarray]
 
@@ -260,7 +261,7 @@ def base_velocity(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
 
 def upright(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
     """exp(-||g_xy||^2 / sigma^2) of the anchor's projected gravity (1 when the torso is upright)."""
-    from .rotations import projected_gravity
+    from roofopt.spatial import projected_gravity
 
     g = projected_gravity(b.body_quat_w[:, ANCHOR])
     return _kernel(_sq_norm(g[:, :2]), p["sigma"])

@@ -49,7 +49,6 @@ Frames: W world, Z-up, metres; quaternions wxyz; SI units.
 from __future__ import annotations
 
 import dataclasses
-import math
 import threading
 import time
 from collections import deque
@@ -58,6 +57,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from roofopt.spatial import quat_to_rpy as _quat_to_rpy
 from roofopt.geometry import Roof
 from roofopt_rl import scene
 from roofopt_rl import unitree_msgs as um
@@ -139,15 +139,6 @@ def make_torque_motors(model: mujoco.MjModel) -> None:
     model.actuator_gainprm[:, 0] = 1.0
     model.actuator_biasprm[:] = 0.0
     model.actuator_ctrllimited[:] = 0
-
-
-def _quat_to_rpy(q_wxyz: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (rad, ZYX convention, as the G1 reports) of a wxyz quaternion."""
-    w, x, y, z = q_wxyz
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
 
 
 @dataclass

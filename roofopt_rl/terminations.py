@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roofopt.spatial import projected_gravity
+
 from .batch import ANCHOR, END_EFFECTORS, StepBatch
-from .rotations import projected_gravity
 
 
 @dataclass(frozen=True)

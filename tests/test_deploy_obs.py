@@ -24,7 +24,7 @@ def test_deploy_observation_matches_training_at_the_reference_start(reference):
     # the IMU reports the pelvis orientation with an arbitrary yaw: the builder aligns it
     yaw = 0.7
     q_imu_offset = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
-    from roofopt_rl.rotations import quat_mul
+    from roofopt.spatial import quat_mul
 
     imu = quat_mul(q_imu_offset, q[info.free_qpos_adr + 3:info.free_qpos_adr + 7])
     actor = deploy(0, q[info.joint_qpos_adr], v[info.joint_dof_adr], imu,

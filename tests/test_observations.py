@@ -9,7 +9,7 @@ from roofopt_rl.batch import ANCHOR
 from roofopt_rl.observations import (
     History, ObservationConfig, compute_observations, observation_layout, proprio_dim, proprio_frame,
 )
-from roofopt_rl.rotations import (
+from roofopt.spatial import (
     projected_gravity, quat_angle_between, quat_apply, quat_apply_inverse, quat_mul, quat_to_6d,
     quat_to_matrix, yaw_quat,
 )

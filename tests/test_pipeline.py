@@ -149,7 +149,7 @@ def test_feet_midpoint_lies_the_annotated_offset_from_the_centerline(registered,
 
 
 def test_registered_initial_heading_is_uphill(registered, roof):
-    from roofopt.kinematics import quat_wxyz_to_rot
+    from roofopt.spatial import quat_wxyz_to_rot
 
     heading = quat_wxyz_to_rot(registered.root_quat[0]).apply([1.0, 0.0, 0.0])
     t_u = roof.basis()[:, 0]
