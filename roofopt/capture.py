@@ -21,19 +21,16 @@ Everything here is a pure function of its inputs except ``load_capture`` /
 
 from __future__ import annotations
 
-import contextlib
 import gzip
-import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from roofopt.atomic import atomic_write_lines
 from roofopt.spatial import continuous_quats as _hemisphere_continuous  # NaN rows keep the running sign
 from roofopt.spatial import quat_mul
 from roofopt.spatial import wxyz_to_xyzw as _wxyz_to_xyzw
@@ -756,28 +753,7 @@ def _device_pose_strings(pose_W: np.ndarray) -> list[str]:
     return [_pose_str(p) if good else _UNTRACKED for p, good in zip(pose_P, ok)]
 
 
-def _atomic_write_text(path: Path, lines: Iterable[str]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with contextlib.ExitStack() as stack:
-            if path.suffix == ".gz":
-                raw = stack.enter_context(open(tmp, "wb"))
-                # no file name and mtime 0 in the gzip header: the same data, the same bytes
-                gz = stack.enter_context(gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0))
-                f = stack.enter_context(io.TextIOWrapper(gz, encoding="utf-8"))
-            else:
-                f = stack.enter_context(open(tmp, "w", encoding="utf-8"))
-            for line in lines:
-                f.write(line)
-                f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
 
 
 def write_pico_log(path, t_ns, body_pos_W, body_quat_W, devices: Mapping[str, np.ndarray] | None = None,
@@ -845,4 +821,4 @@ def write_pico_log(path, t_ns, body_pos_W, body_quat_W, devices: Mapping[str, np
             frame["timeStampNs"] = int(t_ns[i])
             yield json.dumps(frame, separators=(",", ":"))
 
-    return _atomic_write_text(path, frame_lines())
+    return atomic_write_lines(path, frame_lines())

@@ -12,14 +12,13 @@ Conventions used everywhere in roofopt:
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
+from .atomic import atomic_savez
 
 # The 24 joints of PICO's body stream, in SMPL order (index = position in the log).
 SMPL24_JOINTS: tuple[str, ...] = (
@@ -29,13 +28,6 @@ SMPL24_JOINTS: tuple[str, ...] = (
     "Right_Shoulder", "Left_Elbow", "Right_Elbow", "Left_Wrist", "Right_Wrist",
     "Left_Hand", "Right_Hand",
 )
-
-
-def atomic_savez(path: str | os.PathLike, **arrays) -> Path:
-    """np.savez into ``path`` atomically (see roofopt.atomic)."""
-    with atomic_path(path, suffix=".tmp.npz") as tmp:
-        np.savez(tmp, **arrays)
-    return Path(path)
 
 
 def _open_npz(path, kind: str):

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import g1
+from .atomic import atomic_write_text
 from .capture import load_capture
 from .geometry import Roof
 from .kinematics import shared_kinematics, to_tracking_reference
@@ -148,9 +149,7 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
         "timings_s": timings,
         "warnings": human.meta.get("warnings", []),
     }
-    tmp = outs.report.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(outs.report)
+    atomic_write_text(outs.report, json.dumps(report, indent=2))
     return outs, report
 
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .motion import _meta_from_npz, _meta_to_array, atomic_savez
+from .atomic import atomic_savez
+from .motion import _meta_from_npz, _meta_to_array
 
 FEET = ("left", "right")
 SURFACES = ("floor", "roof")

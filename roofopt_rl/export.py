@@ -27,6 +27,8 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from roofopt.atomic import atomic_path
+
 NUM_JOINTS = 29
 REQUIRED_KEYS = ("joint_names", "action_scale", "default_joint_pos", "kp", "kd", "observation_layout")
 VECTOR_KEYS = ("action_scale", "default_joint_pos", "kp", "kd")
@@ -125,9 +127,8 @@ def export_onnx(model, vecnorm, path: str | Path, metadata: Mapping[str, Any], o
         entry = proto.metadata_props.add()
         entry.key, entry.value = str(k), v
     onnx.checker.check_model(proto)
-    tmp = path.with_name(f".{path.name}.tmp")
-    onnx.save_model(proto, str(tmp))
-    tmp.replace(path)
+    with atomic_path(path, suffix=".onnx") as tmp:
+        onnx.save_model(proto, str(tmp))
     return path
 
 

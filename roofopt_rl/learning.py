@@ -51,7 +51,6 @@ import json
 import os
 import pickle
 import shutil
-import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -68,6 +67,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoard
 from stable_baselines3.common.utils import FloatSchedule, explained_variance, set_random_seed, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
+from roofopt.atomic import atomic_copytree, atomic_dir, atomic_write_text
 from roofopt_rl.policy import AsymmetricActorCriticPolicy
 
 EnvFactory = Callable[[dict, int, int], VecEnv]
@@ -418,32 +418,6 @@ def _env_assist_scale(venv: VecEnv) -> float | None:
 
 
 # --------------------------------------------------------------------------- checkpoints
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _save_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: Path, state: dict, keep: int) -> Path:
     """Write model + normalizer + state into a temporary folder, fsync, rename it into place,
     then move ``latest.json`` to it (both renames are atomic): a kill at any moment leaves
@@ -451,25 +425,12 @@ def _save_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: Path, state:
     ck_root = out_dir / CHECKPOINT_DIR
     ck_root.mkdir(parents=True, exist_ok=True)
     name = f"iter_{state['iterations']:06d}"
-    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=ck_root))
-    try:
+    final = ck_root / name         # already there when a rerun after a kill reached the same iteration
+    with atomic_dir(final, durable=True) as tmp:
         model.save(tmp / MODEL_FILE)
         vecnorm.save(str(tmp / VECNORM_FILE))
         (tmp / STATE_FILE).write_text(json.dumps(state, indent=2))
-        for f in tmp.iterdir():
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        final = ck_root / name
-        if final.exists():  # a rerun after a kill reached the same iteration again
-            stale = ck_root / f".stale-{name}-{os.getpid()}-{time.time_ns()}"
-            os.replace(final, stale)
-            shutil.rmtree(stale, ignore_errors=True)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    _fsync_dir(ck_root)
-    _atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2))
+    atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2), durable=True)
     # prune: keep the newest `keep` complete checkpoints (never the one just written)
     complete = sorted(p for p in ck_root.glob("iter_*") if (p / STATE_FILE).exists())
     for old in complete[:-max(keep, 1)]:
@@ -507,13 +468,8 @@ def start_from_checkpoint(out_dir: str | Path, checkpoint: str | Path) -> bool:
         return False
     ck_root = Path(out_dir) / CHECKPOINT_DIR
     name = f"iter_{int(state['iterations']):06d}"
-    tmp = ck_root / (name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    ck_root.mkdir(parents=True, exist_ok=True)
-    shutil.copytree(checkpoint, tmp)
-    shutil.rmtree(ck_root / name, ignore_errors=True)
-    tmp.rename(ck_root / name)
-    _atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2))
+    atomic_copytree(checkpoint, ck_root / name, durable=True)
+    atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2), durable=True)
     return True
 
 
@@ -624,7 +580,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
                              f"{budget.num_envs}x{budget.n_steps} (budget {budget.name})")
         if int(state["seed"]) != int(seed):
             warnings.warn(f"resuming a run started with seed {state['seed']} under seed {seed}", stacklevel=2)
-    _atomic_write_text(cfg_file, json.dumps(config, indent=2, sort_keys=True))
+    atomic_write_text(cfg_file, json.dumps(config, indent=2, sort_keys=True))
 
     seg_seed = _segment_seed(seed, int(state["iterations"]) if state else 0)
     prev_threads = th.get_num_threads()
@@ -655,7 +611,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
     except Exception:  # the attribute is optional (not in the env contract yet)
         deploy_meta = None
     if deploy_meta:
-        _atomic_write_text(out_dir / "deploy_metadata.json", json.dumps(_jsonable(deploy_meta), indent=2))
+        atomic_write_text(out_dir / "deploy_metadata.json", json.dumps(_jsonable(deploy_meta), indent=2))
     venv = wrap_env(venv)
 
     if state is not None:

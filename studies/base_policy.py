@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT / "studies"))
 
 import numpy as np  # noqa: E402
 
-from roofopt.atomic import atomic_write_text  # noqa: E402
+from roofopt.atomic import atomic_copytree, atomic_write_text  # noqa: E402
 
 COMMITTED = ROOT / "models" / "base_policy"
 RUNS = ROOT / "runs" / "base_policy"
@@ -96,16 +96,7 @@ def _read_json(path: Path, default):
     return json.loads(path.read_text()) if path.exists() else default
 
 
-def _atomic_copytree(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(dst.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(src, tmp)
-    old = dst.with_name(dst.name + ".old")
-    shutil.rmtree(old, ignore_errors=True)
-    if dst.exists():
-        dst.rename(old)
-    tmp.rename(dst)
-    shutil.rmtree(old, ignore_errors=True)
+
 
 
 def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> bool:
@@ -136,7 +127,7 @@ def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
     for f in ("record.json", "curve.csv", "README.md"):
         if (committed / f).exists():
             shutil.copy2(committed / f, stage / f)
-    _atomic_copytree(stage, committed)
+    atomic_copytree(stage, committed)
     shutil.rmtree(stage, ignore_errors=True)
     return committed
 

@@ -35,6 +35,8 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
 
 @dataclass(frozen=True)
 class Clip:
@@ -77,9 +79,7 @@ def job_dir(runs: Path, job: Job) -> Path:
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=float))
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(obj, indent=2, default=float))
 
 
 def _budget(job: Job, base_wall_s: float, base_iterations: int = 0):
@@ -228,9 +228,7 @@ def write_table(out_dir: Path, stem: str, header: list[str], df) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / f"{stem}.md"
     for path, text in ((md, "\n".join(lines) + "\n"), (out_dir / f"{stem}.csv", df.to_csv(index=False))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write_text(path, text)
     return md
 
 

@@ -31,6 +31,8 @@ sys.path.insert(0, str(ROOT / "studies"))
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
 
 
 def prepare_variants(runs: Path) -> tuple[dict[str, Path], Path]:
@@ -128,9 +130,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     stem = f"nailgun_policy_{tag}{budget.name}_{int(budget.time_limit_s // 60)}min"
     for path, text in ((out / f"{stem}.md", "\n".join(lines) + "\n"), (out / f"{stem}.csv", df.to_csv(index=False))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write_text(path, text)
     plot_curves(runs, args.conditions, args.seeds, out / f"{stem}_curves.png", budget, tag, args.recipe)
     print(json.dumps({"rows": rows}) if args.json else "\n".join(lines))
     return 0

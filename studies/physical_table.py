@@ -20,6 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import grid  # noqa: E402
 
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
 
 def group_logs(logs, overrides) -> dict[str, list[str]]:
     from roofopt_rl import runlog
@@ -64,9 +66,7 @@ def write_table(groups: dict[str, list[str]], out: Path, stem: str | None = None
         cut = next((i for i, line in enumerate(text) if line.startswith("|")), len(text))
         text = text[:cut] + list(notes) + [""] + text[cut:]
     for path, body in ((md, "\n".join(text) + "\n"), (out / f"{stem}.csv", df.to_csv(index=False))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(body)
-        tmp.replace(path)
+        atomic_write_text(path, body)
     return md, df
 
 

@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from roofopt import demonstrations  # noqa: E402
+from roofopt.atomic import atomic_write_text  # noqa: E402
 from roofopt.motion import RobotMotion  # noqa: E402
 from roofopt.pipeline import ground_clip, load_annotation, run_clip  # noqa: E402
 
@@ -118,9 +119,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     md = to_markdown(df, header)
     for path, text in ((out / "reference_ablation.md", md), (out / "reference_ablation.csv", df.to_csv(index=False))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write_text(path, text)
     if args.json:
         print(json.dumps({"wall_s": wall, "rows": df.to_dict(orient="records")}))
     else:

@@ -1,6 +1,5 @@
 """The training hoist, the feedforward residual base and the multi-roof VecEnv (issue 7)."""
 
-import dataclasses
 
 import mujoco
 import numpy as np
