@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from .artifacts import artifact_path, reference_path, stem_of
 from .atomic import atomic_write_text
 
 
@@ -62,21 +63,23 @@ def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver
     refs, spec, table = ground_clip(motion, annotation, solver=solver, on_infeasible=on_infeasible)
     prog("refine", 1, 1)
     roof = roof_of(motion)
-    paths = {"task_spec": str(spec.save(outs_dir / f"{stem}.taskspec.npz"))}
+    paths = {"task_spec": str(spec.save(artifact_path(outs_dir, stem, "taskspec")))}
     for name, m in refs.items():
-        paths[f"reference_{name}"] = str(m.save(outs_dir / f"{stem}.ref_{name}.npz"))
+        paths[f"reference_{name}"] = str(m.save(reference_path(outs_dir, stem, name)))
     synthetic = bool(motion.meta.get("synthetic"))
     header = (f"# Reference-level ablation, {stem} ({'SYNTHETIC data' if synthetic else 'recorded data'}; "
               f"task {spec.task}, target clearance {'-' if spec.d_w_m is None else f'{100 * spec.d_w_m:.1f} cm'})\n\n"
               "Metrics of the references themselves (no policy), measured by roofopt.metrics.")
-    paths["table_md"] = str(atomic_write_text(outs_dir / f"{stem}.ablation.md", ablation_markdown(table, header)))
-    paths["table_json"] = str(atomic_write_text(outs_dir / f"{stem}.ablation.json", json.dumps(table, indent=2)))
-    paths["plot"] = str(inspection.plot_gaps(refs, roof, spec, outs_dir / f"{stem}.gaps.png",
+    paths["table_md"] = str(atomic_write_text(artifact_path(outs_dir, stem, "ablation_md"),
+                                              ablation_markdown(table, header)))
+    paths["table_json"] = str(atomic_write_text(artifact_path(outs_dir, stem, "ablation_json"),
+                                                json.dumps(table, indent=2)))
+    paths["plot"] = str(inspection.plot_gaps(refs, roof, spec, artifact_path(outs_dir, stem, "gaps_plot"),
                                              title=f"{stem}: gaps per variant ({'synthetic' if synthetic else 'recorded'})"))
     if html:
         prog("inspect", 0, 1)
         mc = inspection.record_meshcat(refs["C"], roof, raw=refs["A"], spec=spec)
-        paths["html"] = str(inspection.save_html(mc, outs_dir / f"{stem}.inspect.html"))
+        paths["html"] = str(inspection.save_html(mc, artifact_path(outs_dir, stem, "inspect_html")))
         prog("inspect", 1, 1)
     return {"outputs": paths, "table": table, "solve_seconds": refs["C"].meta["refinement"]["seconds"]}
 
@@ -92,7 +95,7 @@ def _cmd_demo(args) -> int:
     outs, report = run_clip(clip, args.out, progress=prog)
     from .motion import RobotMotion
 
-    stem = outs.report.name[: -len(".report.json")]
+    stem = stem_of(outs.report)
     grounding = _write_grounding(Path(args.out), stem, RobotMotion.load(outs.registered),
                                  load_annotation(annotation_path_for(clip)), args.solver, not args.no_html, prog)
     prog.close()
@@ -132,7 +135,7 @@ def _cmd_refine(args) -> int:
     path = Path(args.motion)
     motion = RobotMotion.load(path)
     ann, _ = _load_annotation_for(path, args.annotation, motion)
-    stem = path.name.split(".")[0]
+    stem = stem_of(path)
     prog = _Progress(not args.json)
     res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog,
                            "record" if args.allow_infeasible else "raise")

@@ -66,6 +66,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
+from roofopt.artifacts import stem_of
 from roofopt.atomic import atomic_write_bytes
 from roofopt.geometry import Roof
 from roofopt.motion import SMPL24_JOINTS
@@ -1982,7 +1983,7 @@ def main(argv=None) -> int:
     if args.library or both:
         written += generate_library(args.out, args.seed, progress=not args.quiet, only=only)
     if only is not None:
-        missing = only - {log.name.split(".")[0] for log, _ in written}
+        missing = only - {stem_of(log) for log, _ in written}
         if missing:
             print(f"error: no clip named {sorted(missing)}", file=sys.stderr)
             return 2

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import g1
+from .artifacts import artifact_path, sibling, stem_of
 from .atomic import atomic_write_text
 from .capture import load_capture
 from .geometry import Roof
@@ -25,11 +26,7 @@ from .retargeting import RetargetConfig, retarget
 
 def annotation_path_for(log_path: Path) -> Path:
     """``clip.txt.gz`` / ``clip.txt`` / ``clip.jsonl`` -> ``clip.annotation.json`` beside it."""
-    name = log_path.name
-    for suffix in (".txt.gz", ".jsonl.gz", ".txt", ".jsonl", ".npz", ".npy"):
-        if name.endswith(suffix):
-            return log_path.with_name(name[: -len(suffix)] + ".annotation.json")
-    return log_path.with_name(name + ".annotation.json")
+    return sibling(log_path, "annotation")
 
 
 def load_annotation(path: Path) -> dict:
@@ -125,14 +122,14 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     timings["register_and_resample_s"] = time.perf_counter() - t
     say("register", 1, 1)
 
-    stem = ann_path.name[: -len(".annotation.json")]
+    stem = stem_of(ann_path)
     out_dir.mkdir(parents=True, exist_ok=True)
     outs = ClipOutputs(
-        human=human.save(out_dir / f"{stem}.human.npz"),
-        retargeted=res.motion.save(out_dir / f"{stem}.retargeted.npz"),
-        registered=reg.save(out_dir / f"{stem}.registered.npz"),
+        human=human.save(artifact_path(out_dir, stem, "human")),
+        retargeted=res.motion.save(artifact_path(out_dir, stem, "retargeted")),
+        registered=reg.save(artifact_path(out_dir, stem, "registered")),
         tracking_50hz=ref50.save(out_dir / f"{stem}.tracking50.npz"),
-        report=out_dir / f"{stem}.report.json",
+        report=artifact_path(out_dir, stem, "report"),
     )
     feet = initial_foot_points(reg, frames=reg.num_frames)
     sole_gap = roof.signed_gap(feet["sole"].reshape(-1, 3)).reshape(feet["sole"].shape[:2])

@@ -23,6 +23,8 @@ import json
 import sys
 from pathlib import Path
 
+from roofopt.artifacts import sibling
+
 
 def _resolve_factory(spec: str | None):
     if not spec:
@@ -44,7 +46,7 @@ def _cmd_train(args) -> int:
         if not args.condition:
             raise SystemExit("--motion needs --condition C|D")
         motion = Path(args.motion).resolve()
-        spec = Path(args.spec).resolve() if args.spec else motion.with_name(motion.name.split(".")[0] + ".taskspec.npz")
+        spec = Path(args.spec).resolve() if args.spec else sibling(motion, "taskspec")
         if not args.spec and not spec.exists():
             raise SystemExit(f"no task spec given and {spec} does not exist: pass --spec")
         config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": args.condition}

@@ -97,10 +97,10 @@ def build_reference(motion: RobotMotion, spec: TaskSpec, name: str = "clip", fps
 
 
 def load_reference(motion_path, spec_path, name: str | None = None) -> PolicyReference:
-    from pathlib import Path
+    from roofopt.artifacts import stem_of
 
     return build_reference(RobotMotion.load(motion_path), TaskSpec.load(spec_path),
-                           name=name or Path(motion_path).name.split(".")[0])
+                           name=name or stem_of(motion_path))
 
 
 def standing_reference(ref: PolicyReference, duration_s: float = 12.0, frame: int = 0,

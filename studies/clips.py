@@ -20,12 +20,13 @@ _LIBRARY = re.compile(r"^(?P<motion>[a-z]+)_(?P<pitch>\d+)deg_rep(?P<rep>\d+)$")
 
 
 def _refined(log: Path, out: Path, variant: str) -> Clip:
+    from roofopt.artifacts import artifact_path, reference_path, stem_of
     from roofopt.motion import RobotMotion
     from roofopt.pipeline import annotation_path_for, ground_clip, load_annotation, run_clip
 
-    name = log.name.split(".")[0]
-    paths = {v: out / f"{name}.ref_{v}.npz" for v in "AMBC"}
-    spec = out / f"{name}.taskspec.npz"
+    name = stem_of(log)
+    paths = {v: reference_path(out, name, v) for v in "AMBC"}
+    spec = artifact_path(out, name, "taskspec")
     if not (all(p.exists() for p in paths.values()) and spec.exists()):
         outs, _ = run_clip(log, out / name)
         # best effort where the G1 cannot meet a request (unmet requests: meta["refinement"]["infeasible"])
