@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from roofopt import demonstrations  # noqa: E402
+from roofopt import synthetic  # noqa: E402
 from roofopt.metrics import task_metrics  # noqa: E402
 from roofopt.motion import RobotMotion  # noqa: E402
 from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for  # noqa: E402
@@ -60,7 +60,7 @@ def main(argv=None):
 
     # A synthetic nailgun demonstration long enough for the clip (seed 0, 17 deg, rep 1).
     with tempfile.TemporaryDirectory() as tmp:
-        demo = demonstrations.generate_clip("nailgun", 17.0, 1, seed=0)
+        demo = synthetic.generate_clip("nailgun", 17.0, 1, seed=0)
         log, ann_path = demo.write(tmp)
         outs, _ = run_clip(log, tmp)
         full = RobotMotion.load(outs.registered)

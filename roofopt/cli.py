@@ -217,14 +217,14 @@ def _cmd_retarget(args) -> int:
 
 
 def _cmd_generate(args) -> int:
-    from . import demonstrations
+    from . import synthetic
 
     argv = ["--out", args.out, "--seed", str(args.seed)]
     if args.library:
         argv.append("--library")
     if args.tasks:
         argv.append("--tasks")
-    return demonstrations.main(argv) or 0
+    return synthetic.main(argv) or 0
 
 
 def build_parser() -> argparse.ArgumentParser:

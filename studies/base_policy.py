@@ -64,7 +64,7 @@ def ppo_settings():
 
 
 def library_names() -> list[str]:
-    from roofopt.demonstrations import MOTION_TYPES, library_clip_name
+    from roofopt.synthetic import MOTION_TYPES, library_clip_name
 
     return [library_clip_name(m, p, 1) for m in MOTION_TYPES for p in PITCHES]
 

@@ -45,7 +45,7 @@ FLAT_PITCH, ROOF_PITCH = 1, 12
 
 def jobs(seeds, budget, minutes, runs: Path, train_types=TRAIN_TYPES) -> tuple[list, dict]:
     from clips import library_clip, try_clips
-    from roofopt.demonstrations import library_clip_name
+    from roofopt.synthetic import library_clip_name
 
     train, skipped = try_clips([library_clip_name(m, FLAT_PITCH, 1) for m in train_types],
                                lambda n: library_clip(n, runs, "A"))
@@ -63,7 +63,7 @@ PUSHING_D_W_M = 0.185
 
 def pure_rl_jobs(seeds, budget, minutes, runs: Path, episodes: int) -> list:
     from clips import library_clip, task_clip
-    from roofopt.demonstrations import library_clip_name
+    from roofopt.synthetic import library_clip_name
     from roofopt_rl.reference import load_reference
 
     lateral = library_clip(library_clip_name("lateral", ROOF_PITCH, 1), runs)

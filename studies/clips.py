@@ -39,7 +39,7 @@ def _refined(log: Path, out: Path, variant: str) -> Clip:
 
 
 def library_clip(name: str, runs: Path, variant: str = "C") -> Clip:
-    from roofopt.demonstrations import generate_library
+    from roofopt.synthetic import generate_library
 
     m = _LIBRARY.match(name)
     if m is None:
@@ -55,7 +55,7 @@ def library_clip(name: str, runs: Path, variant: str = "C") -> Clip:
 
 
 def task_clip(task: str, runs: Path, variant: str = "C") -> Clip:
-    from roofopt.demonstrations import generate_task_collection, task_clip_name
+    from roofopt.synthetic import generate_task_collection, task_clip_name
 
     name = task_clip_name(task)
     log = SHIPPED / f"{name}.txt.gz"

@@ -44,7 +44,7 @@ def _roof_count(clips) -> int:
 
 def jobs(motion_types, seeds, budget: str, minutes, runs: Path, slope_sets=tuple(SLOPE_SETS)) -> tuple[list, dict]:
     from clips import library_clip, try_clips
-    from roofopt.demonstrations import library_clip_name
+    from roofopt.synthetic import library_clip_name
     from roofopt_rl.learning import get_budget
 
     skipped: dict[str, str] = {}
@@ -117,7 +117,7 @@ def table2(results) -> list[dict]:
 def main(argv=None) -> int:
     import pandas as pd
 
-    from roofopt.demonstrations import MOTION_TYPES
+    from roofopt.synthetic import MOTION_TYPES
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     grid.add_common_args(ap)

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from roofopt import demonstrations  # noqa: E402
+from roofopt import synthetic  # noqa: E402
 from roofopt.atomic import atomic_write_text  # noqa: E402
 from roofopt.motion import RobotMotion  # noqa: E402
 from roofopt.pipeline import ground_clip, load_annotation, run_clip  # noqa: E402
@@ -54,7 +54,7 @@ def run(tasks, seed: int, solver: str = "banded", progress=print) -> pd.DataFram
     with tempfile.TemporaryDirectory() as tmp:
         for task in tasks:
             t0 = time.perf_counter()
-            demo = demonstrations.generate_task_clip(task, seed=seed)
+            demo = synthetic.generate_task_clip(task, seed=seed)
             log, ann_path = demo.write(tmp)
             outs, _ = run_clip(log, tmp)
             refs, spec, table = ground_clip(RobotMotion.load(outs.registered), load_annotation(ann_path),
@@ -81,7 +81,7 @@ def to_markdown(df: pd.DataFrame, header: list[str]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tasks", nargs="+", default=list(demonstrations.TASKS))
+    ap.add_argument("--tasks", nargs="+", default=list(synthetic.TASKS))
     ap.add_argument("--solver", default="banded")
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
     ap.add_argument("--json", action="store_true")
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     header = [
         "# Reference-level ablation A/M/B/C (SYNTHETIC data)",
         "",
-        f"- Data: synthetic task-semantic collection from `roofopt.demonstrations` v{demonstrations.GENERATOR_VERSION}, "
+        f"- Data: synthetic task-semantic collection from `{synthetic.GENERATOR}` v{synthetic.GENERATOR_VERSION}, "
         f"seed {args.seed}, tasks {', '.join(args.tasks)}; not the paper's recordings.",
         "- What is measured: the references themselves (no policy, no simulation): A registered raw, "
         "M one uniform vertical offset, B support terms, C support + work + mesh + knee terms.",

@@ -1,4 +1,4 @@
-"""Tests for roofopt.demonstrations: synthetic PICO demonstrations and their injected errors.
+"""Tests for roofopt.synthetic: synthetic PICO demonstrations and their injected errors.
 
 Two clips are generated (one library clip, the nailgun task clip) plus the kneeling task
 clip for the knee-contact check; the full library is never generated here.
@@ -15,10 +15,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from roofopt import demonstrations as D
+from roofopt import synthetic as D
 from roofopt.capture import load_capture
 from roofopt.geometry import Roof
 from roofopt.motion import SMPL24_JOINTS
+from roofopt.synthetic.capture_errors import _JUMP_CHAINS
+from roofopt.synthetic.catalog import _LIBRARY_DURATION_S
+from roofopt.synthetic.skeleton import _unit
 
 J = {name: i for i, name in enumerate(SMPL24_JOINTS)}
 SKEL = D.demonstrator_skeleton()
@@ -84,13 +87,13 @@ def test_forward_kinematics_keeps_every_bone_length_under_any_rotation():
 def test_two_link_ik_reaches_the_target_and_bends_toward_the_hint():
     rng = np.random.default_rng(5)
     root = rng.normal(size=(200, 3))
-    target = root + D._unit(rng.normal(size=(200, 3))) * rng.uniform(0.2, 0.8, (200, 1))
+    target = root + _unit(rng.normal(size=(200, 3))) * rng.uniform(0.2, 0.8, (200, 1))
     hint = rng.normal(size=(200, 3))
     mid, end = D.two_link_ik(root, target, 0.44, 0.42, hint)
     np.testing.assert_allclose(end, target, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(mid - root, axis=1), 0.44, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(end - mid, axis=1), 0.42, atol=1e-12)
-    u = D._unit(target - root)
+    u = _unit(target - root)
     out = (mid - root) - np.sum((mid - root) * u, axis=1, keepdims=True) * u
     assert np.all(np.sum(out * hint, axis=1) > 0)
 
@@ -138,7 +141,7 @@ def test_library_clip_has_the_papers_length_and_a_native_pico_rate(uphill):
 
 
 def test_every_library_duration_range_stays_inside_the_papers_356_to_809_frames():
-    for lo, hi in D._LIBRARY_DURATION_S.values():
+    for lo, hi in _LIBRARY_DURATION_S.values():
         assert 356 <= math.floor(lo * 30) + 1 and math.floor(hi * 30) + 1 <= 809
 
 
@@ -235,7 +238,7 @@ def test_tracking_jitter_and_jumps_have_the_documented_size(uphill):
     jumped = np.zeros(noise.shape[:2], bool)
     for jump in tr.jumps:
         k0, k1 = jump["frames"]
-        jumped[k0:k1, [J[n] for n in D._JUMP_CHAINS[jump["chain"]]]] = True
+        jumped[k0:k1, [J[n] for n in _JUMP_CHAINS[jump["chain"]]]] = True
     per_axis = np.array([noise[~jumped[:, j], j].std() for j in range(24)])     # std over x, y, z
     assert np.all(per_axis > 0.0025) and np.all(per_axis < 0.009)
     assert 1 <= len(tr.jumps) <= 3
