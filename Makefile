@@ -18,7 +18,7 @@ $(STAMP): requirements.txt pyproject.toml
 setup: $(STAMP)
 
 demo: setup
-	$(PY) -m roofopt.cli demo --out runs/demo
+	$(PY) -m roofopt demo --out runs/demo
 
 test: setup
 	$(PY) -m pytest

@@ -1,4 +1,9 @@
-"""Command line: ``roofopt demo | ingest | retarget | refine | metrics | inspect | generate``."""
+"""Command line: ``roofopt demo | ingest | retarget | refine | metrics | inspect | generate | rl ...``.
+
+``roofopt rl train | export | evaluate`` is the learning stage (``roofopt_rl.cli``); it is
+imported only when called, so the motion commands never load torch. ``python -m roofopt``
+is the same command.
+"""
 
 from __future__ import annotations
 
@@ -284,10 +289,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--library", action="store_true", help="the 81-clip multi-slope library")
     g.add_argument("--tasks", action="store_true", help="the task-semantic collection")
     g.set_defaults(func=_cmd_generate)
+
+    # listed for --help; main() hands everything after "rl" to roofopt_rl.cli's own parser
+    sub.add_parser("rl", help="learning: rl train | rl export | rl evaluate (roofopt rl --help)", add_help=False)
     return p
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if argv and argv[0] == "rl":
+        from roofopt_rl.cli import main as rl_main
+
+        return rl_main(argv[1:], prog="roofopt rl")
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

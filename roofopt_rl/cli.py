@@ -1,16 +1,19 @@
-"""Command line of the learning stage.
+"""Command line of the learning stage: ``roofopt rl train | export | evaluate``.
 
-    python -m roofopt_rl.cli train (--config CONFIG.json | --motion M.npz [--spec S.taskspec.npz] --condition C|D)
-                                   --budget smoke|cpu|paper --seed 42 --out DIR [--no-resume] [--json]
-                                   [--iterations N] [--time-limit S] [--env-factory MODULE:FUNC]
-    python -m roofopt_rl.cli export --run DIR --out actor.onnx [--metadata META.json]
-    python -m roofopt_rl.cli evaluate ...   (hook: forwards to roofopt_rl.evaluation.main)
+    roofopt rl train (--config CONFIG.json | --motion M.npz [--spec S.taskspec.npz] --condition C|D)
+                     [--recipe NAME] --budget smoke|cpu|paper --seed 42 --out DIR [--no-resume] [--json]
+                     [--iterations N] [--time-limit S] [--env-factory MODULE:FUNC]
+    roofopt rl export --run DIR --out actor.onnx [--metadata META.json]
+    roofopt rl evaluate --run DIR --motion M.npz --spec S.taskspec.npz [--episodes N] [--json]
 
-``--motion/--spec/--condition`` build the env config of ``roofopt_rl.env.make_vec_env``:
-``{"motions": [{"motion": <path>, "spec": <path>}], "condition": "C"|"D"}`` (C: reference-level
-correction only; D: plus the phase-gated execution-time semantic rewards); without
-``--spec`` the task spec is the motion's sibling ``<stem>.taskspec.npz`` (``roofopt``'s
-name for it). ``--config`` passes a JSON file's dict unchanged to the env factory.
+(``python -m roofopt_rl.cli ...`` is the same command.) ``--motion/--spec/--condition`` build
+the env config of ``roofopt_rl.env.make_vec_env``: ``{"motions": [{"motion": <path>, "spec":
+<path>}], "condition": "C"|"D"}`` (C: reference-level correction only; D: plus the
+phase-gated execution-time semantic rewards); without ``--spec`` the task spec is the
+motion's sibling ``<stem>.taskspec.npz``. ``--config`` passes a JSON file's dict to the env
+factory. ``--recipe NAME`` (``roofopt_rl.recipes``) trains with the recipe's env options
+(the config's own ``env`` entries win over the recipe's) and its PPO settings; the run's
+config.json records the recipe, so a resume under another recipe is refused.
 Exit codes: 0 done, 2 usage / missing piece, 1 other errors.
 """
 
@@ -50,6 +53,12 @@ def _cmd_train(args) -> int:
         if not args.spec and not spec.exists():
             raise SystemExit(f"no task spec given and {spec} does not exist: pass --spec")
         config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": args.condition}
+    settings = learning.PAPER_PPO
+    if args.recipe:
+        from roofopt_rl.recipes import recipe
+
+        env_over, settings = recipe(args.recipe)
+        config = {**config, "recipe": args.recipe, "env": {**env_over, **config.get("env", {})}}
     budget = learning.get_budget(args.budget)
     overrides = {}
     if args.iterations is not None:
@@ -59,7 +68,7 @@ def _cmd_train(args) -> int:
     if overrides:
         budget = dataclasses.replace(budget, **overrides)
     result = learning.train(config, budget, seed=args.seed, out_dir=args.out, resume=not args.no_resume,
-                            progress=not args.json, env_factory=_resolve_factory(args.env_factory))
+                            progress=not args.json, settings=settings, env_factory=_resolve_factory(args.env_factory))
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
@@ -81,30 +90,16 @@ def _cmd_export(args) -> int:
     return 0
 
 
-# ---- EVALUATION HOOK ---------------------------------------------------------------
-# `evaluate` belongs to the env engineer: it forwards its arguments to
-# `roofopt_rl.evaluation.main(argv: list[str]) -> int` once that module exists.
-def _cmd_evaluate(args) -> int:
-    return _evaluate(list(args.rest))
+def _evaluate(argv: list[str], prog: str) -> int:
+    from roofopt_rl import evaluation
+
+    return int(evaluation.main(argv, prog=f"{prog} evaluate") or 0)
 
 
-def _evaluate(argv: list[str]) -> int:
-    try:
-        evaluation = importlib.import_module("roofopt_rl.evaluation")
-    except ModuleNotFoundError as e:
-        if e.name != "roofopt_rl.evaluation":
-            raise
-        print("evaluate: roofopt_rl.evaluation is not written yet (the env engineer's part); "
-              "nothing was evaluated", file=sys.stderr)
-        return 2
-    if not hasattr(evaluation, "main"):
-        print("evaluate: roofopt_rl.evaluation has no main(argv)", file=sys.stderr)
-        return 2
-    return int(evaluation.main(argv) or 0)
+def build_parser(prog: str = "roofopt rl") -> argparse.ArgumentParser:
+    from roofopt_rl.recipes import RECIPES
 
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m roofopt_rl.cli", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train or resume a tracking policy")
@@ -113,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--motion", help="reference motion .npz")
     t.add_argument("--spec", help="with --motion: its TaskSpec .npz (default <stem>.taskspec.npz beside it)")
     t.add_argument("--condition", choices=("C", "D"), help="with --motion: C or D")
+    t.add_argument("--recipe", choices=sorted(RECIPES), help="env options and PPO settings of a named recipe "
+                                                            "(roofopt_rl.recipes; default: the paper's)")
     t.add_argument("--budget", default="smoke", choices=("smoke", "cpu", "paper"))
     t.add_argument("--seed", type=int, default=42)
     t.add_argument("--out", required=True, help="run directory (checkpoints, logs)")
@@ -132,17 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_export)
 
-    v = sub.add_parser("evaluate", help="evaluate a policy (hook: roofopt_rl.evaluation.main)", add_help=False)
-    v.add_argument("rest", nargs=argparse.REMAINDER)
-    v.set_defaults(func=_cmd_evaluate)
+    # listed for --help; main() hands its arguments to roofopt_rl.evaluation's own parser
+    sub.add_parser("evaluate", help="evaluate a trained policy on a reference (roofopt_rl.evaluation)", add_help=False)
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, prog: str = "roofopt rl") -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "evaluate":  # forwarded verbatim (argparse would claim its options)
-        return _evaluate(argv[1:])
-    args = build_parser().parse_args(argv)
+        return _evaluate(argv[1:], prog)
+    args = build_parser(prog).parse_args(argv)
     try:
         return args.func(args)
     except (FileNotFoundError, ValueError) as e:
@@ -151,4 +147,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="python -m roofopt_rl.cli"))

@@ -132,12 +132,12 @@ def run_env_config(run_dir) -> EnvConfig:
     return evaluation_config(config.get("env", {}), config.get("condition", "C"))
 
 
-def main(argv=None) -> int:
+def main(argv=None, prog: str = "roofopt rl evaluate") -> int:
     import argparse
 
     from .reference import load_reference
 
-    ap = argparse.ArgumentParser(prog="roofopt_rl evaluate", description=__doc__)
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__)
     ap.add_argument("--run", required=True, help="a training run directory")
     ap.add_argument("--motion", required=True)
     ap.add_argument("--spec", required=True)

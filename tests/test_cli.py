@@ -177,3 +177,15 @@ def test_ingest_of_a_missing_log_exits_2(capsys, tmp_path):
     rc, out, err = _run(capsys, ["ingest", path, "--out", tmp_path / "h.npz"])
     assert rc == 2 and out == ""
     assert str(path) in err
+
+
+def test_python_dash_m_roofopt_runs_the_command_and_its_rl_group():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    for argv, expect in ((["--help"], "generate"), (["rl", "--help"], "export"), (["rl", "train", "--help"], "--recipe")):
+        out = subprocess.run([sys.executable, "-m", "roofopt", *argv], capture_output=True, text=True, cwd=REPO,
+                             env=env, timeout=120)
+        assert out.returncode == 0 and expect in out.stdout, (argv, out.stderr[-500:])

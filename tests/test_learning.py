@@ -341,17 +341,32 @@ def test_cli_train_and_export(tmp_path, capsys):
     assert list(run.glob("checkpoints.old-*"))
 
 
-def test_cli_evaluate_hook(monkeypatch, capsys):
-    import sys
-    import types
+def test_cli_train_takes_a_recipes_env_and_ppo_settings(tmp_path, capsys):
+    from roofopt.cli import main
+    from roofopt_rl.recipes import RECIPES
 
-    from roofopt_rl import cli
+    run = tmp_path / "run"
+    (tmp_path / "m.npz").write_bytes(b"")
+    (tmp_path / "m.taskspec.npz").write_bytes(b"")
+    rc = main(["rl", "train", "--motion", tmp_path / "m.npz", "--condition", "C", "--recipe", "residual_ff_balance",
+               "--seed", "7", "--out", run, "--json", "--iterations", "1",
+               "--env-factory", f"{__name__}:make_fake_vec_env"])
+    assert rc == 0
+    capsys.readouterr()
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["recipe"] == "residual_ff_balance" and cfg["env"] == RECIPES["residual_ff_balance"][0]
+    model, _ = learning.load(run)
+    # the recipe's initial action std (log -1.2), not the paper's (log 0): one PPO step moves it by < 0.1
+    assert float(model.policy.log_std.mean()) == pytest.approx(-1.2, abs=0.1)
+    with pytest.raises(SystemExit):
+        main(["rl", "train", "--motion", tmp_path / "m.npz", "--condition", "C", "--recipe", "nope", "--out", run])
+
+
+def test_cli_evaluate_forwards_its_arguments(monkeypatch):
+    from roofopt.cli import main
+    from roofopt_rl import evaluation
 
     seen = {}
-    fake = types.SimpleNamespace(main=lambda argv: seen.setdefault("argv", argv) and 0)
-    monkeypatch.setitem(sys.modules, "roofopt_rl.evaluation", fake)
-    assert cli.main(["evaluate", "--run", "x", "--episodes", "2"]) == 0
-    assert seen["argv"] == ["--run", "x", "--episodes", "2"]
-    monkeypatch.setitem(sys.modules, "roofopt_rl.evaluation", None)  # as if the module were absent
-    assert cli.main(["evaluate", "--run", "x"]) == 2
-    assert "not written yet" in capsys.readouterr().err
+    monkeypatch.setattr(evaluation, "main", lambda argv, prog: seen.update(argv=argv, prog=prog) or 0)
+    assert main(["rl", "evaluate", "--run", "x", "--episodes", "2"]) == 0
+    assert seen == {"argv": ["--run", "x", "--episodes", "2"], "prog": "roofopt rl evaluate"}
