@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from .artifacts import artifact_path, reference_path, stem_of
+from .artifacts import artifact_path, beyondmimic_path, reference_path, stem_of
 from .atomic import atomic_write_text
 
 
@@ -45,6 +45,8 @@ class _Progress:
 
 
 METRIC_KEYS = ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success")
+# The corrected variants, each also written as a 50 Hz BeyondMimic motion file (A is the raw registration).
+BEYONDMIMIC_VARIANTS = ("M", "B", "C")
 
 
 def ablation_markdown(table: dict, header: str) -> str:
@@ -60,8 +62,10 @@ def ablation_markdown(table: dict, header: str) -> str:
 
 def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver: str, html: bool, prog,
                      on_infeasible: str = "raise") -> dict:
-    """Variants A/M/B/C, task spec, metrics table, plots and (optionally) the HTML view."""
+    """Variants A/M/B/C, their 50 Hz BeyondMimic files, task spec, metrics table, plots and
+    (optionally) the HTML view."""
     from . import inspection
+    from .kinematics import to_tracking_reference
     from .pipeline import ground_clip, roof_of
 
     prog("refine", 0, 1)
@@ -71,6 +75,10 @@ def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver
     paths = {"task_spec": str(spec.save(artifact_path(outs_dir, stem, "taskspec")))}
     for name, m in refs.items():
         paths[f"reference_{name}"] = str(m.save(reference_path(outs_dir, stem, name)))
+    for name in BEYONDMIMIC_VARIANTS:
+        ref50 = to_tracking_reference(refs[name], fps=50.0)
+        ref50.meta["variant"] = name
+        paths[f"beyondmimic50_{name}"] = str(ref50.save(beyondmimic_path(outs_dir, stem, name)))
     synthetic = bool(motion.meta.get("synthetic"))
     header = (f"# Reference-level ablation, {stem} ({'SYNTHETIC data' if synthetic else 'recorded data'}; "
               f"task {spec.task}, target clearance {'-' if spec.d_w_m is None else f'{100 * spec.d_w_m:.1f} cm'})\n\n"

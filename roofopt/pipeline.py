@@ -18,7 +18,7 @@ from .artifacts import artifact_path, sibling, stem_of
 from .atomic import atomic_write_text
 from .capture import load_capture
 from .geometry import Roof
-from .kinematics import shared_kinematics, to_tracking_reference
+from .kinematics import shared_kinematics
 from .motion import HumanMotion, RobotMotion
 from .registration import apply_registration, register
 from .retargeting import RetargetConfig, retarget
@@ -88,7 +88,6 @@ class ClipOutputs:
     human: Path
     retargeted: Path
     registered: Path
-    tracking_50hz: Path
     report: Path
 
 
@@ -118,8 +117,7 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
                           float(ann["registration"]["lateral_offset_m"]))
     reg.meta["task"] = ann.get("task")
     reg.meta["annotation"] = str(ann_path.resolve())
-    ref50 = to_tracking_reference(reg, fps=50.0)
-    timings["register_and_resample_s"] = time.perf_counter() - t
+    timings["register_s"] = time.perf_counter() - t
     say("register", 1, 1)
 
     stem = stem_of(ann_path)
@@ -128,7 +126,6 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
         human=human.save(artifact_path(out_dir, stem, "human")),
         retargeted=res.motion.save(artifact_path(out_dir, stem, "retargeted")),
         registered=reg.save(artifact_path(out_dir, stem, "registered")),
-        tracking_50hz=ref50.save(out_dir / f"{stem}.tracking50.npz"),
         report=artifact_path(out_dir, stem, "report"),
     )
     feet = initial_foot_points(reg, frames=reg.num_frames)

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from roofopt.cli import METRIC_KEYS, main
+from roofopt.kinematics import to_tracking_reference
 from roofopt.metrics import task_metrics
 from roofopt.motion import RobotMotion
 from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
@@ -80,10 +81,12 @@ def test_metrics_text_output_lists_each_metric(capsys, outs):
 def test_metrics_on_a_bad_motion_path_exits_2_with_an_error(capsys, outs, tmp_path, which):
     path = {"missing": tmp_path / "no_such_motion.npz",
             "human_motion": outs.human,
-            "tracking_reference": outs.tracking_50hz,
+            "tracking_reference": tmp_path / "r.npz",
             "not_an_npz": tmp_path / "notes.npz"}[which]
     if which == "not_an_npz":
         path.write_text("this is not a motion\n")
+    if which == "tracking_reference":
+        to_tracking_reference(RobotMotion.load(outs.registered), fps=50.0).save(path)
     rc, out, err = _run(capsys, ["metrics", path, "--annotation", ANN, "--json"])
     assert rc == 2
     assert out == ""
@@ -189,3 +192,26 @@ def test_python_dash_m_roofopt_runs_the_command_and_its_rl_group():
         out = subprocess.run([sys.executable, "-m", "roofopt", *argv], capture_output=True, text=True, cwd=REPO,
                              env=env, timeout=120)
         assert out.returncode == 0 and expect in out.stdout, (argv, out.stderr[-500:])
+
+
+def test_refine_writes_a_beyondmimic_file_per_corrected_variant(capsys, outs, tmp_path):
+    import numpy as np
+
+    rc, out, _ = _run(capsys, ["refine", outs.registered, "--annotation", ANN, "--out", tmp_path, "--json"])
+    assert rc == 0
+    written = json.loads(out)["outputs"]
+    assert sorted(k for k in written if k.startswith("beyondmimic50_")) == ["beyondmimic50_B", "beyondmimic50_C",
+                                                                          "beyondmimic50_M"]
+    path = tmp_path / "nailgun_17deg.C.beyondmimic50.npz"
+    assert written["beyondmimic50_C"] == str(path)
+    z = np.load(path)
+    # what BeyondMimic's MotionLoader reads; names beside them, to map bodies and joints by name
+    for key in ("fps", "joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w",
+                "joint_names", "body_names"):
+        assert key in z.files, key
+    assert float(z["fps"]) == 50.0
+    # made from the refined C, not the registered motion: both ends are frames of C
+    ref_c, registered = RobotMotion.load(tmp_path / "nailgun_17deg.ref_C.npz"), RobotMotion.load(outs.registered)
+    np.testing.assert_allclose(z["joint_pos"][[0, -1]], ref_c.joint_pos[[0, -1]], atol=1e-9)
+    assert np.abs(ref_c.joint_pos - registered.joint_pos).max() > 1e-3
+    assert not (tmp_path / "nailgun_17deg.A.beyondmimic50.npz").exists()

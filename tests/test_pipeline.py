@@ -12,7 +12,7 @@ import pytest
 
 from roofopt import g1
 from roofopt.geometry import Roof
-from roofopt.kinematics import shared_kinematics
+from roofopt.kinematics import shared_kinematics, to_tracking_reference
 from roofopt.motion import HumanMotion, RobotMotion, TrackingReference
 from roofopt.pipeline import run_clip
 
@@ -60,7 +60,7 @@ def _first_frame_points(motion: RobotMotion):
 def test_run_clip_writes_every_artifact_and_they_load_back(clip_run):
     out, outs, report = clip_run
     paths = {"human": outs.human, "retargeted": outs.retargeted, "registered": outs.registered,
-             "tracking_50hz": outs.tracking_50hz, "report": outs.report}
+             "report": outs.report}
     for name, p in paths.items():
         assert p.is_file(), f"{name} artifact {p} was not written"
         assert p.parent == out
@@ -68,7 +68,6 @@ def test_run_clip_writes_every_artifact_and_they_load_back(clip_run):
     assert isinstance(HumanMotion.load(outs.human), HumanMotion)
     assert isinstance(RobotMotion.load(outs.retargeted), RobotMotion)
     assert isinstance(RobotMotion.load(outs.registered), RobotMotion)
-    assert isinstance(TrackingReference.load(outs.tracking_50hz), TrackingReference)
     # each artifact refuses to be loaded as another kind
     with pytest.raises(ValueError, match="not a RobotMotion"):
         RobotMotion.load(outs.human)
@@ -159,8 +158,8 @@ def test_registered_initial_heading_is_uphill(registered, roof):
 
 # ----------------------------------------------------------------------------- 50 Hz reference
 
-def test_tracking_reference_at_50hz_with_names(clip_run, registered):
-    ref = TrackingReference.load(clip_run[1].tracking_50hz)
+def test_tracking_reference_at_50hz_with_names(registered, tmp_path):
+    ref = TrackingReference.load(to_tracking_reference(registered, fps=50.0).save(tmp_path / "r.npz"))
     expected = int(math.floor(registered.duration_s * 50.0 + 1e-9)) + 1
     assert expected == 571
     assert ref.fps == 50.0
