@@ -7,7 +7,7 @@ models, threads and N, no Python terms) as substeps/s, the ratio (policy steps x
 decimation) / raw substeps, and SB3 PPO end to end at 64 environments.
 
 Usage: python benchmarks/bench_env.py [--seconds 5] [--no-ppo] [--json]
-Goal (issue 4): >= 0.8 of raw physics at 64 envs; PPO >= half of the env's rate.
+Goal: >= 0.8 of raw physics at 64 envs; PPO >= half of the env's rate.
 """
 
 import argparse
@@ -22,6 +22,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _calibration import Calibration  # noqa: E402
 
 
 def demo_reference():
@@ -69,7 +72,8 @@ class _RecordingRunner:
 def raw_rate(env, seconds, steps=60):
     """Raw physics of the same scene on the same states: records the initial states and
     controls of ``steps`` env steps (random actions, resets included), then times
-    mujoco.rollout alone on exactly those inputs, same models and threads."""
+    mujoco.rollout alone on exactly those inputs, same models and threads.
+    Returns (substeps/s, the env's decimation: the substeps per policy step it rolled out)."""
     core = env.core
     rec = _RecordingRunner(core.runner, steps)
     core.runner = rec
@@ -87,7 +91,7 @@ def raw_rate(env, seconds, steps=60):
                             skip_checks=True, state=out, sensordata=sens)
         substeps += n * nstep
         k += 1
-    return substeps / (time.perf_counter() - t0)
+    return substeps / (time.perf_counter() - t0), decimation
 
 
 def ppo_rate(ref, n, seconds, nthread):
@@ -123,13 +127,15 @@ def main(argv=None):
     ap.add_argument("--no-ppo", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
     say = (lambda *a: None) if args.json else print
     ref = demo_reference()
-    result = {"benchmark": "env", "synthetic": True, "nthread": args.nthread, "decimation": 4, "envs": {}}
+    result = {"benchmark": "env", "synthetic": True, "nthread": args.nthread, "envs": {}}
     for n in (1, 16, 64):
         rate, env = env_rate(ref, n, args.seconds, args.nthread)
-        raw = raw_rate(env, args.seconds)
-        ratio = rate * 4 / raw
+        raw, decimation = raw_rate(env, args.seconds)
+        result["decimation"] = decimation
+        ratio = rate * decimation / raw
         result["envs"][str(n)] = {"policy_steps_per_s": rate, "raw_substeps_per_s": raw, "ratio_to_raw": ratio}
         say(f"{n:3d} envs: {rate:8.0f} policy steps/s, raw physics {raw:8.0f} substeps/s, ratio {ratio:.2f}")
     if not args.no_ppo:
@@ -138,6 +144,7 @@ def main(argv=None):
         result["ppo_64"] = {"steps_per_s": ppo, "ratio_to_env": ppo / env64}
         say(f"PPO end to end at 64 envs: {ppo:.0f} steps/s = {ppo / env64:.2f} of the env's rate")
     result["goal_ratio_to_raw_at_64"] = 0.8
+    result["calibration"] = calibration.finish()
     print(json.dumps(result))
 
 

@@ -27,6 +27,9 @@ from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _calibration import Calibration  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -80,6 +83,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
 
     roof = Roof.platform(17.0, edge_x_m=0.6)
     results = {}
@@ -113,6 +117,7 @@ def main(argv=None):
         for name, r in results.items():
             print(f"  {name:18s} {r['steps_per_s_median']:8.0f} steps/s (min {r['steps_per_s_min']:.0f}),"
                   f" {r['mean_contacts']:5.1f} contacts, base z {r['base_height_m']:.3f} m")
+    result["calibration"] = calibration.finish()
     print(json.dumps(result))
 
 

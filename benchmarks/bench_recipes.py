@@ -1,4 +1,4 @@
-"""Samples to "stand 10 s without a fall" for the learning recipes of issue 7, measured in one run.
+"""Samples to "stand 10 s without a fall" for the learning recipes, measured in one run.
 
 The criterion's reference is the first frame of the refined synthetic nailgun clip held
 still for 12 s (roofopt_rl.reference.standing_reference) on its roof. Each recipe trains
@@ -19,7 +19,7 @@ after the same number of transitions (``--eval-every`` PPO iterations' worth).
 
 Usage: python benchmarks/bench_recipes.py [--minutes 0.45] [--recipes ...] [--learners ppo sac tqc] [--json]
 (the default budget keeps the whole benchmark under 2 minutes and shows little; the
-figures quoted in the README and issue notes come from --minutes 2 and 3).
+figures quoted in the README come from --minutes 2 and 3).
 """
 
 import argparse
@@ -34,6 +34,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _calibration import Calibration  # noqa: E402
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from roofopt_rl.recipes import RECIPES, evaluation_config, recipe  # noqa: E402
@@ -133,6 +136,7 @@ def main(argv=None) -> int:
     ap.add_argument("--learners", nargs="+", default=["ppo"], choices=["ppo", "sac", "tqc"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
     ref = standing_reference(demo_reference(), 12.0)
     t0 = time.perf_counter()
     rows = []
@@ -157,6 +161,7 @@ def main(argv=None) -> int:
         out["best_survival_ratio_vs_paper_scratch"] = {
             f"{r['recipe']}/{r['learner']}": round(r["best_survival_s"] / max(base["best_survival_s"], 1e-9), 2)
             for r in rows}
+    out["calibration"] = calibration.finish()
     print(json.dumps(out))
     return 0
 

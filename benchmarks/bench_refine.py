@@ -3,7 +3,7 @@ solver's convergence, and agreement with a general NLP solver on a small clip.
 
 Usage: python benchmarks/bench_refine.py [--repeats N] [--reference-frames N] [--ipopt] [--json]
 Prints a table, and one JSON object on the last line.
-Goal (issue 3): a 600-frame clip refined in at most 1 s median on one core.
+Goal: a 600-frame clip refined in at most 1 s median on one core.
 """
 
 import os
@@ -23,6 +23,9 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _calibration import Calibration  # noqa: E402
 
 from roofopt import synthetic  # noqa: E402
 from roofopt.metrics import task_metrics  # noqa: E402
@@ -56,6 +59,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
     say = (lambda *a: None) if args.json else print
 
     # A synthetic nailgun demonstration long enough for the clip (seed 0, 17 deg, rep 1).
@@ -139,6 +143,7 @@ def main(argv=None):
         "reference": table,
         "cores": 1,
     }
+    result["calibration"] = calibration.finish()
     print(json.dumps(result))
 
 

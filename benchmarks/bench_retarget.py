@@ -2,7 +2,7 @@
 
 Usage: python benchmarks/bench_retarget.py [--clip LOG] [--repeats N] [--json]
 Prints a table, and one JSON object on the last line.
-Goal (issue 2): >= 150 frames/s on one core (GMR reports 35-70 frames/s).
+Goal: >= 150 frames/s on one core (GMR reports 35-70 frames/s).
 """
 
 import os
@@ -20,6 +20,9 @@ from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _calibration import Calibration  # noqa: E402
 
 from roofopt.capture import load_capture  # noqa: E402
 from roofopt.retargeting import RetargetConfig, retarget  # noqa: E402
@@ -35,6 +38,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
 
     human = load_capture(args.clip, fps=30.0)
     retarget(human, RetargetConfig())  # warm-up: model load, caches
@@ -62,6 +66,7 @@ def main(argv=None):
               f" goal 150 -> ratio {result['ratio_to_goal']:.2f}")
         for g, e in result["keypoint_error_mm"].items():
             print(f"  {g:6s} keypoint error mean {e['mean']:.1f} mm, max {e['max']:.1f} mm")
+    result["calibration"] = calibration.finish()
     print(json.dumps(result))
 
 

@@ -22,6 +22,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _calibration import Calibration  # noqa: E402
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
@@ -72,6 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default=None, help="warp device (default: cuda if present, else cpu)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
     ref = demo_reference()
     device = args.device or ("cuda" if cuda else "cpu")
     out = {"benchmark": "warp_backend", "synthetic": True, "warp_device": device,
@@ -86,6 +90,7 @@ def main(argv=None) -> int:
         print(f"warp ({device}, {args.envs} envs): {out['warp_steps_per_s']:.0f} policy steps/s; "
               f"cpu ({args.cpu_envs} envs): {out['cpu_steps_per_s']:.0f}; agreement over "
               f"{out['agreement']['steps']} steps: max |d body pos| {out['agreement']['max_body_pos_diff_m']:.2e} m")
+    out["calibration"] = calibration.finish()
     print(json.dumps(out))
     return 0
 
