@@ -5,9 +5,9 @@ other work); a figure means something only next to how fast the machine ran fixe
 at the time. Two fixed kernels, each timed ``repeats`` times at the start and at the end
 of a benchmark (median seconds), plus the 1-minute load average:
 
-- ``python_loop_s``: a pure-Python loop of 10^6 iterations (interpreter speed: what the
+- ``python_loop_s``: a pure-Python loop of 2 x 10^6 iterations (interpreter speed: what the
   env's Python terms and the retargeting loop depend on);
-- ``numpy_sort_s``: sorting 2^20 seeded float64 numbers (one core of numpy: memory and
+- ``numpy_sort_s``: sorting 2^22 seeded float64 numbers (one core of numpy: memory and
   vectorized code).
 
 Divide a figure in seconds by the calibration, or multiply a rate by it, to compare runs.
@@ -22,12 +22,12 @@ import time
 
 import numpy as np
 
-_DATA = np.random.default_rng(0).random(1 << 20)
+_DATA = np.random.default_rng(0).random(1 << 22)
 
 
 def _python_loop() -> int:
     s = 0
-    for i in range(1_000_000):
+    for i in range(2_000_000):
         s += i * i % 7
     return s
 
