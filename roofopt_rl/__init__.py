@@ -1,1 +1,1 @@
-"""roofopt_rl: simulation, learning and deployment of G1 tracking policies (later issues)."""
+"""roofopt_rl: simulation, learning and deployment of G1 tracking policies."""

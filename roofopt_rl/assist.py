@@ -1,7 +1,7 @@
 """An assistive hoist for training: a spring-damper that holds the pelvis near the reference.
 
-The physical tests hang the G1 from a hoist; in simulation the same idea is a curriculum
-(issue 7): at the start of training a wrench on the pelvis pulls it toward the
+The physical tests hang the G1 from a hoist; in simulation the same idea is a curriculum:
+at the start of training a wrench on the pelvis pulls it toward the
 reference pelvis pose, so that the policy sees whole clips and learns the joint-level
 tracking before it has learned balance; the wrench fades out as the policy stops
 falling. It is a training aid only: the environment never applies it in evaluation, and

@@ -1,4 +1,4 @@
-"""A designed ankle balance layer under residual actions (issue 7's sample-efficiency options).
+"""A designed ankle balance layer under residual actions (one of the sample-efficiency options).
 
 Why: with ``action_mode="reference_residual"`` and feedforward, a = 0 holds the reference
 posture against gravity but not balance: the robot falls about its ankles like an

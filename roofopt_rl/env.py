@@ -392,7 +392,7 @@ class TrackingCore:
         self.prev_action = self.action.copy()
         self.action = np.clip(np.asarray(action, float).reshape(self.N, self.J), -cfg.action_clip, cfg.action_clip)
         if cfg.action_mode == "reference_residual":
-            # a = 0 follows the reference's joints (+ feedforward): a sample-efficiency option, issue 7
+            # a = 0 follows the reference's joints (+ feedforward): a sample-efficiency option
             base = self.residual_base[self.clip_id, np.minimum(self.frame + 1, self.ref_len[self.clip_id] - 1)]
         else:   # the paper's: offsets on the default pose
             base = info.default_joint_pos

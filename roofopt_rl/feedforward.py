@@ -1,4 +1,4 @@
-"""Feedforward joint targets that make the G1's soft PD hold the reference (issue 7).
+"""Feedforward joint targets that make the G1's soft PD hold the reference.
 
 The position actuators are soft (kp = J w^2 at 10 Hz: 28.5 N m/rad at the ankles and
 the waist pitch, 14.3 at the shoulders), so a target equal to the reference joint angle

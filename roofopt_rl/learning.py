@@ -498,10 +498,8 @@ class TrainResult:
 
 
 def _default_env_factory() -> EnvFactory:
-    try:
-        from roofopt_rl.env import make_vec_env
-    except ImportError as e:  # pragma: no cover - depends on the env landing
-        raise ImportError("roofopt_rl.env.make_vec_env is not available yet; pass env_factory=") from e
+    from roofopt_rl.env import make_vec_env
+
     return make_vec_env
 
 

@@ -1,4 +1,4 @@
-"""Named learning recipes of issue 7: environment options and PPO settings, in one place.
+"""Named learning recipes: environment options and PPO settings, in one place.
 
 A recipe is (env overrides for ``EnvConfig``, PPO-settings overrides on the paper's).
 The benchmark ``benchmarks/bench_recipes.py`` compares them; ``studies/nailgun_policy.py

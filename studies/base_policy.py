@@ -1,4 +1,4 @@
-"""The base tracking policy (issue 7): trained across sessions, committed under models/base_policy/.
+"""The base tracking policy: trained across sessions, committed under models/base_policy/.
 
 A general G1 tracking policy on the SYNTHETIC multi-slope library (every motion type at
 9, 17 and 25 deg, repetition 1: 27 clips on 6 roofs), trained by roofopt_rl.learning with

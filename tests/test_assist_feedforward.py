@@ -1,4 +1,4 @@
-"""The training hoist, the feedforward residual base and the multi-roof VecEnv (issue 7)."""
+"""The training hoist, the feedforward residual base and the multi-roof VecEnv."""
 
 
 import mujoco

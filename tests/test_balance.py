@@ -1,4 +1,4 @@
-"""The ankle-CoM / posture balance layer under residual actions (roofopt_rl.balance, issue 7)."""
+"""The ankle-CoM / posture balance layer under residual actions (roofopt_rl.balance)."""
 
 import mujoco
 import numpy as np
