@@ -31,7 +31,7 @@ def demo_reference():
     """The shipped synthetic nailgun clip, refined (variant C), at 50 Hz."""
     from roofopt.motion import RobotMotion
     from roofopt.pipeline import ground_clip, load_annotation, run_clip
-    from roofopt_rl.reference import build_reference
+    from roofopt_rl.tasks.tracking.reference import build_reference
 
     clip = ROOT / "data" / "synthetic" / "nailgun_17deg.txt.gz"
     with tempfile.TemporaryDirectory() as tmp:
@@ -42,7 +42,7 @@ def demo_reference():
 
 
 def env_rate(ref, n, seconds, nthread):
-    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
     env = TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0)
     env.reset()
@@ -99,9 +99,9 @@ def ppo_rate(ref, n, seconds, nthread):
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from roofopt_rl.env import EnvConfig, TrackingVecEnv
-    from roofopt_rl.learning import CPU, PAPER_PPO, RslPPO, wrap_env
-    from roofopt_rl.policy import AsymmetricActorCriticPolicy
+    from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.learn.learning import CPU, PAPER_PPO, RslPPO, wrap_env
+    from roofopt_rl.learn.policy import AsymmetricActorCriticPolicy
 
     torch.set_num_threads(CPU.torch_threads)  # as the cpu budget runs it
     venv = wrap_env(TrackingVecEnv([ref], n, EnvConfig(nthread=nthread), seed=0))

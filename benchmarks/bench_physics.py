@@ -35,7 +35,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from roofopt.geometry import Roof  # noqa: E402
-from roofopt_rl import scene  # noqa: E402
+from roofopt_rl.sim import scene  # noqa: E402
 
 DECIMATION = 4
 ANKLE_KP_RAD_PER_M, ANKLE_KD_RAD_PER_MPS = 15.0, 2.0

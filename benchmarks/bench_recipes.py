@@ -1,18 +1,18 @@
 """Samples to "stand 10 s without a fall" for the learning recipes, measured in one run.
 
 The criterion's reference is the first frame of the refined synthetic nailgun clip held
-still for 12 s (roofopt_rl.reference.standing_reference) on its roof. Each recipe trains
+still for 12 s (roofopt_rl.tasks.tracking.reference.standing_reference) on its roof. Each recipe trains
 PPO (the paper's settings, 64 envs x 24 steps) from scratch on it; every ``--eval-every``
 iterations a deterministic episode from frame 0 (no noise, pushes, delay, hoist) measures
 how long the robot stays up. Reported per recipe: environment steps and training
 wall-clock when the episode first lasted >= 10 s (null if never within the budget), and
 the longest survival seen.
 
-Recipes: roofopt_rl.recipes. Each recipe's a = 0 survival (its controller without any
+Recipes: roofopt_rl.learn.recipes. Each recipe's a = 0 survival (its controller without any
 learning) is reported too: the balance layer alone stands the criterion's 10 s.
 
-Learners (``--learners``): ppo (the paper's settings, roofopt_rl.learning) and the
-off-policy sac / tqc of roofopt_rl.offpolicy (16 envs, one gradient step of 256 per 16
+Learners (``--learners``): ppo (the paper's settings, roofopt_rl.learn.learning) and the
+off-policy sac / tqc of roofopt_rl.learn.offpolicy (16 envs, one gradient step of 256 per 16
 transitions, actor observation only, actions in +-1 action scales), each on the recipe's
 env options (the PPO settings of a recipe apply to PPO only). All learners are evaluated
 after the same number of transitions (``--eval-every`` PPO iterations' worth).
@@ -39,22 +39,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _calibration import Calibration  # noqa: E402
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from roofopt_rl.recipes import RECIPES, evaluation_config, recipe  # noqa: E402
+from roofopt_rl.learn.recipes import RECIPES, evaluation_config, recipe  # noqa: E402
 
 CRITERION_S = 10.0
 DEFAULT_RECIPES = ("paper_scratch", "residual_ff", "residual_ff_balance")
 
 
 def survival_s(policy, ref, env_over) -> float:
-    from roofopt_rl.evaluation import rollout_policy
+    from roofopt_rl.learn.evaluation import rollout_policy
 
     motions, _ = rollout_policy(policy, ref, 1, evaluation_config(env_over))
     return (motions[0].num_frames - 1) / ref.fps
 
 
 def run_recipe(name, ref, minutes, eval_every, num_envs, out: Path, seed=0) -> dict:
-    from roofopt_rl import learning
-    from roofopt_rl.env import TrackingVecEnv, env_config_from_dict
+    from roofopt_rl.learn import learning
+    from roofopt_rl.tasks.tracking.env import TrackingVecEnv, env_config_from_dict
 
     env_over, settings = recipe(name)
     zero = survival_s(lambda obs: np.zeros((len(obs), 29), np.float32), ref, env_over)
@@ -96,8 +96,8 @@ def summary(name, learner, curve, hit, best, zero, wall) -> dict:
 def run_offpolicy(name, learner, ref, minutes, eval_steps, seed=0) -> dict:
     """SAC / TQC on recipe ``name``'s env options: train ``eval_steps`` transitions (or until
     the wall-clock budget is spent), evaluate, repeat."""
-    from roofopt_rl import offpolicy
-    from roofopt_rl.env import TrackingVecEnv, env_config_from_dict
+    from roofopt_rl.learn import offpolicy
+    from roofopt_rl.tasks.tracking.env import TrackingVecEnv, env_config_from_dict
 
     env_over, _ = recipe(name)
     zero = survival_s(lambda obs: np.zeros((len(obs), 29), np.float32), ref, env_over)
@@ -125,7 +125,7 @@ def run_offpolicy(name, learner, ref, minutes, eval_steps, seed=0) -> dict:
 
 def main(argv=None) -> int:
     from bench_env import demo_reference
-    from roofopt_rl.reference import standing_reference
+    from roofopt_rl.tasks.tracking.reference import standing_reference
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=0.45, help="training wall-clock per recipe")

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def rate(ref, n, backend, seconds, device=None):
-    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
     env = TrackingVecEnv([ref], n, EnvConfig(condition="D", backend=backend, warp_device=device), seed=0)
     env.reset()
@@ -43,7 +43,7 @@ def rate(ref, n, backend, seconds, device=None):
 
 
 def agreement(ref, n, steps, device=None):
-    from roofopt_rl.env import EnvConfig, TrackingCore
+    from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingCore
 
     cores = [TrackingCore([ref], n, EnvConfig(condition="D", backend=b, warp_device=device), seed=3)
              for b in ("cpu", "warp")]

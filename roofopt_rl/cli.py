@@ -7,11 +7,11 @@
     roofopt rl evaluate --run DIR --motion M.npz --spec S.taskspec.npz [--episodes N] [--json]
 
 (``python -m roofopt_rl.cli ...`` is the same command.) ``--motion/--spec/--condition`` build
-the env config of ``roofopt_rl.env.make_vec_env``: ``{"motions": [{"motion": <path>, "spec":
+the env config of ``roofopt_rl.tasks.tracking.env.make_vec_env``: ``{"motions": [{"motion": <path>, "spec":
 <path>}], "condition": "C"|"D"}`` (C: reference-level correction only; D: plus the
 phase-gated execution-time semantic rewards); without ``--spec`` the task spec is the
 motion's sibling ``<stem>.taskspec.npz``. ``--config`` passes a JSON file's dict to the env
-factory. ``--recipe NAME`` (``roofopt_rl.recipes``) trains with the recipe's env options
+factory. ``--recipe NAME`` (``roofopt_rl.learn.recipes``) trains with the recipe's env options
 (the config's own ``env`` entries win over the recipe's) and its PPO settings; the run's
 config.json records the recipe, so a resume under another recipe is refused.
 Exit codes: 0 done, 2 usage / missing piece, 1 other errors.
@@ -39,7 +39,7 @@ def _resolve_factory(spec: str | None):
 
 
 def _cmd_train(args) -> int:
-    from roofopt_rl import learning
+    from roofopt_rl.learn import learning
 
     if args.config:
         config = json.loads(Path(args.config).read_text())
@@ -55,7 +55,7 @@ def _cmd_train(args) -> int:
         config = {"motions": [{"motion": str(motion), "spec": str(spec)}], "condition": args.condition}
     settings = learning.PAPER_PPO
     if args.recipe:
-        from roofopt_rl.recipes import recipe
+        from roofopt_rl.learn.recipes import recipe
 
         env_over, settings = recipe(args.recipe)
         config = {**config, "recipe": args.recipe, "env": {**env_over, **config.get("env", {})}}
@@ -78,7 +78,7 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from roofopt_rl.export import export_run, read_metadata
+    from roofopt_rl.learn.export import export_run, read_metadata
 
     metadata = json.loads(Path(args.metadata).read_text()) if args.metadata else None
     path = export_run(args.run, args.out, metadata)
@@ -91,25 +91,25 @@ def _cmd_export(args) -> int:
 
 
 def _evaluate(argv: list[str], prog: str) -> int:
-    from roofopt_rl import evaluation
+    from roofopt_rl.learn import evaluation
 
     return int(evaluation.main(argv, prog=f"{prog} evaluate") or 0)
 
 
 def build_parser(prog: str = "roofopt rl") -> argparse.ArgumentParser:
-    from roofopt_rl.recipes import RECIPES
+    from roofopt_rl.learn.recipes import RECIPES
 
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train or resume a tracking policy")
     src = t.add_mutually_exclusive_group(required=True)
-    src.add_argument("--config", help="env config JSON (passed to roofopt_rl.env.make_vec_env)")
+    src.add_argument("--config", help="env config JSON (passed to roofopt_rl.tasks.tracking.env.make_vec_env)")
     src.add_argument("--motion", help="reference motion .npz")
     t.add_argument("--spec", help="with --motion: its TaskSpec .npz (default <stem>.taskspec.npz beside it)")
     t.add_argument("--condition", choices=("C", "D"), help="with --motion: C or D")
     t.add_argument("--recipe", choices=sorted(RECIPES), help="env options and PPO settings of a named recipe "
-                                                            "(roofopt_rl.recipes; default: the paper's)")
+                                                            "(roofopt_rl.learn.recipes; default: the paper's)")
     t.add_argument("--budget", default="smoke", choices=("smoke", "cpu", "paper"))
     t.add_argument("--seed", type=int, default=42)
     t.add_argument("--out", required=True, help="run directory (checkpoints, logs)")
@@ -118,7 +118,7 @@ def build_parser(prog: str = "roofopt rl") -> argparse.ArgumentParser:
     t.add_argument("--iterations", type=int, help="override the budget's total iterations")
     t.add_argument("--time-limit", type=float, help="override the budget's wall-clock cap, s (0: none)")
     t.add_argument("--env-factory", help="MODULE:FUNCTION(config, num_envs, seed) -> VecEnv "
-                                         "(default roofopt_rl.env:make_vec_env)")
+                                         "(default roofopt_rl.tasks.tracking.env:make_vec_env)")
     t.set_defaults(func=_cmd_train)
 
     e = sub.add_parser("export", help="export a run's actor to ONNX (normalizer folded, metadata attached)")
@@ -129,8 +129,8 @@ def build_parser(prog: str = "roofopt rl") -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_export)
 
-    # listed for --help; main() hands its arguments to roofopt_rl.evaluation's own parser
-    sub.add_parser("evaluate", help="evaluate a trained policy on a reference (roofopt_rl.evaluation)", add_help=False)
+    # listed for --help; main() hands its arguments to roofopt_rl.learn.evaluation's own parser
+    sub.add_parser("evaluate", help="evaluate a trained policy on a reference (roofopt_rl.learn.evaluation)", add_help=False)
     return p
 
 

@@ -1,7 +1,7 @@
 """The actor's observation on the robot: measured joints + IMU + the time-indexed reference.
 
 The deployed actor reads exactly the actor part of the training observation
-(:func:`roofopt_rl.observations.compute_observations`), built here from what the
+(:func:`roofopt_rl.tasks.tracking.observations.compute_observations`), built here from what the
 G1 measures: joint angles and velocities (rt/lowstate), the pelvis IMU's
 orientation and angular velocity, and the previous action. Two things the robot
 does not measure are supplied as in the field's deployments:
@@ -19,9 +19,9 @@ import numpy as np
 from roofopt.kinematics import shared_kinematics
 from roofopt.spatial import quat_conj, quat_mul, yaw_quat
 
-from . import observations as obs_terms
-from .batch import TRACKED_LINKS, StepBatch
-from .reference import PolicyReference
+from roofopt_rl.tasks.tracking import observations as obs_terms
+from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch
+from roofopt_rl.tasks.tracking.reference import PolicyReference
 
 HORIZON_STEP = 5  # 0.1 s at 50 Hz
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from . import unitree_msgs as um
 from .deploy_obs import DeployObservation
-from .reference import PolicyReference
+from roofopt_rl.tasks.tracking.reference import PolicyReference
 from .runlog import FLAG_CLAMPED, FLAG_FAULT, FLAG_REF_DONE, LogRecord, RunLogWriter
 from .safety import MeasuredState, Mode, SafetyConfig, SafetyMonitor
 
@@ -251,8 +251,8 @@ def main(argv=None) -> int:
     ap.add_argument("--log", required=True, help="run log (append-only, 50 Hz)")
     ap.add_argument("--seconds", type=float, default=60.0)
     args = ap.parse_args(argv)
-    from .export import onnx_actor
-    from .reference import load_reference
+    from roofopt_rl.learn.export import onnx_actor
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     actor = onnx_actor(args.onnx)
     deploy = DeployConfig.from_metadata(actor.metadata)

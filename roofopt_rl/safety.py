@@ -129,7 +129,7 @@ class SafetyConfig:
         (tracking.md, the same table the simulator's actuators use); the default pose of
         the tracking policies."""
         from roofopt import g1
-        from roofopt_rl.scene import default_joint_pos, motor_of_joint
+        from roofopt_rl.sim.scene import default_joint_pos, motor_of_joint
 
         names = g1.robot_points().joint_names
         lo, hi = g1.joint_limits()

@@ -15,7 +15,7 @@ primitives, a 1 ms explicit PD instead of the training's implicit 200 Hz positio
 actuators, and optional ground and joint friction, command delay, sensor noise and
 mass scaling.
 
-Model: ``roofopt_rl.scene.build_model(roof, collision, visuals=False, timestep=0.001)``,
+Model: ``roofopt_rl.sim.scene.build_model(roof, collision, visuals=False, timestep=0.001)``,
 whose position actuators are turned into torque motors in place
 (:func:`make_torque_motors`: gain 1, bias 0, so actuator force = ctrl = the bridge's
 tau; the effort limits stay as the actuators' force ranges). Joint armature (the
@@ -59,7 +59,7 @@ import numpy as np
 
 from roofopt.spatial import quat_to_rpy as _quat_to_rpy
 from roofopt.geometry import Roof
-from roofopt_rl import scene
+from roofopt_rl.sim import scene
 from roofopt_rl import unitree_msgs as um
 
 SIM_TIMESTEP_S = 0.001        # one PD update per ms, as the bridge convention

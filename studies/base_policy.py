@@ -1,9 +1,9 @@
 """The base tracking policy: trained across sessions, committed under models/base_policy/.
 
 A general G1 tracking policy on the SYNTHETIC multi-slope library (every motion type at
-9, 17 and 25 deg, repetition 1: 27 clips on 6 roofs), trained by roofopt_rl.learning with
+9, 17 and 25 deg, repetition 1: 27 clips on 6 roofs), trained by roofopt_rl.learn.learning with
 the recipe in ``RECIPE`` (residual actions on the reference with model feedforward, a
-fading training hoist, adaptive phase sampling; roofopt_rl.feedforward / assist). The
+fading training hoist, adaptive phase sampling; roofopt_rl.tasks.tracking.feedforward / assist). The
 task-semantic clips that the tables evaluate on are never in its training; the shipped
 library clip ``uphill_17deg_rep3`` is held out to test generalization.
 
@@ -55,7 +55,7 @@ RECIPE = {"action_mode": "reference_residual", "feedforward": True, "assist": {}
 
 
 def ppo_settings():
-    from roofopt_rl.learning import PAPER_PPO
+    from roofopt_rl.learn.learning import PAPER_PPO
 
     # Smaller MLPs than the paper's (512, 256, 128): the update is ~40% of a CPU iteration,
     # and the weights stay ~3 MB to commit. Initial action std 0.3: residuals on a reference
@@ -102,7 +102,7 @@ def _read_json(path: Path, default):
 def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> bool:
     """Resume from the committed checkpoint unless the run folder holds one at least as far
     along. True when the committed state was used."""
-    from roofopt_rl.learning import start_from_checkpoint
+    from roofopt_rl.learn.learning import start_from_checkpoint
 
     ck = committed / "checkpoint"
     return (ck / "state.json").exists() and start_from_checkpoint(runs, ck)
@@ -110,7 +110,7 @@ def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> b
 
 def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
     """Copy the run's newest checkpoint into ``committed`` with Adam's moments dropped."""
-    from roofopt_rl.learning import MODEL_FILE, VECNORM_FILE, RslPPO, latest_checkpoint
+    from roofopt_rl.learn.learning import MODEL_FILE, POLICY_CLASS, VECNORM_FILE, RslPPO, latest_checkpoint
 
     ck = latest_checkpoint(runs)
     if ck is None:
@@ -118,7 +118,7 @@ def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
     stage = committed.parent / (committed.name + ".stage")
     shutil.rmtree(stage, ignore_errors=True)
     (stage / "checkpoint").mkdir(parents=True)
-    model = RslPPO.load(ck / MODEL_FILE, device="cpu")
+    model = RslPPO.load(ck / MODEL_FILE, device="cpu", custom_objects=POLICY_CLASS)
     opt = model.policy.optimizer
     model.policy.optimizer = type(opt)(model.policy.parameters(), **opt.defaults)
     model.save(stage / "checkpoint" / MODEL_FILE)
@@ -134,10 +134,10 @@ def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
 
 def evaluate_base(train: list[dict], held_out: dict, checkpoint_dir: Path, max_clips: int | None = None) -> dict:
     """Deterministic evaluation from frame 0 (no hoist, noise or pushes) on training clips and the held-out clip."""
-    from roofopt_rl import learning
-    from roofopt_rl.evaluation import evaluate
-    from roofopt_rl.recipes import evaluation_config
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.evaluation import evaluate
+    from roofopt_rl.learn.recipes import evaluation_config
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     model, vecnorm = learning.load(checkpoint_dir.parent.parent, checkpoint=checkpoint_dir)
     act = learning.policy_fn(model, vecnorm)
@@ -233,7 +233,7 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
           runs: Path = RUNS, committed: Path = COMMITTED, names: list[str] | None = None) -> dict:
     """One training segment of ``minutes`` from the committed state (or from scratch), then
     commit, evaluate and append to the record. ``names``: training clips (default the library)."""
-    from roofopt_rl import learning
+    from roofopt_rl.learn import learning
 
     train_clips, held_out = prepare_library(runs, progress=progress, names=names)
     seeded = seed_run_from_committed(runs, committed)

@@ -9,9 +9,9 @@ generator always builds a roof), then evaluated zero-shot on uphill walking onto
 stable completions, falls, and the phase-aligned local link error (MPJPE in the pelvis
 frame at the same reference frame, over the frames survived).
 
-Pure RL: condition "P" (roofopt_rl.rewards.PURE_RL_TERMS: pelvis velocity command,
+Pure RL: condition "P" (roofopt_rl.tasks.tracking.rewards.PURE_RL_TERMS: pelvis velocity command,
 heading, uprightness, the hand-clearance reward and penetration cost, regularization; no
-tracking terms) on a command reference (roofopt_rl.reference.command_reference): the first
+tracking terms) on a command reference (roofopt_rl.tasks.tracking.reference.command_reference): the first
 pose of the lateral library clip at 12 deg, translated at that clip's mean lateral
 velocity, the whole clip a work phase at the pushing clearance (18.5 cm, right hand). No
 motion prior reaches the policy: its reference joints never move. Evaluated over
@@ -64,7 +64,7 @@ PUSHING_D_W_M = 0.185
 def pure_rl_jobs(seeds, budget, minutes, runs: Path, episodes: int) -> list:
     from clips import library_clip, task_clip
     from roofopt.synthetic import library_clip_name
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     lateral = library_clip(library_clip_name("lateral", ROOF_PITCH, 1), runs)
     ref = load_reference(lateral.motion, lateral.spec)

@@ -5,7 +5,7 @@ evaluates it on a list of clips; its result is one JSON file. :func:`run_grid` r
 list of jobs:
 
 - idempotent: a job whose ``result.json`` exists with the same job hash is not rerun;
-  a killed job resumes its training from its last checkpoint (roofopt_rl.learning);
+  a killed job resumes its training from its last checkpoint (roofopt_rl.learn.learning);
 - retried: a failing job is retried ``retries`` times, then reported as failed (its
   error in ``error.json``) while the others go on; tables are written from whatever
   finished and list the missing jobs;
@@ -43,10 +43,10 @@ class Clip:
     name: str
     motion: str       # RobotMotion .npz
     spec: str         # TaskSpec .npz
-    command: dict | None = field(default=None, hash=False)   # roofopt_rl.reference.command_reference kwargs
+    command: dict | None = field(default=None, hash=False)   # roofopt_rl.tasks.tracking.reference.command_reference kwargs
 
     def entry(self) -> dict:
-        """The clip as a ``config["motions"]`` entry (roofopt_rl.reference.reference_from_entry)."""
+        """The clip as a ``config["motions"]`` entry (roofopt_rl.tasks.tracking.reference.reference_from_entry)."""
         e = {"name": self.name, "motion": self.motion, "spec": self.spec}
         return {**e, "command": self.command} if self.command else e
 
@@ -57,7 +57,7 @@ class Job:
     name: str                                  # unique in its table, e.g. "D_seed42"
     condition: str                             # A/M/B/C/D (reward set)
     seed: int
-    budget: str                                # roofopt_rl.learning preset name
+    budget: str                                # roofopt_rl.learn.learning preset name
     train_clips: tuple[Clip, ...]
     eval_clips: tuple[Clip, ...]
     minutes: float | None = None               # wall-clock of training (overrides the budget's cap)
@@ -84,7 +84,7 @@ def _write_json(path: Path, obj) -> None:
 
 def _budget(job: Job, base_wall_s: float, base_iterations: int = 0):
     """The job's budget; a fine-tune's iterations and wall-clock cap count from the base's."""
-    from roofopt_rl import learning
+    from roofopt_rl.learn import learning
 
     b = learning.get_budget(job.budget)
     kw = {"iterations": base_iterations + b.iterations} if base_iterations else {}
@@ -99,10 +99,10 @@ def _budget(job: Job, base_wall_s: float, base_iterations: int = 0):
 
 def run_job(job: Job, runs: str | Path, progress: bool = False) -> dict:
     """Train and evaluate one job (or return its stored result). Pure of global state."""
-    from roofopt_rl import learning
-    from roofopt_rl.evaluation import reference_motion, rollout_policy, score_rollouts
-    from roofopt_rl.recipes import evaluation_config
-    from roofopt_rl.reference import reference_from_entry
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.evaluation import reference_motion, rollout_policy, score_rollouts
+    from roofopt_rl.learn.recipes import evaluation_config
+    from roofopt_rl.tasks.tracking.reference import reference_from_entry
 
     out = job_dir(Path(runs), job)
     out.mkdir(parents=True, exist_ok=True)
@@ -194,7 +194,7 @@ def assist_scale_end(result: dict, runs: str | Path) -> float | None:
     """The training hoist's scale when the job's training stopped (None: no hoist)."""
     if "assist_scale_end" in result:
         return result["assist_scale_end"]
-    from roofopt_rl.learning import latest_checkpoint, read_state
+    from roofopt_rl.learn.learning import latest_checkpoint, read_state
 
     ck = latest_checkpoint(Path(runs) / result["job"]["table"] / result["job"]["name"])
     return read_state(ck).get("assist_scale") if ck else None
@@ -240,7 +240,7 @@ def paper_numbers() -> dict:
 
 def common_header(title: str, budget: str, minutes: float | None, seeds, wall_s: float, data: str,
                   base: str | None = None, note: str | None = None) -> list[str]:
-    from roofopt_rl import learning
+    from roofopt_rl.learn import learning
 
     b = learning.get_budget(budget)
     cap = f"{minutes:g} min per job" if minutes is not None else (
@@ -264,7 +264,7 @@ def cost_note(results: list[dict]) -> str:
     """What a full run of this table costs: its jobs at the `cpu` preset (serial, one job holds
     both cores) and at the paper's budget, converted to days here at the PPO rate these jobs
     trained at (not quoted for `smoke` jobs: 2 envs run far below the machine's rate)."""
-    from roofopt_rl import learning
+    from roofopt_rl.learn import learning
 
     n = len(results)
     cpu_h = n * learning.CPU.time_limit_s / 3600.0
@@ -281,7 +281,7 @@ def cost_note(results: list[dict]) -> str:
 
 
 def add_common_args(ap) -> None:
-    ap.add_argument("--budget", default="smoke", help="smoke | cpu | paper (roofopt_rl.learning presets)")
+    ap.add_argument("--budget", default="smoke", help="smoke | cpu | paper (roofopt_rl.learn.learning presets)")
     ap.add_argument("--minutes", type=float, default=None, help="training wall-clock per job (overrides the budget's)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[42, 123, 456])
     ap.add_argument("--backend", default="ray", choices=["ray", "serial"])

@@ -45,7 +45,7 @@ def _roof_count(clips) -> int:
 def jobs(motion_types, seeds, budget: str, minutes, runs: Path, slope_sets=tuple(SLOPE_SETS)) -> tuple[list, dict]:
     from clips import library_clip, try_clips
     from roofopt.synthetic import library_clip_name
-    from roofopt_rl.learning import get_budget
+    from roofopt_rl.learn.learning import get_budget
 
     skipped: dict[str, str] = {}
     uphill, sk = try_clips([library_clip_name("uphill", p, 2) for p in EVAL_PITCHES], lambda n: library_clip(n, runs))

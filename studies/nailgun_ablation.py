@@ -51,7 +51,7 @@ def jobs(table: str, task: str, conditions, seeds, budget: str, minutes, base: s
     num_envs = None
     if base is not None:
         # a fine-tune continues the base's learner, whose rollout shape is fixed (envs x steps)
-        from roofopt_rl.learning import get_budget, read_state
+        from roofopt_rl.learn.learning import get_budget, read_state
 
         base_envs = int(read_state(Path(base))["budget"]["num_envs"])
         num_envs = None if base_envs == get_budget(budget).num_envs else base_envs
@@ -82,7 +82,7 @@ def base_line(base: str | None) -> str:
     """What the fine-tunes started from, and what 'hoist_at_end' means."""
     if base is None:
         return "- Trained from scratch (--base none)."
-    from roofopt_rl.learning import read_state
+    from roofopt_rl.learn.learning import read_state
 
     st = read_state(Path(base))
     return (f"- Base policy at the start of every fine-tune: {int(st['num_timesteps']):,} steps, "

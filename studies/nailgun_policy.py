@@ -9,7 +9,7 @@ numbers beside ours. Runs are resumable: a finished run is not retrained.
 Usage: python studies/nailgun_policy.py [--budget cpu] [--minutes 6] [--seeds 42 123 456]
        [--conditions C D] [--recipe paper_scratch] [--runs runs/nailgun_policy] [--json]
 
-``--recipe`` (roofopt_rl.recipes) picks the learning recipe; the paper's is the default.
+``--recipe`` (roofopt_rl.learn.recipes) picks the learning recipe; the paper's is the default.
 A recipe's controller options (residual actions, feedforward, balance layer) stay on in
 evaluation; its training hoist does not.
 """
@@ -61,10 +61,10 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    from roofopt_rl import learning
-    from roofopt_rl.evaluation import evaluate
-    from roofopt_rl.recipes import evaluation_config, recipe
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.evaluation import evaluate
+    from roofopt_rl.learn.recipes import evaluation_config, recipe
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     env_over, settings = recipe(args.recipe)
     tag = "" if args.recipe == "paper_scratch" else f"{args.recipe}_"
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
         "- Reference: the shipped synthetic nailgun clip (17 deg platform), refined variant C; D adds r_clear and c_pen.",
         f"- Budget: `{budget.name}` preset, {budget.num_envs} envs x {budget.n_steps} steps per iteration, wall-clock cap "
         f"{budget.time_limit_s / 60:.0f} min per run (the paper: {learning.PAPER.describe()} per policy).",
-        f"- Recipe `{args.recipe}` (roofopt_rl.recipes; env options {json.dumps(env_over)}, initial action std "
+        f"- Recipe `{args.recipe}` (roofopt_rl.learn.recipes; env options {json.dumps(env_over)}, initial action std "
         f"{np.exp(settings.log_std_init):.2f}).",
         f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
         f"({platform.processor() or 'cpu'}), 2 cores shared with other work; training wall-clock "

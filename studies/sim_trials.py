@@ -134,8 +134,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
 def main(argv=None) -> int:
     import physical_table
 
-    from roofopt_rl.export import export_run, onnx_actor
-    from roofopt_rl.reference import reference_from_entry
+    from roofopt_rl.learn.export import export_run, onnx_actor
+    from roofopt_rl.tasks.tracking.reference import reference_from_entry
     from roofopt_rl.runner import DeployConfig
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -15,7 +15,7 @@ def nailgun_clip(tmp_path_factory):
     and as a 50 Hz policy reference: (reference, motion_path, spec_path, directory)."""
     from roofopt.motion import RobotMotion
     from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
-    from roofopt_rl.reference import build_reference
+    from roofopt_rl.tasks.tracking.reference import build_reference
 
     out = tmp_path_factory.mktemp("nailgun_clip")
     outs, _ = run_clip(f"{NAILGUN}.txt.gz", out)

@@ -5,10 +5,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from roofopt_rl.assist import AssistConfig, hoist_wrench, next_scale
-from roofopt_rl.env import EnvConfig, MultiRoofVecEnv, ResetNoise, TrackingCore, make_vec_env, split_envs
-from roofopt_rl.feedforward import feedforward_offsets
-from roofopt_rl.scene import RandomizationConfig
+from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_scale
+from roofopt_rl.tasks.tracking.env import EnvConfig, MultiRoofVecEnv, ResetNoise, TrackingCore, make_vec_env, split_envs
+from roofopt_rl.tasks.tracking.feedforward import feedforward_offsets
+from roofopt_rl.sim.scene import RandomizationConfig
 
 
 @pytest.fixture(scope="module")

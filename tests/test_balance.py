@@ -1,13 +1,13 @@
-"""The ankle-CoM / posture balance layer under residual actions (roofopt_rl.balance)."""
+"""The ankle-CoM / posture balance layer under residual actions (roofopt_rl.tasks.tracking.balance)."""
 
 import mujoco
 import numpy as np
 import pytest
 
-from roofopt_rl.balance import BalanceConfig, ankle_offsets, posture_offsets, reference_com
-from roofopt_rl.env import POLICY_DT, EnvConfig, TrackingCore, env_config_from_dict
-from roofopt_rl.recipes import RECIPES, evaluation_env, recipe
-from roofopt_rl.reference import standing_reference
+from roofopt_rl.tasks.tracking.balance import BalanceConfig, ankle_offsets, posture_offsets, reference_com
+from roofopt_rl.tasks.tracking.env import POLICY_DT, EnvConfig, TrackingCore, env_config_from_dict
+from roofopt_rl.learn.recipes import RECIPES, evaluation_env, recipe
+from roofopt_rl.tasks.tracking.reference import standing_reference
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_recipes_keep_controller_options_in_evaluation():
 def test_cli_evaluation_uses_the_runs_controller_options(tmp_path):
     import json
 
-    from roofopt_rl.evaluation import run_env_config
+    from roofopt_rl.learn.evaluation import run_env_config
 
     (tmp_path / "config.json").write_text(json.dumps({"condition": "D", "env": {
         "action_mode": "reference_residual", "balance": {"kp_rad_per_m": 9.0}, "assist": {}}}))

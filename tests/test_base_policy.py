@@ -13,7 +13,7 @@ sys.path.insert(0, str(ROOT / "studies"))
 def test_segments_continue_from_the_committed_state(tmp_path):
     import base_policy
 
-    from roofopt_rl.learning import MODEL_FILE, latest_checkpoint, read_state
+    from roofopt_rl.learn.learning import MODEL_FILE, latest_checkpoint, read_state
 
     runs, committed = tmp_path / "runs", tmp_path / "committed"
     kw = dict(num_envs=2, progress=False, eval_clips=1, runs=runs, committed=committed,

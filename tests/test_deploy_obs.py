@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from roofopt_rl.deploy_obs import DeployObservation
-from roofopt_rl.env import EnvConfig, TrackingVecEnv
+from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from roofopt_rl.env import EnvConfig, TrackingEnv, TrackingVecEnv
-from roofopt_rl.evaluation import evaluate, reference_task_spec
+from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingEnv, TrackingVecEnv
+from roofopt_rl.learn.evaluation import evaluate, reference_task_spec
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def test_evaluation_reports_every_metric(reference):
 
 
 def test_perceptive_configuration_sees_the_terrain(reference):
-    from roofopt_rl.observations import ObservationConfig
+    from roofopt_rl.tasks.tracking.observations import ObservationConfig
 
     cfg = EnvConfig(obs=ObservationConfig(include_depth=True), evaluation=True)
     env = TrackingVecEnv([reference], 2, cfg, seed=0)
@@ -161,8 +161,8 @@ def test_reference_residual_actions_follow_the_reference(reference):
 
 def test_termination_config_decides_what_is_a_time_out(reference):
     """``TerminationConfig.time_out_terms`` reaches the env's failure / time-out split."""
-    from roofopt_rl.env import TrackingCore
-    from roofopt_rl.terminations import TerminationConfig
+    from roofopt_rl.tasks.tracking.env import TrackingCore
+    from roofopt_rl.tasks.tracking.terminations import TerminationConfig
 
     def split(time_out_terms):
         # a negative margin puts the whole terrain "outside": only outside_terrain fires
@@ -178,10 +178,10 @@ def test_termination_config_decides_what_is_a_time_out(reference):
 
 
 def test_env_config_from_dict_types_every_option():
-    from roofopt_rl.assist import AssistConfig
-    from roofopt_rl.env import env_config_from_dict
-    from roofopt_rl.scene import RandomizationConfig
-    from roofopt_rl.terminations import TerminationConfig
+    from roofopt_rl.tasks.tracking.assist import AssistConfig
+    from roofopt_rl.tasks.tracking.env import env_config_from_dict
+    from roofopt_rl.sim.scene import RandomizationConfig
+    from roofopt_rl.tasks.tracking.terminations import TerminationConfig
 
     cfg = env_config_from_dict({"assist": {}, "terminations": {"time_out_terms": ["time_out", "outside_terrain"]},
                                 "dr": {"friction_range": [0.5, 0.9]}}, condition="D")

@@ -18,8 +18,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from roofopt_rl import learning
-from roofopt_rl.learning import SMOKE, kl_adapted_lr
+from roofopt_rl.learn import learning
+from roofopt_rl.learn.learning import SMOKE, kl_adapted_lr
 
 ACTOR_DIM, PRIV_DIM, ACT_DIM = 10, 4, 29
 
@@ -163,7 +163,7 @@ def test_actor_reads_only_actor_part_critic_reads_all(smoke_run):
 def test_initial_std_is_one():
     from stable_baselines3.common.utils import FloatSchedule
 
-    from roofopt_rl.policy import AsymmetricActorCriticPolicy
+    from roofopt_rl.learn.policy import AsymmetricActorCriticPolicy
 
     env = FakeTrackingVecEnv(2, 0)
     pol = AsymmetricActorCriticPolicy(env.observation_space, env.action_space, FloatSchedule(1e-3),
@@ -285,7 +285,7 @@ def test_policy_fn_is_deterministic(smoke_run):
 
 # --------------------------------------------------------------------------- export
 def test_onnx_export_matches_torch_and_carries_metadata(smoke_run, tmp_path):
-    from roofopt_rl.export import export_onnx, onnx_actor, read_metadata
+    from roofopt_rl.learn.export import export_onnx, onnx_actor, read_metadata
 
     out, _ = smoke_run
     model, vecnorm = learning.load(out)
@@ -343,7 +343,7 @@ def test_cli_train_and_export(tmp_path, capsys):
 
 def test_cli_train_takes_a_recipes_env_and_ppo_settings(tmp_path, capsys):
     from roofopt.cli import main
-    from roofopt_rl.recipes import RECIPES
+    from roofopt_rl.learn.recipes import RECIPES
 
     run = tmp_path / "run"
     (tmp_path / "m.npz").write_bytes(b"")
@@ -364,7 +364,7 @@ def test_cli_train_takes_a_recipes_env_and_ppo_settings(tmp_path, capsys):
 
 def test_cli_evaluate_forwards_its_arguments(monkeypatch):
     from roofopt.cli import main
-    from roofopt_rl import evaluation
+    from roofopt_rl.learn import evaluation
 
     seen = {}
     monkeypatch.setattr(evaluation, "main", lambda argv, prog: seen.update(argv=argv, prog=prog) or 0)

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from roofopt_rl.batch import ANCHOR
-from roofopt_rl.observations import (
+from roofopt_rl.tasks.tracking.batch import ANCHOR
+from roofopt_rl.tasks.tracking.observations import (
     History, ObservationConfig, compute_observations, observation_layout, proprio_dim, proprio_frame,
 )
 from roofopt.spatial import (

@@ -1,11 +1,11 @@
-"""The off-policy learners of the sample-efficiency comparison (roofopt_rl.offpolicy)."""
+"""The off-policy learners of the sample-efficiency comparison (roofopt_rl.learn.offpolicy)."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from roofopt_rl import offpolicy
+from roofopt_rl.learn import offpolicy
 
 
 class _Counter(gym.Env):
@@ -54,7 +54,7 @@ def test_settings_are_checked():
 
 @pytest.mark.parametrize("algo", ["sac", "tqc"])
 def test_learner_trains_on_the_tracking_env_and_acts_on_full_observations(nailgun_clip, algo):
-    from roofopt_rl.env import EnvConfig, TrackingVecEnv
+    from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
     ref = nailgun_clip[0]
     settings = offpolicy.settings_for(algo, num_envs=2, learning_starts=8, batch_size=8, net=(16,),

@@ -11,7 +11,7 @@ from roofopt import g1
 from roofopt_rl import physical_eval as pe
 from roofopt_rl.runlog import FLAG_INVALID, FLAG_REF_DONE, LogRecord, RunLogWriter
 from roofopt_rl.safety import Mode
-from roofopt_rl.scene import default_joint_pos
+from roofopt_rl.sim.scene import default_joint_pos
 
 NAMES = g1.robot_points().joint_names
 LINKS = g1.robot_points().tracked_links

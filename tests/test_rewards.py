@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from roofopt_rl.batch import ANCHOR, TRACKED_LINKS, StepBatch
-from roofopt_rl.rewards import (
+from roofopt_rl.tasks.tracking.batch import ANCHOR, TRACKED_LINKS, StepBatch
+from roofopt_rl.tasks.tracking.rewards import (
     CLEAR_TERMS, CONTACT_TERMS, DEFAULT_TERMS, PEN_TERMS, REG_TERMS, WBT_TERMS,
     compute_rewards, heading_aligned_reference, terms_for_condition,
 )
@@ -261,7 +261,7 @@ def test_condition_c_tracks_only_and_d_adds_clearance_and_penetration():
 
 
 def test_pure_rl_terms_by_hand():
-    from roofopt_rl.rewards import base_velocity, terms_for_condition, upright
+    from roofopt_rl.tasks.tracking.rewards import base_velocity, terms_for_condition, upright
 
     b = _batch_for_pure_rl()
     # pelvis moves 0.1 m/s off the command in x: exp(-0.01 / 0.25^2)

@@ -30,8 +30,8 @@ def clip(nailgun_clip):
 @pytest.fixture(scope="module")
 def onnx_actor_and_meta(clip):
     """A smoke-trained policy exported to ONNX: the real deployment artifact."""
-    from roofopt_rl import learning
-    from roofopt_rl.export import export_run, onnx_actor
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.export import export_run, onnx_actor
 
     _, motion_path, spec_path, out = clip
     config = {"motions": [{"motion": str(motion_path), "spec": str(spec_path)}], "condition": "D"}

@@ -12,8 +12,8 @@ import trimesh
 from roofopt import g1
 from roofopt.geometry import Roof
 from roofopt.kinematics import shared_kinematics
-from roofopt_rl import scene
-from roofopt_rl.batch import TRACKED_LINKS
+from roofopt_rl.sim import scene
+from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 
 ROOFS = {
     "platform": lambda: Roof.platform(17.0, edge_x_m=0.6),

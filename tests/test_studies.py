@@ -186,7 +186,7 @@ def test_fine_tune_from_the_committed_base(runs, tmp_path):
                                   "--base", str(base), "--runs", str(runs / "ft"), "--out", str(tmp_path)]) == 0
     df = pd.read_csv(tmp_path / "nailgun_ablation_smoke.csv")
     res = json.loads((runs / "ft" / "nailgun_ablation" / "D_seed7" / "result.json").read_text())
-    from roofopt_rl.learning import read_state
+    from roofopt_rl.learn.learning import read_state
 
     assert res["base_steps"] == read_state(base)["num_timesteps"] and res["train_steps"] > 0
     assert 0.0 <= df["hoist_at_end"][0] <= 1.0

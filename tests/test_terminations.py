@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from roofopt_rl.batch import ANCHOR, TRACKED_LINKS
-from roofopt_rl.terminations import TerminationConfig, any_termination, terminations
+from roofopt_rl.tasks.tracking.batch import ANCHOR, TRACKED_LINKS
+from roofopt_rl.tasks.tracking.terminations import TerminationConfig, any_termination, terminations
 from test_rewards import qaxis, standing_batch
 
 NONE = np.zeros(3, bool)

@@ -5,8 +5,8 @@ import pytest
 
 pytest.importorskip("mujoco_warp")
 
-from roofopt_rl.assist import AssistConfig  # noqa: E402
-from roofopt_rl.env import EnvConfig, TrackingCore  # noqa: E402
+from roofopt_rl.tasks.tracking.assist import AssistConfig  # noqa: E402
+from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingCore  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +35,12 @@ def test_warp_and_cpu_agree_on_a_randomized_rollout(reference):
 
 
 def test_warp_backend_rejects_depth():
-    from roofopt_rl.observations import ObservationConfig
+    from roofopt_rl.tasks.tracking.observations import ObservationConfig
 
     with pytest.raises(ValueError, match="depth"):
         import dataclasses
 
-        from roofopt_rl.env import _check_backend_options
+        from roofopt_rl.tasks.tracking.env import _check_backend_options
         _check_backend_options(EnvConfig(backend="warp", obs=dataclasses.replace(ObservationConfig(),
                                                                                  include_depth=True)))
 

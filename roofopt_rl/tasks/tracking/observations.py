@@ -50,7 +50,7 @@ import numpy as np
 
 from roofopt.spatial import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
 
-from .batch import ANCHOR, StepBatch
+from roofopt_rl.tasks.tracking.batch import ANCHOR, StepBatch
 
 # Uniform-noise half-widths per actor term (BeyondMimic / Isaac Lab defaults). Reference
 # commands computed only from the clip (joint horizons) are exact on the robot too; the
@@ -98,7 +98,7 @@ def proprio_frame(b: StepBatch) -> np.ndarray:
     ], axis=-1)
 
 
-proprio = proprio_frame  # short name, used by roofopt_rl.env
+proprio = proprio_frame  # short name, used by roofopt_rl.tasks.tracking.env
 
 
 class History:

@@ -22,8 +22,8 @@ from roofopt.metrics import mpjpe, task_metrics
 from roofopt.motion import RobotMotion
 from roofopt.semantics import SupportSegment, TaskSpec, mask_to_intervals
 
-from .env import EnvConfig, TrackingVecEnv
-from .reference import PolicyReference
+from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
+from roofopt_rl.tasks.tracking.reference import PolicyReference
 
 
 def reference_motion(ref: PolicyReference) -> RobotMotion:
@@ -125,7 +125,7 @@ def run_env_config(run_dir) -> EnvConfig:
     """The env a training run's policy is evaluated in: its condition and controller options
     (action mode, feedforward, balance layer) from the run's config.json, without the
     training-only hoist; evaluation mode is set by :func:`rollout_policy`."""
-    from .recipes import evaluation_config
+    from roofopt_rl.learn.recipes import evaluation_config
 
     path = Path(run_dir) / "config.json"
     config = json.loads(path.read_text()) if path.exists() else {}
@@ -135,7 +135,7 @@ def run_env_config(run_dir) -> EnvConfig:
 def main(argv=None, prog: str = "roofopt rl evaluate") -> int:
     import argparse
 
-    from .reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     ap = argparse.ArgumentParser(prog=prog, description=__doc__)
     ap.add_argument("--run", required=True, help="a training run directory")
@@ -144,7 +144,7 @@ def main(argv=None, prog: str = "roofopt rl evaluate") -> int:
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    from .learning import load, policy_fn
+    from roofopt_rl.learn.learning import load, policy_fn
 
     model, vecnorm = load(args.run)
     ref = load_reference(args.motion, args.spec)

@@ -68,7 +68,7 @@ from stable_baselines3.common.utils import FloatSchedule, explained_variance, se
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
 from roofopt.atomic import atomic_copytree, atomic_dir, atomic_write_text
-from roofopt_rl.policy import AsymmetricActorCriticPolicy
+from roofopt_rl.learn.policy import AsymmetricActorCriticPolicy
 
 EnvFactory = Callable[[dict, int, int], VecEnv]
 
@@ -77,6 +77,9 @@ LATEST = "latest.json"
 MODEL_FILE = "model.zip"
 VECNORM_FILE = "vecnormalize.pkl"
 STATE_FILE = "state.json"
+# A checkpoint pickles its policy class by module path; naming it here keeps checkpoints
+# loadable when the module that defines it moves.
+POLICY_CLASS = {"policy_class": AsymmetricActorCriticPolicy}
 
 
 # --------------------------------------------------------------------------- settings
@@ -396,7 +399,7 @@ class RewardTermLogger(BaseCallback):
 
 class AssistCurriculum(BaseCallback):
     """After each rollout, lets the env fade (or strengthen) its training hoist from the
-    falls it counted (``roofopt_rl.assist``) and logs ``curriculum/assist_scale``."""
+    falls it counted (``roofopt_rl.tasks.tracking.assist``) and logs ``curriculum/assist_scale``."""
 
     def __init__(self):
         super().__init__(verbose=0)
@@ -498,7 +501,7 @@ class TrainResult:
 
 
 def _default_env_factory() -> EnvFactory:
-    from roofopt_rl.env import make_vec_env
+    from roofopt_rl.tasks.tracking.env import make_vec_env
 
     return make_vec_env
 
@@ -546,7 +549,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
     """Train (or continue training) a tracking policy; see the module docstring.
 
     ``config`` goes unchanged to ``env_factory(config, num_envs, seed)`` (default
-    ``roofopt_rl.env.make_vec_env``). With ``resume`` the run continues from
+    ``roofopt_rl.tasks.tracking.env.make_vec_env``). With ``resume`` the run continues from
     ``out_dir``'s newest checkpoint: weights, optimizer state, normalizer statistics,
     ``num_timesteps`` and the adapted lr are restored; what ran after that checkpoint is
     redone. The env is freshly built and reset (MuJoCo states are not checkpointed), with a
@@ -615,7 +618,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
     if state is not None:
         vecnorm = VecNormalize.load(str(ckpt / VECNORM_FILE), venv)
         vecnorm.training, vecnorm.norm_reward = True, False
-        model = RslPPO.load(ckpt / MODEL_FILE, env=vecnorm, device=budget.device)
+        model = RslPPO.load(ckpt / MODEL_FILE, env=vecnorm, device=budget.device, custom_objects=POLICY_CLASS)
         model.set_lr(float(state["learning_rate"]))
         model.set_random_seed(seg_seed)
         if model.num_timesteps != int(state["num_timesteps"]):
@@ -713,7 +716,7 @@ def load(out_dir: str | Path, device: str = "cpu", venv: VecEnv | None = None,
     ckpt = Path(checkpoint) if checkpoint else latest_checkpoint(out_dir)
     if ckpt is None:
         raise FileNotFoundError(f"no complete checkpoint under {Path(out_dir) / CHECKPOINT_DIR}")
-    model = RslPPO.load(ckpt / MODEL_FILE, device=device)
+    model = RslPPO.load(ckpt / MODEL_FILE, device=device, custom_objects=POLICY_CLASS)
     state = read_state(ckpt)
     model.set_lr(float(state["learning_rate"]))
     if venv is not None:

@@ -36,7 +36,7 @@ import numpy as np
 
 from roofopt.spatial import quat_angle_between, quat_apply, quat_conj, quat_mul, yaw_quat
 
-from .batch import ANCHOR, StepBatch
+from roofopt_rl.tasks.tracking.batch import ANCHOR, StepBatch
 
 TermFn = Callable[[StepBatch, Mapping[str, float]], np.ndarray]
 
@@ -254,7 +254,7 @@ DEFAULT_TERMS: tuple[RewardTerm, ...] = WBT_TERMS + CLEAR_TERMS + PEN_TERMS + CO
 
 def base_velocity(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
     """exp(-||v_xy - v_cmd,xy||^2 / sigma^2) of the pelvis; the command is the (command)
-    reference's pelvis velocity (roofopt_rl.reference.command_reference)."""
+    reference's pelvis velocity (roofopt_rl.tasks.tracking.reference.command_reference)."""
     err = _sq_norm(b.body_lin_vel_w[:, 0, :2] - b.ref_body_lin_vel_w[:, 0, :2])
     return _kernel(err, p["sigma"])
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from roofopt.spatial import projected_gravity
 
-from .batch import ANCHOR, END_EFFECTORS, StepBatch
+from roofopt_rl.tasks.tracking.batch import ANCHOR, END_EFFECTORS, StepBatch
 
 
 @dataclass(frozen=True)

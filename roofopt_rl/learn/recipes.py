@@ -2,8 +2,8 @@
 
 A recipe is (env overrides for ``EnvConfig``, PPO-settings overrides on the paper's).
 The benchmark ``benchmarks/bench_recipes.py`` compares them; ``studies/nailgun_policy.py
---recipe`` trains with one. What each option does: ``roofopt_rl.env.EnvConfig``,
-``roofopt_rl.feedforward``, ``roofopt_rl.assist``, ``roofopt_rl.balance``.
+--recipe`` trains with one. What each option does: ``roofopt_rl.tasks.tracking.env.EnvConfig``,
+``roofopt_rl.tasks.tracking.feedforward``, ``roofopt_rl.tasks.tracking.assist``, ``roofopt_rl.tasks.tracking.balance``.
 
 - paper_scratch: the paper's actions (default pose + 0.25 effort/kp x a), std 1;
 - residual: reference joints + a, std 0.3;
@@ -38,7 +38,7 @@ RECIPES: dict[str, tuple[dict, dict]] = {
 
 def recipe(name: str, base_settings=None):
     """(env overrides dict, PPOSettings) of recipe ``name``."""
-    from .learning import PAPER_PPO
+    from roofopt_rl.learn.learning import PAPER_PPO
 
     if name not in RECIPES:
         raise ValueError(f"unknown recipe {name!r}; known: {', '.join(RECIPES)}")
@@ -53,7 +53,7 @@ def evaluation_env(env_over: dict) -> dict:
 
 def evaluation_config(env_over: dict, condition: str = "C"):
     """The ``EnvConfig`` a policy trained with ``env_over`` is evaluated in (evaluation mode
-    itself is set by ``roofopt_rl.evaluation.rollout_policy``)."""
-    from .env import env_config_from_dict
+    itself is set by ``roofopt_rl.learn.evaluation.rollout_policy``)."""
+    from roofopt_rl.tasks.tracking.env import env_config_from_dict
 
     return env_config_from_dict(evaluation_env(env_over), condition)

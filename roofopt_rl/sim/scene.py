@@ -50,7 +50,7 @@ import numpy as np
 
 from roofopt import g1
 from roofopt.geometry import Roof
-from roofopt_rl.batch import TRACKED_LINKS
+from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 
 SIDES = ("left", "right")
 COLLISION_MODES = ("training", "full")

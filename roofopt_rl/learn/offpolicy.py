@@ -1,7 +1,7 @@
 """Off-policy learners (SB3's SAC, sb3-contrib's TQC) on the tracking env.
 
 Whether an off-policy learner reaches a criterion in fewer samples or less wall-clock
-than PPO on a 2-core machine is what ``benchmarks/bench_recipes.py --learners`` measures. PPO stays the project's learner (``roofopt_rl.learning.train``: checkpoints,
+than PPO on a 2-core machine is what ``benchmarks/bench_recipes.py --learners`` measures. PPO stays the project's learner (``roofopt_rl.learn.learning.train``: checkpoints,
 resume, the asymmetric actor-critic); this module only builds and runs the off-policy
 ones for that comparison, so it has no checkpoint/resume of its own.
 

@@ -1,6 +1,6 @@
 """The per-step state of N environments that rewards, observations and terminations read.
 
-The environment (roofopt_rl.env) fills one :class:`StepBatch` per policy step from
+The environment (roofopt_rl.tasks.tracking.env) fills one :class:`StepBatch` per policy step from
 MuJoCo and the reference; every reward / observation / termination term is a pure
 function of it (numpy, vectorized over the N environments), so each term can be
 unit-tested on hand-built batches.

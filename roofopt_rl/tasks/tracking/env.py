@@ -3,9 +3,9 @@
 ``TrackingVecEnv`` is an SB3 ``VecEnv``: one ``mujoco.rollout`` call advances all N
 environments by the 4 physics substeps of a policy step (200 Hz physics, 50 Hz
 policy) without a Python loop per substep; rewards, observations and terminations
-are the vectorized numpy terms of :mod:`roofopt_rl.rewards`,
-:mod:`roofopt_rl.observations` and :mod:`roofopt_rl.terminations`, read from one
-:class:`~roofopt_rl.batch.StepBatch` per step. ``TrackingEnv`` is the same thing
+are the vectorized numpy terms of :mod:`roofopt_rl.tasks.tracking.rewards`,
+:mod:`roofopt_rl.tasks.tracking.observations` and :mod:`roofopt_rl.tasks.tracking.terminations`, read from one
+:class:`~roofopt_rl.tasks.tracking.batch.StepBatch` per step. ``TrackingEnv`` is the same thing
 as a single Gymnasium env for users.
 
 Actions are joint-position offsets: target = default pose + action_scale * a,
@@ -26,15 +26,15 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from roofopt.geometry import Roof
 from roofopt.spatial import angular_velocity_between, quat_apply, quat_apply_inverse, quat_mul, rpy_to_quat
 
-from . import observations as obs_terms
-from . import rewards as reward_terms
-from . import scene as scene_mod
-from . import terminations as term_mod
-from .assist import AssistConfig, hoist_wrench, next_scale
-from .balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
-from .batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
-from .reference import PolicyReference
-from .scene import RandomizationConfig
+from roofopt_rl.tasks.tracking import observations as obs_terms
+from roofopt_rl.tasks.tracking import rewards as reward_terms
+from roofopt_rl.sim import scene as scene_mod
+from roofopt_rl.tasks.tracking import terminations as term_mod
+from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_scale
+from roofopt_rl.tasks.tracking.balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
+from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
+from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt_rl.sim.scene import RandomizationConfig
 
 DECIMATION = 4
 POLICY_DT = 0.02
@@ -70,11 +70,11 @@ class EnvConfig:
     action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
                                                # "reference_residual": target = reference joints + scale a
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
-                                               # offsets to the reference joints (roofopt_rl.feedforward)
-    assist: AssistConfig | None = None         # training-only hoist on the pelvis (roofopt_rl.assist)
-    balance: BalanceConfig | None = None       # reference_residual: ankle CoM feedback (roofopt_rl.balance)
+                                               # offsets to the reference joints (roofopt_rl.tasks.tracking.feedforward)
+    assist: AssistConfig | None = None         # training-only hoist on the pelvis (roofopt_rl.tasks.tracking.assist)
+    balance: BalanceConfig | None = None       # reference_residual: ankle CoM feedback (roofopt_rl.tasks.tracking.balance)
     terminations: term_mod.TerminationConfig = field(default_factory=term_mod.TerminationConfig)
-    backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.warp_backend)
+    backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.sim.warp_backend)
     warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
 
     def __post_init__(self):
@@ -263,7 +263,7 @@ class TrackingCore:
             self.models = scene_mod.randomized_models(self.model, self.N, self.rng, dr)
         if self.cfg.backend == "warp":
             _check_backend_options(self.cfg)
-            from .warp_backend import WarpPhysics
+            from roofopt_rl.sim.warp_backend import WarpPhysics
 
             self.physics = WarpPhysics(self.model, self.models, device=self.cfg.warp_device)
         self._warp_poses = None
@@ -546,7 +546,7 @@ class TrackingCore:
         """(C, T_max, J) joint targets at a = 0 in ``reference_residual`` mode."""
         base = self.ref_arrays["joint_pos"].copy()
         if self.cfg.feedforward:
-            from .feedforward import reference_offsets
+            from roofopt_rl.tasks.tracking.feedforward import reference_offsets
 
             si = self.scene_info
             for c, r in enumerate(self.refs):
@@ -905,10 +905,10 @@ def split_envs(num_envs: int, n_groups: int) -> list[int]:
 
 
 def make_vec_env(config: dict, num_envs: int, seed: int):
-    """Factory used by roofopt_rl.learning: config = {"motions": [{"motion": path, "spec": path}],
+    """Factory used by roofopt_rl.learn.learning: config = {"motions": [{"motion": path, "spec": path}],
     "condition": "C"|"D"|..., "env": {EnvConfig overrides}}. Clips on different roofs
     give a :class:`MultiRoofVecEnv` (one scene per roof, environments split evenly)."""
-    from .reference import reference_from_entry
+    from roofopt_rl.tasks.tracking.reference import reference_from_entry
 
     refs = [reference_from_entry(m) for m in config["motions"]]
     cfg = env_config_from_dict(config.get("env", {}), config.get("condition", "C"))

@@ -99,7 +99,7 @@ def build_metadata(metadata: Mapping[str, Any], actor_obs_dim: int, action_dim: 
     props.setdefault("input", "obs: raw actor observation obs[:actor_obs_dim], before normalization (folded in)")
     props.setdefault("output", "actions: deterministic action (Gaussian mean), before the env's scaling: "
                                "target = default_joint_pos + action_scale * action")
-    props.setdefault("producer", "roofopt_rl.export")
+    props.setdefault("producer", "roofopt_rl.learn.export")
     return props
 
 
@@ -135,7 +135,7 @@ def export_onnx(model, vecnorm, path: str | Path, metadata: Mapping[str, Any], o
 def export_run(run_dir: str | Path, out_path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
     """Export a training run's newest checkpoint. Metadata: the given dict, else the run's
     ``deploy_metadata.json`` (written by ``train`` when the env exposes ``deploy_metadata``)."""
-    from roofopt_rl.learning import load
+    from roofopt_rl.learn.learning import load
 
     run_dir = Path(run_dir)
     if metadata is None:

@@ -17,7 +17,7 @@ from roofopt.kinematics import to_tracking_reference
 from roofopt.motion import RobotMotion, TrackingReference
 from roofopt.semantics import TaskSpec
 
-from .batch import TRACKED_LINKS
+from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 
 
 @dataclass
