@@ -59,7 +59,7 @@ import numpy as np
 
 from roofopt.spatial import quat_to_rpy as _quat_to_rpy
 from roofopt.geometry import Roof
-from roofopt_rl.sim import scene
+from roofopt_rl.sim import randomization, scene
 from roofopt_rl import unitree_msgs as um
 
 SIM_TIMESTEP_S = 0.001        # one PD update per ms, as the bridge convention
@@ -218,10 +218,10 @@ class BridgeCore:
         elif physics.mass_scale != 1.0:
             mass_scale = np.ones(model.nbody)
             mass_scale[robot_bodies] = float(physics.mass_scale)
-        # scene.apply_domain_params: friction on every colliding geom (a contact takes the
+        # randomization.apply_domain_params: friction on every colliding geom (a contact takes the
         # larger of its two geoms' coefficients), masses with mj_setConst afterwards.
-        model = scene.apply_domain_params(model, scene.DomainParams(friction=physics.friction,
-                                                                    mass_scale=mass_scale))
+        model = randomization.apply_domain_params(model, randomization.DomainParams(friction=physics.friction,
+                                                                                    mass_scale=mass_scale))
         model.dof_frictionloss[self.info.joint_dof_adr] = physics.joint_friction_nm
         return model
 

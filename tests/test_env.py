@@ -180,7 +180,7 @@ def test_termination_config_decides_what_is_a_time_out(reference):
 def test_env_config_from_dict_types_every_option():
     from roofopt_rl.tasks.tracking.assist import AssistConfig
     from roofopt_rl.tasks.tracking.env import env_config_from_dict
-    from roofopt_rl.sim.scene import RandomizationConfig
+    from roofopt_rl.sim.randomization import RandomizationConfig
     from roofopt_rl.tasks.tracking.terminations import TerminationConfig
 
     cfg = env_config_from_dict({"assist": {}, "terminations": {"time_out_terms": ["time_out", "outside_terrain"]},

@@ -12,7 +12,7 @@ import trimesh
 from roofopt import g1
 from roofopt.geometry import Roof
 from roofopt.kinematics import shared_kinematics
-from roofopt_rl.sim import scene
+from roofopt_rl.sim import randomization, scene
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 
 ROOFS = {
@@ -269,10 +269,10 @@ def test_sites_match_the_shared_kinematics(platform_scene):
 
 def test_randomized_models_differ_within_ranges_and_nominal_does_not(platform_scene):
     _, model, info = platform_scene
-    cfg = scene.RandomizationConfig()
+    cfg = randomization.RandomizationConfig()
     colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
     original_friction = model.geom_friction.copy()
-    models = scene.randomized_models(model, 4, np.random.default_rng(1), cfg)
+    models = randomization.randomized_models(model, 4, np.random.default_rng(1), cfg)
     frictions = []
     for m in models:
         mu = m.geom_friction[colliding, 0]
@@ -297,7 +297,7 @@ def test_randomized_models_differ_within_ranges_and_nominal_does_not(platform_sc
     mujoco.mj_step(models[0], data, nstep=50)
     assert np.all(np.isfinite(data.qpos))
 
-    for m in scene.randomized_models(model, 2, np.random.default_rng(2), scene.NOMINAL):
+    for m in randomization.randomized_models(model, 2, np.random.default_rng(2), randomization.NOMINAL):
         for field in ("geom_friction", "actuator_gainprm", "actuator_biasprm", "body_mass",
                       "body_inertia", "body_ipos"):
             np.testing.assert_array_equal(getattr(m, field), getattr(model, field), err_msg=field)
@@ -305,24 +305,24 @@ def test_randomized_models_differ_within_ranges_and_nominal_does_not(platform_sc
 
 def test_disabled_randomization_gives_nominal_copies(platform_scene):
     _, model, _ = platform_scene
-    off = scene.RandomizationConfig(enabled=False, friction_range=(0.5, 0.5))
-    (m,) = scene.randomized_models(model, 1, np.random.default_rng(0), off)
+    off = randomization.RandomizationConfig(enabled=False, friction_range=(0.5, 0.5))
+    (m,) = randomization.randomized_models(model, 1, np.random.default_rng(0), off)
     np.testing.assert_array_equal(m.geom_friction, model.geom_friction)
-    narrow = scene.RandomizationConfig(friction_range=(0.5, 0.5), kp_scale_range=(1.0, 1.0),
+    narrow = randomization.RandomizationConfig(friction_range=(0.5, 0.5), kp_scale_range=(1.0, 1.0),
                                        kd_scale_range=(1.0, 1.0), mass_scale_range=(1.0, 1.0),
                                        torso_com_offset_m=(0.0, 0.0, 0.0))
-    (m,) = scene.randomized_models(model, 1, np.random.default_rng(0), narrow)
+    (m,) = randomization.randomized_models(model, 1, np.random.default_rng(0), narrow)
     colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
     np.testing.assert_allclose(m.geom_friction[colliding, 0], 0.5)
     np.testing.assert_allclose(m.actuator_gainprm[:, 0], model.actuator_gainprm[:, 0])
 
 
 def test_sample_functions_are_pure_and_in_range():
-    a = scene.sample_friction(np.random.default_rng(3), 1000)
-    b = scene.sample_friction(np.random.default_rng(3), 1000)
+    a = randomization.sample_friction(np.random.default_rng(3), 1000)
+    b = randomization.sample_friction(np.random.default_rng(3), 1000)
     np.testing.assert_array_equal(a, b)
     assert a.min() >= 0.3 and a.max() <= 1.6
-    off = scene.sample_com_offset(np.random.default_rng(4), 1000)
+    off = randomization.sample_com_offset(np.random.default_rng(4), 1000)
     assert np.all(np.abs(off) <= [0.025, 0.05, 0.05])
 
 

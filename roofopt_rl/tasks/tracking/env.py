@@ -34,7 +34,7 @@ from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_sc
 from roofopt_rl.tasks.tracking.balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
 from roofopt_rl.tasks.tracking.reference import PolicyReference
-from roofopt_rl.sim.scene import RandomizationConfig
+from roofopt_rl.sim.randomization import RandomizationConfig, randomized_models
 
 DECIMATION = 4
 POLICY_DT = 0.02
@@ -260,7 +260,7 @@ class TrackingCore:
         if self.cfg.evaluation or not dr.enabled:
             self.models = [self.model] * self.N
         else:
-            self.models = scene_mod.randomized_models(self.model, self.N, self.rng, dr)
+            self.models = randomized_models(self.model, self.N, self.rng, dr)
         if self.cfg.backend == "warp":
             _check_backend_options(self.cfg)
             from roofopt_rl.sim.warp_backend import WarpPhysics
