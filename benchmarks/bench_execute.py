@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     from clips import task_clip
 
     from roofopt_rl.control.executor import execute
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     tasks, skipped, rtf, per_task_wall = {}, [], None, []
     for task in TASKS:

@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from roofopt import demonstrations  # noqa: E402
+from roofopt import synthetic  # noqa: E402
 from roofopt.geometry import Roof  # noqa: E402
 from roofopt.metrics import task_metrics  # noqa: E402
 from roofopt.motion import RobotMotion  # noqa: E402
@@ -98,7 +98,7 @@ def main(argv=None):
     t_all = time.perf_counter()
 
     with tempfile.TemporaryDirectory() as tmp:
-        demo = demonstrations.generate_clip("nailgun", 17.0, 1, seed=0)
+        demo = synthetic.generate_clip("nailgun", 17.0, 1, seed=0)
         log, ann_path = demo.write(tmp)
         outs, _ = run_clip(log, tmp)
         ann = load_annotation(ann_path)

@@ -3,7 +3,7 @@ solver's convergence, and agreement with a general NLP solver on a small clip.
 
 Usage: python benchmarks/bench_refine.py [--repeats N] [--reference-frames N] [--ipopt] [--json]
 Prints a table, and one JSON object on the last line.
-Goal (issue 3): a 600-frame clip refined in at most 1 s median on one core.
+Goal: a 600-frame clip refined in at most 1 s median on one core.
 """
 
 import os
@@ -23,8 +23,11 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from roofopt import demonstrations  # noqa: E402
+from _calibration import Calibration  # noqa: E402
+
+from roofopt import synthetic  # noqa: E402
 from roofopt.metrics import task_metrics  # noqa: E402
 from roofopt.motion import RobotMotion  # noqa: E402
 from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for  # noqa: E402
@@ -56,11 +59,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    calibration = Calibration()   # after any core pinning: it runs where the benchmark runs
     say = (lambda *a: None) if args.json else print
 
     # A synthetic nailgun demonstration long enough for the clip (seed 0, 17 deg, rep 1).
     with tempfile.TemporaryDirectory() as tmp:
-        demo = demonstrations.generate_clip("nailgun", 17.0, 1, seed=0)
+        demo = synthetic.generate_clip("nailgun", 17.0, 1, seed=0)
         log, ann_path = demo.write(tmp)
         outs, _ = run_clip(log, tmp)
         full = RobotMotion.load(outs.registered)
@@ -139,6 +143,7 @@ def main(argv=None):
         "reference": table,
         "cores": 1,
     }
+    result["calibration"] = calibration.finish()
     print(json.dumps(result))
 
 

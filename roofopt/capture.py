@@ -30,20 +30,20 @@ Everything here is a pure function of its inputs except ``load_capture`` /
 
 from __future__ import annotations
 
-import contextlib
 import gzip
-import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from roofopt.kinematics import quat_mul
+from roofopt.atomic import atomic_write_lines
+from roofopt.spatial import continuous_quats as _hemisphere_continuous  # NaN rows keep the running sign
+from roofopt.spatial import quat_mul
+from roofopt.spatial import wxyz_to_xyzw as _wxyz_to_xyzw
+from roofopt.spatial import xyzw_to_wxyz as _xyzw_to_wxyz
 from roofopt.motion import SMPL24_JOINTS, HumanMotion
 
 __all__ = [
@@ -106,14 +106,6 @@ class CaptureError(ValueError):
 # Quaternion and frame helpers (pure)
 # --------------------------------------------------------------------------- #
 
-def _xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
-
-
-def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
-    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
-
-
 def pico_to_world(pose_P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """PICO poses (..., 7) [x, y, z, qx, qy, qz, qw] in P -> (p_W (..., 3), q_W wxyz (..., 4)).
 
@@ -131,20 +123,6 @@ def world_to_pico(p_W: np.ndarray, q_W: np.ndarray) -> np.ndarray:
     q_PW = _Q_WP * np.array([1.0, -1.0, -1.0, -1.0])   # conjugate = inverse of a unit quat
     q_P = quat_mul(q_PW, np.asarray(q_W, dtype=float))
     return np.concatenate([p_P, _wxyz_to_xyzw(q_P)], axis=-1)
-
-
-def _hemisphere_continuous(q: np.ndarray) -> np.ndarray:
-    """Flip signs along axis 0 so consecutive quaternions have a non-negative dot.
-
-    q and -q are the same rotation; downstream finite differences want no jumps.
-    NaN rows (untracked devices) leave the running sign unchanged.
-    """
-    if len(q) < 2:
-        return q
-    dots = np.sum(q[1:] * q[:-1], axis=-1)
-    step = np.where(dots < 0, -1.0, 1.0)          # NaN dot -> no flip
-    sign = np.concatenate([np.ones_like(step[:1]), np.cumprod(step, axis=0)], axis=0)
-    return q * sign[..., None]
 
 
 # --------------------------------------------------------------------------- #
@@ -937,28 +915,7 @@ def _device_pose_strings(pose_W: np.ndarray) -> list[str]:
     return [_pose_str(p) if good else _UNTRACKED for p, good in zip(pose_P, ok)]
 
 
-def _atomic_write_text(path: Path, lines: Iterable[str]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with contextlib.ExitStack() as stack:
-            if path.suffix == ".gz":
-                raw = stack.enter_context(open(tmp, "wb"))
-                # no file name and mtime 0 in the gzip header: the same data, the same bytes
-                gz = stack.enter_context(gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0))
-                f = stack.enter_context(io.TextIOWrapper(gz, encoding="utf-8"))
-            else:
-                f = stack.enter_context(open(tmp, "w", encoding="utf-8"))
-            for line in lines:
-                f.write(line)
-                f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
 
 
 def write_pico_log(path, t_ns, body_pos_W, body_quat_W, devices: Mapping[str, np.ndarray] | None = None,
@@ -1026,4 +983,4 @@ def write_pico_log(path, t_ns, body_pos_W, body_quat_W, devices: Mapping[str, np
             frame["timeStampNs"] = int(t_ns[i])
             yield json.dumps(frame, separators=(",", ":"))
 
-    return _atomic_write_text(path, frame_lines())
+    return atomic_write_lines(path, frame_lines())

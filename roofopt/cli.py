@@ -1,4 +1,9 @@
-"""Command line: ``roofopt demo | ingest | retarget | refine | metrics | inspect | generate``."""
+"""Command line: ``roofopt demo | ingest | retarget | refine | metrics | inspect | generate | rl ...``.
+
+``roofopt rl train | export | evaluate`` is the learning stage (``roofopt_rl.cli``); it is
+imported only when called, so the motion commands never load torch. ``python -m roofopt``
+is the same command.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from .artifacts import artifact_path, beyondmimic_path, reference_path, stem_of
 from .atomic import atomic_write_text
 
 
@@ -39,6 +45,8 @@ class _Progress:
 
 
 METRIC_KEYS = ("e_foot_cm", "e_work_cm", "mean_hand_gap_cm", "d_handmesh_cm", "success")
+# The corrected variants, each also written as a 50 Hz BeyondMimic motion file (A is the raw registration).
+BEYONDMIMIC_VARIANTS = ("M", "B", "C")
 
 
 def ablation_markdown(table: dict, header: str) -> str:
@@ -54,29 +62,37 @@ def ablation_markdown(table: dict, header: str) -> str:
 
 def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver: str, html: bool, prog,
                      on_infeasible: str = "raise") -> dict:
-    """Variants A/M/B/C, task spec, metrics table, plots and (optionally) the HTML view."""
+    """Variants A/M/B/C, their 50 Hz BeyondMimic files, task spec, metrics table, plots and
+    (optionally) the HTML view."""
     from . import inspection
+    from .kinematics import to_tracking_reference
     from .pipeline import ground_clip, roof_of
 
     prog("refine", 0, 1)
     refs, spec, table = ground_clip(motion, annotation, solver=solver, on_infeasible=on_infeasible)
     prog("refine", 1, 1)
     roof = roof_of(motion)
-    paths = {"task_spec": str(spec.save(outs_dir / f"{stem}.taskspec.npz"))}
+    paths = {"task_spec": str(spec.save(artifact_path(outs_dir, stem, "taskspec")))}
     for name, m in refs.items():
-        paths[f"reference_{name}"] = str(m.save(outs_dir / f"{stem}.ref_{name}.npz"))
+        paths[f"reference_{name}"] = str(m.save(reference_path(outs_dir, stem, name)))
+    for name in BEYONDMIMIC_VARIANTS:
+        ref50 = to_tracking_reference(refs[name], fps=50.0)
+        ref50.meta["variant"] = name
+        paths[f"beyondmimic50_{name}"] = str(ref50.save(beyondmimic_path(outs_dir, stem, name)))
     synthetic = bool(motion.meta.get("synthetic"))
     header = (f"# Reference-level ablation, {stem} ({'SYNTHETIC data' if synthetic else 'recorded data'}; "
               f"task {spec.task}, target clearance {'-' if spec.d_w_m is None else f'{100 * spec.d_w_m:.1f} cm'})\n\n"
               "Metrics of the references themselves (no policy), measured by roofopt.metrics.")
-    paths["table_md"] = str(atomic_write_text(outs_dir / f"{stem}.ablation.md", ablation_markdown(table, header)))
-    paths["table_json"] = str(atomic_write_text(outs_dir / f"{stem}.ablation.json", json.dumps(table, indent=2)))
-    paths["plot"] = str(inspection.plot_gaps(refs, roof, spec, outs_dir / f"{stem}.gaps.png",
+    paths["table_md"] = str(atomic_write_text(artifact_path(outs_dir, stem, "ablation_md"),
+                                              ablation_markdown(table, header)))
+    paths["table_json"] = str(atomic_write_text(artifact_path(outs_dir, stem, "ablation_json"),
+                                                json.dumps(table, indent=2)))
+    paths["plot"] = str(inspection.plot_gaps(refs, roof, spec, artifact_path(outs_dir, stem, "gaps_plot"),
                                              title=f"{stem}: gaps per variant ({'synthetic' if synthetic else 'recorded'})"))
     if html:
         prog("inspect", 0, 1)
         mc = inspection.record_meshcat(refs["C"], roof, raw=refs["A"], spec=spec)
-        paths["html"] = str(inspection.save_html(mc, outs_dir / f"{stem}.inspect.html"))
+        paths["html"] = str(inspection.save_html(mc, artifact_path(outs_dir, stem, "inspect_html")))
         prog("inspect", 1, 1)
     return {"outputs": paths, "table": table, "solve_seconds": refs["C"].meta["refinement"]["seconds"]}
 
@@ -92,7 +108,7 @@ def _cmd_demo(args) -> int:
     outs, report = run_clip(clip, args.out, progress=prog)
     from .motion import RobotMotion
 
-    stem = outs.report.name[: -len(".report.json")]
+    stem = stem_of(outs.report)
     grounding = _write_grounding(Path(args.out), stem, RobotMotion.load(outs.registered),
                                  load_annotation(annotation_path_for(clip)), args.solver, not args.no_html, prog)
     prog.close()
@@ -137,7 +153,7 @@ def _cmd_refine(args) -> int:
         ann = {}
         print(f"note: {path} names no annotation: support, knee and hand contacts, work phases, task hand "
               "and clearance (the demonstrated one) are inferred from the motion", file=sys.stderr)
-    stem = path.name.split(".")[0]
+    stem = stem_of(path)
     prog = _Progress(not args.json)
     res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog,
                            "record" if args.allow_infeasible else "raise")
@@ -287,14 +303,14 @@ def _add_capture_options(parser):
 
 
 def _cmd_generate(args) -> int:
-    from . import demonstrations
+    from . import synthetic
 
     argv = ["--out", args.out, "--seed", str(args.seed)]
     if args.library:
         argv.append("--library")
     if args.tasks:
         argv.append("--tasks")
-    return demonstrations.main(argv) or 0
+    return synthetic.main(argv) or 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -365,10 +381,44 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--library", action="store_true", help="the 81-clip multi-slope library")
     g.add_argument("--tasks", action="store_true", help="the task-semantic collection")
     g.set_defaults(func=_cmd_generate)
+
+    # listed for --help; main() hands everything after these words to the named module's own parser
+    sub.add_parser("rl", help="learning: rl train | rl export | rl evaluate (roofopt rl --help)", add_help=False)
+    sub.add_parser("execute", help="execute a refined reference in MuJoCo physics with the whole-body "
+                                   "controller (roofopt execute --help)", add_help=False)
+    sub.add_parser("robot", help="the G1: robot run | robot bridge | robot analyze (runner, sim bridge, "
+                                 "physical evaluation of run logs)", add_help=False)
     return p
 
 
+ROBOT_COMMANDS = {"run": "roofopt_rl.deploy.runner", "bridge": "roofopt_rl.deploy.sim_bridge",
+                  "analyze": "roofopt_rl.deploy.physical_eval"}
+
+
+def _robot(argv: list[str]) -> int:
+    """``roofopt robot run|bridge|analyze ...``: the module's own command line, imported only
+    when called (the runner never loads the learning stack)."""
+    import importlib
+
+    if not argv or argv[0] not in ROBOT_COMMANDS:
+        print("usage: roofopt robot {run,bridge,analyze} ...\n"
+              + "\n".join(f"  {k:8s} python -m {v}" for k, v in ROBOT_COMMANDS.items()), file=sys.stderr)
+        return 2
+    return int(importlib.import_module(ROBOT_COMMANDS[argv[0]]).main(argv[1:]) or 0)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if argv and argv[0] == "rl":
+        from roofopt_rl.cli import main as rl_main
+
+        return rl_main(argv[1:], prog="roofopt rl")
+    if argv and argv[0] == "execute":
+        from roofopt_rl.control.cli import main as execute_main
+
+        return execute_main(argv[1:])
+    if argv and argv[0] == "robot":
+        return _robot(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

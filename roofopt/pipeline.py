@@ -14,9 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from . import g1
+from .artifacts import artifact_path, sibling, stem_of
+from .atomic import atomic_write_text
 from .capture import load_capture
 from .geometry import Roof
-from .kinematics import shared_kinematics, to_tracking_reference
+from .kinematics import shared_kinematics
 from .motion import HumanMotion, RobotMotion
 from .registration import apply_registration, register
 from .retargeting import RetargetConfig, retarget
@@ -24,11 +26,7 @@ from .retargeting import RetargetConfig, retarget
 
 def annotation_path_for(log_path: Path) -> Path:
     """``clip.txt.gz`` / ``clip.txt`` / ``clip.jsonl`` -> ``clip.annotation.json`` beside it."""
-    name = log_path.name
-    for suffix in (".txt.gz", ".jsonl.gz", ".txt", ".jsonl", ".npz", ".npy", ".bvh"):
-        if name.endswith(suffix):
-            return log_path.with_name(name[: -len(suffix)] + ".annotation.json")
-    return log_path.with_name(name + ".annotation.json")
+    return sibling(log_path, "annotation")
 
 
 def load_annotation(path: Path) -> dict:
@@ -73,7 +71,8 @@ def register_motion(motion: RobotMotion, roof: Roof, toe_to_edge_m: float,
     feet) is kept for the refinement to fix.
     """
     import dataclasses
-    from .kinematics import quat_wxyz_to_rot
+
+    from .spatial import quat_wxyz_to_rot
 
     feet = initial_foot_points(motion, frames=1)   # what was measured: the first frame
     heading = quat_wxyz_to_rot(motion.root_quat[0]).apply([1.0, 0.0, 0.0])
@@ -100,7 +99,6 @@ class ClipOutputs:
     human: Path
     retargeted: Path
     registered: Path
-    tracking_50hz: Path
     report: Path
 
 
@@ -147,12 +145,12 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
         roof_obj = Roof.from_spec(ann["roof"])
         placement = (float(ann["registration"]["toe_to_edge_m"]), float(ann["registration"]["lateral_offset_m"]),
                      ann["registration"].get("initial_facing", "uphill"))
-        stem = stem or ann_path.name[: -len(".annotation.json")]
+        stem = stem or stem_of(ann_path)
     else:
         ann_path = Path(annotation_path) if annotation_path else None
         ann = load_annotation(ann_path) if ann_path else {}
         roof_obj = roof_from_argument(roof)
-        stem = stem or annotation_path_for(log_path).name[: -len(".annotation.json")]
+        stem = stem or stem_of(log_path)
 
     t = time.perf_counter()
     say("ingest", 0, 1)
@@ -177,17 +175,15 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     reg.meta["task"] = ann.get("task")
     if ann_path is not None:
         reg.meta["annotation"] = str(ann_path.resolve())
-    ref50 = to_tracking_reference(reg, fps=50.0)
-    timings["register_and_resample_s"] = time.perf_counter() - t
+    timings["register_s"] = time.perf_counter() - t
     say("register", 1, 1)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     outs = ClipOutputs(
-        human=human.save(out_dir / f"{stem}.human.npz"),
-        retargeted=res.motion.save(out_dir / f"{stem}.retargeted.npz"),
-        registered=reg.save(out_dir / f"{stem}.registered.npz"),
-        tracking_50hz=ref50.save(out_dir / f"{stem}.tracking50.npz"),
-        report=out_dir / f"{stem}.report.json",
+        human=human.save(artifact_path(out_dir, stem, "human")),
+        retargeted=res.motion.save(artifact_path(out_dir, stem, "retargeted")),
+        registered=reg.save(artifact_path(out_dir, stem, "registered")),
+        report=artifact_path(out_dir, stem, "report"),
     )
     feet = initial_foot_points(reg, frames=reg.num_frames)
     sole_gap = roof.signed_gap(feet["sole"].reshape(-1, 3)).reshape(feet["sole"].shape[:2])
@@ -208,9 +204,7 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     }
     if "segment" in human.meta:
         report["segment"] = {k: human.meta[k] for k in ("segment", "num_segments", "segment_start_s")}
-    tmp = outs.report.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(outs.report)
+    atomic_write_text(outs.report, json.dumps(report, indent=2))
     return outs, report
 
 

@@ -1,9 +1,9 @@
-"""The base tracking policy (issue 7): trained across sessions, committed under models/base_policy/.
+"""The base tracking policy: trained across sessions, committed under models/base_policy/.
 
 A general G1 tracking policy on the SYNTHETIC multi-slope library (every motion type at
-9, 17 and 25 deg, repetition 1: 27 clips on 6 roofs), trained by roofopt_rl.learning with
+9, 17 and 25 deg, repetition 1: 27 clips on 6 roofs), trained by roofopt_rl.learn.learning with
 the recipe in ``RECIPE`` (residual actions on the reference with model feedforward, a
-fading training hoist, adaptive phase sampling; roofopt_rl.feedforward / assist). The
+fading training hoist, adaptive phase sampling; roofopt_rl.tasks.tracking.feedforward / assist). The
 task-semantic clips that the tables evaluate on are never in its training; the shipped
 library clip ``uphill_17deg_rep3`` is held out to test generalization.
 
@@ -40,6 +40,8 @@ sys.path.insert(0, str(ROOT / "studies"))
 
 import numpy as np  # noqa: E402
 
+from roofopt.atomic import atomic_copytree, atomic_write_text  # noqa: E402
+
 COMMITTED = ROOT / "models" / "base_policy"
 RUNS = ROOT / "runs" / "base_policy"
 HELD_OUT = ROOT / "data" / "synthetic" / "uphill_17deg_rep3"
@@ -53,7 +55,7 @@ RECIPE = {"action_mode": "reference_residual", "feedforward": True, "assist": {}
 
 
 def ppo_settings():
-    from roofopt_rl.learning import PAPER_PPO
+    from roofopt_rl.learn.learning import PAPER_PPO
 
     # Smaller MLPs than the paper's (512, 256, 128): the update is ~40% of a CPU iteration,
     # and the weights stay ~3 MB to commit. Initial action std 0.3: residuals on a reference
@@ -62,7 +64,7 @@ def ppo_settings():
 
 
 def library_names() -> list[str]:
-    from roofopt.demonstrations import MOTION_TYPES, library_clip_name
+    from roofopt.synthetic import MOTION_TYPES, library_clip_name
 
     return [library_clip_name(m, p, 1) for m in MOTION_TYPES for p in PITCHES]
 
@@ -94,22 +96,13 @@ def _read_json(path: Path, default):
     return json.loads(path.read_text()) if path.exists() else default
 
 
-def _atomic_copytree(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(dst.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(src, tmp)
-    old = dst.with_name(dst.name + ".old")
-    shutil.rmtree(old, ignore_errors=True)
-    if dst.exists():
-        dst.rename(old)
-    tmp.rename(dst)
-    shutil.rmtree(old, ignore_errors=True)
+
 
 
 def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> bool:
     """Resume from the committed checkpoint unless the run folder holds one at least as far
     along. True when the committed state was used."""
-    from roofopt_rl.learning import start_from_checkpoint
+    from roofopt_rl.learn.learning import start_from_checkpoint
 
     ck = committed / "checkpoint"
     return (ck / "state.json").exists() and start_from_checkpoint(runs, ck)
@@ -117,7 +110,7 @@ def seed_run_from_committed(runs: Path = RUNS, committed: Path = COMMITTED) -> b
 
 def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
     """Copy the run's newest checkpoint into ``committed`` with Adam's moments dropped."""
-    from roofopt_rl.learning import MODEL_FILE, VECNORM_FILE, RslPPO, latest_checkpoint
+    from roofopt_rl.learn.learning import MODEL_FILE, POLICY_CLASS, VECNORM_FILE, RslPPO, latest_checkpoint
 
     ck = latest_checkpoint(runs)
     if ck is None:
@@ -125,7 +118,7 @@ def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
     stage = committed.parent / (committed.name + ".stage")
     shutil.rmtree(stage, ignore_errors=True)
     (stage / "checkpoint").mkdir(parents=True)
-    model = RslPPO.load(ck / MODEL_FILE, device="cpu")
+    model = RslPPO.load(ck / MODEL_FILE, device="cpu", custom_objects=POLICY_CLASS)
     opt = model.policy.optimizer
     model.policy.optimizer = type(opt)(model.policy.parameters(), **opt.defaults)
     model.save(stage / "checkpoint" / MODEL_FILE)
@@ -134,17 +127,17 @@ def commit_state(runs: Path = RUNS, committed: Path = COMMITTED) -> Path:
     for f in ("record.json", "curve.csv", "README.md"):
         if (committed / f).exists():
             shutil.copy2(committed / f, stage / f)
-    _atomic_copytree(stage, committed)
+    atomic_copytree(stage, committed)
     shutil.rmtree(stage, ignore_errors=True)
     return committed
 
 
 def evaluate_base(train: list[dict], held_out: dict, checkpoint_dir: Path, max_clips: int | None = None) -> dict:
     """Deterministic evaluation from frame 0 (no hoist, noise or pushes) on training clips and the held-out clip."""
-    from roofopt_rl import learning
-    from roofopt_rl.evaluation import evaluate
-    from roofopt_rl.recipes import evaluation_config
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.evaluation import evaluate
+    from roofopt_rl.learn.recipes import evaluation_config
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     model, vecnorm = learning.load(checkpoint_dir.parent.parent, checkpoint=checkpoint_dir)
     act = learning.policy_fn(model, vecnorm)
@@ -171,23 +164,37 @@ def criterion(ev: dict, assist_scale: float | None) -> dict:
             "met": bool(ok)}
 
 
+CURVE_COLUMNS = ["time/total_iterations", "time/total_timesteps", "time/wall_clock_s", "episode/length_mean",
+                 "episode/timeout_fraction", "curriculum/assist_scale", "rollout/ep_rew_mean",
+                 "train/learning_rate"]
+
+
+def _read_progress(path: Path):
+    """The rows of an SB3 progress CSV; none when the run logged no iteration (an empty file:
+    a segment capped or killed before its first log row)."""
+    import pandas as pd
+
+    try:
+        return pd.read_csv(path)
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame(columns=CURVE_COLUMNS)
+
+
 def _append_curve(runs: Path, committed: Path, wall0: float) -> None:
+    """Append the newest run's rows logged after ``wall0`` to committed/curve.csv (written
+    even when there are none, so the curve exists beside every committed state)."""
     import pandas as pd
 
     logs = sorted((runs / "logs").glob("progress_*.csv"))
-    if not logs:
-        return
-    cols = ["time/total_iterations", "time/total_timesteps", "time/wall_clock_s", "episode/length_mean",
-            "episode/timeout_fraction", "curriculum/assist_scale", "rollout/ep_rew_mean", "train/learning_rate"]
-    new = pd.read_csv(logs[-1])
-    new = new[[c for c in cols if c in new.columns]]
+    new = _read_progress(logs[-1]) if logs else pd.DataFrame(columns=CURVE_COLUMNS)
+    new = new[[c for c in CURVE_COLUMNS if c in new.columns]]
     new = new[new.get("time/wall_clock_s", pd.Series(np.inf, index=new.index)) >= wall0 - 1e-6]
     path = committed / "curve.csv"
-    old = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=new.columns)
-    out = pd.concat([old, new], ignore_index=True).drop_duplicates("time/total_iterations", keep="last")
-    tmp = path.with_name("curve.csv.tmp")
-    out.to_csv(tmp, index=False)
-    tmp.replace(path)
+    old = _read_progress(path) if path.exists() else pd.DataFrame(columns=new.columns)
+    parts = [df for df in (old, new) if len(df)]
+    out = (pd.concat(parts, ignore_index=True).drop_duplicates("time/total_iterations", keep="last")
+           if parts else pd.DataFrame(columns=new.columns))
+    atomic_write_text(path, out.to_csv(index=False))
 
 
 def plot_curve(committed: Path = COMMITTED) -> Path | None:
@@ -226,7 +233,7 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
           runs: Path = RUNS, committed: Path = COMMITTED, names: list[str] | None = None) -> dict:
     """One training segment of ``minutes`` from the committed state (or from scratch), then
     commit, evaluate and append to the record. ``names``: training clips (default the library)."""
-    from roofopt_rl import learning
+    from roofopt_rl.learn import learning
 
     train_clips, held_out = prepare_library(runs, progress=progress, names=names)
     seeded = seed_run_from_committed(runs, committed)
@@ -261,9 +268,7 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
     record["latest"] = {k: seg[k] for k in ("total_steps", "total_wall_clock_s", "assist_scale", "criterion")}
     _append_curve(runs, committed, wall0)
     plot_curve(committed)
-    tmp = committed / "record.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2))
-    tmp.replace(committed / "record.json")
+    atomic_write_text(committed / "record.json", json.dumps(record, indent=2))
     return seg
 
 

@@ -20,12 +20,13 @@ _LIBRARY = re.compile(r"^(?P<motion>[a-z]+)_(?P<pitch>\d+)deg_rep(?P<rep>\d+)$")
 
 
 def _refined(log: Path, out: Path, variant: str) -> Clip:
+    from roofopt.artifacts import artifact_path, reference_path, stem_of
     from roofopt.motion import RobotMotion
     from roofopt.pipeline import annotation_path_for, ground_clip, load_annotation, run_clip
 
-    name = log.name.split(".")[0]
-    paths = {v: out / f"{name}.ref_{v}.npz" for v in "AMBC"}
-    spec = out / f"{name}.taskspec.npz"
+    name = stem_of(log)
+    paths = {v: reference_path(out, name, v) for v in "AMBC"}
+    spec = artifact_path(out, name, "taskspec")
     if not (all(p.exists() for p in paths.values()) and spec.exists()):
         outs, _ = run_clip(log, out / name)
         # best effort where the G1 cannot meet a request (unmet requests: meta["refinement"]["infeasible"])
@@ -38,7 +39,7 @@ def _refined(log: Path, out: Path, variant: str) -> Clip:
 
 
 def library_clip(name: str, runs: Path, variant: str = "C") -> Clip:
-    from roofopt.demonstrations import generate_library
+    from roofopt.synthetic import generate_library
 
     m = _LIBRARY.match(name)
     if m is None:
@@ -54,7 +55,7 @@ def library_clip(name: str, runs: Path, variant: str = "C") -> Clip:
 
 
 def task_clip(task: str, runs: Path, variant: str = "C") -> Clip:
-    from roofopt.demonstrations import generate_task_collection, task_clip_name
+    from roofopt.synthetic import generate_task_collection, task_clip_name
 
     name = task_clip_name(task)
     log = SHIPPED / f"{name}.txt.gz"

@@ -54,7 +54,7 @@ def execute_clip(clip, variant: str, runs: Path, force: bool = False, condition:
     from roofopt.motion import RobotMotion
     from roofopt.semantics import TaskSpec
     from roofopt_rl.control.executor import PlantPerturbation, env_pushes, execute
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     tag = "" if condition == "nominal" else f"_{condition}"
     out = Path(runs) / "execution" / f"{Path(clip.motion).name.split('.')[0]}_{variant}{tag}.json"
@@ -170,7 +170,7 @@ def run_tasks(variants, runs: Path, force: bool) -> list[dict]:
 
 
 def library_names() -> list[str]:
-    from roofopt.demonstrations import LIBRARY_PITCHES_DEG, MOTION_TYPES, library_clip_name
+    from roofopt.synthetic import LIBRARY_PITCHES_DEG, MOTION_TYPES, library_clip_name
 
     return [library_clip_name(m, p, k) for m in MOTION_TYPES for p in LIBRARY_PITCHES_DEG for k in (1, 2, 3)]
 

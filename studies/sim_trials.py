@@ -135,9 +135,9 @@ def main(argv=None) -> int:
     import physical_table
 
     from roofopt_rl.deploy.onnx_actor import onnx_actor
-    from roofopt_rl.export import export_run
-    from roofopt_rl.reference import reference_from_entry
     from roofopt_rl.deploy.runner import DeployConfig
+    from roofopt_rl.learn.export import export_run
+    from roofopt_rl.tasks.tracking.reference import reference_from_entry
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True, help="a training run folder (paper actions: the runner refuses residual ones)")

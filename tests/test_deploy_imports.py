@@ -39,4 +39,4 @@ def test_the_sim_bridge_needs_mujoco_but_no_learning_stack():
 
 def test_the_check_sees_a_module_that_does_import_torch():
     # the same probe on the learning side: it reports torch, so the assertions above can fail
-    assert modules_after_import("roofopt_rl.export")["torch"]
+    assert modules_after_import("roofopt_rl.learn.export")["torch"]

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from roofopt.robot import contract
-from roofopt_rl import observations as obs_terms
+from roofopt.spatial import quat_mul
 from roofopt_rl.deploy.observation import DeployObservation
-from roofopt_rl.env import EnvConfig, TrackingVecEnv
-from roofopt_rl.rotations import quat_mul
+from roofopt_rl.tasks.tracking import observations as obs_terms
+from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
 IMU_YAW_RAD = 0.7          # the IMU's yaw is relative to its own start, not the world's
 COMPARED_FRAMES = (0, 1, 3, 6, 12)

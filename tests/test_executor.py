@@ -15,8 +15,8 @@ from roofopt_rl.control.executor import (CONTACT_NAMES, ExecutionResult, Executo
                                          WholeBodyExecutor)
 from roofopt_rl.control.planner import desired_zmp, project_into_polygon
 from roofopt_rl.control.plant import Dynamics, torque_plant
-from roofopt_rl.reference import standing_reference
-from roofopt_rl.scene import build_model
+from roofopt_rl.tasks.tracking.reference import standing_reference
+from roofopt_rl.sim.scene import build_model
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +171,7 @@ def test_execute_command_writes_its_artifacts(nailgun_refined, tmp_path, capsys)
 
     motion = tmp_path / "nailgun_17deg.ref_C.npz"
     spec = tmp_path / "nailgun_17deg.taskspec.npz"
-    from roofopt_rl.evaluation import reference_motion, reference_task_spec
+    from roofopt_rl.learn.evaluation import reference_motion, reference_task_spec
 
     reference_motion(nailgun_refined).save(motion)
     reference_task_spec(nailgun_refined).save(spec)
@@ -182,3 +182,13 @@ def test_execute_command_writes_its_artifacts(nailgun_refined, tmp_path, capsys)
     assert (tmp_path / "out" / "nailgun_17deg.ref_C.execution.npz").exists()
     assert json.loads((tmp_path / "out" / "nailgun_17deg.ref_C.execution.json").read_text())["name"]
     assert cli.main(["--motion", str(tmp_path / "missing.npz"), "--spec", str(spec), "--out", str(tmp_path)]) == 2
+
+
+def test_roofopt_command_forwards_execute_and_robot(tmp_path, capsys):
+    from roofopt.cli import main
+
+    assert main(["execute", "--motion", str(tmp_path / "none.npz"), "--spec", str(tmp_path / "none.npz"),
+                 "--out", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["robot"]) == 2
+    assert "robot {run,bridge,analyze}" in capsys.readouterr().err

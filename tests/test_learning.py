@@ -18,8 +18,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from roofopt_rl import learning
-from roofopt_rl.learning import SMOKE, kl_adapted_lr
+from roofopt_rl.learn import learning
+from roofopt_rl.learn.learning import SMOKE, kl_adapted_lr
 
 ACTOR_DIM, PRIV_DIM, ACT_DIM = 10, 4, 29
 
@@ -163,7 +163,7 @@ def test_actor_reads_only_actor_part_critic_reads_all(smoke_run):
 def test_initial_std_is_one():
     from stable_baselines3.common.utils import FloatSchedule
 
-    from roofopt_rl.policy import AsymmetricActorCriticPolicy
+    from roofopt_rl.learn.policy import AsymmetricActorCriticPolicy
 
     env = FakeTrackingVecEnv(2, 0)
     pol = AsymmetricActorCriticPolicy(env.observation_space, env.action_space, FloatSchedule(1e-3),
@@ -286,7 +286,7 @@ def test_policy_fn_is_deterministic(smoke_run):
 # --------------------------------------------------------------------------- export
 def test_onnx_export_matches_torch_and_carries_metadata(smoke_run, tmp_path):
     from roofopt_rl.deploy.onnx_actor import onnx_actor, read_metadata
-    from roofopt_rl.export import export_onnx
+    from roofopt_rl.learn.export import export_onnx
 
     out, _ = smoke_run
     model, vecnorm = learning.load(out)
@@ -342,14 +342,32 @@ def test_cli_train_and_export(tmp_path, capsys):
     assert list(run.glob("checkpoints.old-*"))
 
 
-def test_cli_evaluate_hands_its_arguments_to_the_evaluation(monkeypatch):
-    import sys
-    import types
+def test_cli_train_takes_a_recipes_env_and_ppo_settings(tmp_path, capsys):
+    from roofopt.cli import main
+    from roofopt_rl.learn.recipes import RECIPES
 
-    from roofopt_rl import cli
+    run = tmp_path / "run"
+    (tmp_path / "m.npz").write_bytes(b"")
+    (tmp_path / "m.taskspec.npz").write_bytes(b"")
+    rc = main(["rl", "train", "--motion", tmp_path / "m.npz", "--condition", "C", "--recipe", "residual_ff_balance",
+               "--seed", "7", "--out", run, "--json", "--iterations", "1",
+               "--env-factory", f"{__name__}:make_fake_vec_env"])
+    assert rc == 0
+    capsys.readouterr()
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["recipe"] == "residual_ff_balance" and cfg["env"] == RECIPES["residual_ff_balance"][0]
+    model, _ = learning.load(run)
+    # the recipe's initial action std (log -1.2), not the paper's (log 0): one PPO step moves it by < 0.1
+    assert float(model.policy.log_std.mean()) == pytest.approx(-1.2, abs=0.1)
+    with pytest.raises(SystemExit):
+        main(["rl", "train", "--motion", tmp_path / "m.npz", "--condition", "C", "--recipe", "nope", "--out", run])
+
+
+def test_cli_evaluate_forwards_its_arguments(monkeypatch):
+    from roofopt.cli import main
+    from roofopt_rl.learn import evaluation
 
     seen = {}
-    fake = types.SimpleNamespace(main=lambda argv: seen.setdefault("argv", argv) and 3)
-    monkeypatch.setitem(sys.modules, "roofopt_rl.evaluation", fake)
-    assert cli.main(["evaluate", "--run", "x", "--episodes", "2"]) == 3      # its exit status too
-    assert seen["argv"] == ["--run", "x", "--episodes", "2"]
+    monkeypatch.setattr(evaluation, "main", lambda argv, prog: seen.update(argv=argv, prog=prog) or 0)
+    assert main(["rl", "evaluate", "--run", "x", "--episodes", "2"]) == 0
+    assert seen == {"argv": ["--run", "x", "--episodes", "2"], "prog": "roofopt rl evaluate"}

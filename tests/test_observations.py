@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from roofopt_rl.batch import ANCHOR
-from roofopt_rl.observations import (
+from roofopt_rl.tasks.tracking.batch import ANCHOR
+from roofopt_rl.tasks.tracking.observations import (
     History, ObservationConfig, compute_observations, observation_layout, proprio_dim, proprio_frame,
 )
-from roofopt_rl.rotations import (
+from roofopt.spatial import (
     projected_gravity, quat_angle_between, quat_apply, quat_apply_inverse, quat_mul, quat_to_6d,
     quat_to_matrix, yaw_quat,
 )

@@ -8,10 +8,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from roofopt import g1
+from roofopt.robot.constants import default_joint_pos
 from roofopt_rl.deploy import physical_eval as pe
 from roofopt_rl.deploy.runlog import FLAG_INVALID, FLAG_REF_DONE, LogRecord, RunLogWriter
 from roofopt_rl.deploy.safety import Mode
-from roofopt_rl.scene import default_joint_pos
 
 NAMES = g1.robot_points().joint_names
 LINKS = g1.robot_points().tracked_links

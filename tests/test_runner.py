@@ -22,7 +22,7 @@ import pytest
 from roofopt import g1
 from roofopt.geometry import Roof
 from roofopt.robot import constants, contract
-from roofopt_rl import observations as obs_terms
+from roofopt_rl.tasks.tracking import observations as obs_terms
 from roofopt_rl.deploy import unitree_msgs as um
 from roofopt_rl.deploy.runlog import RunLogWriter, fault_bits, read_log
 from roofopt_rl.deploy.runner import DeployConfig, PolicyRunner, RunnerError
@@ -44,9 +44,9 @@ def clip(nailgun_clip):
 @pytest.fixture(scope="module")
 def onnx_actor_and_meta(clip):
     """A smoke-trained policy exported to ONNX: the real deployment artifact."""
-    from roofopt_rl import learning
     from roofopt_rl.deploy.onnx_actor import onnx_actor
-    from roofopt_rl.export import export_run
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.export import export_run
 
     _, motion_path, spec_path, out = clip
     config = {"motions": [{"motion": str(motion_path), "spec": str(spec_path)}], "condition": "D"}

@@ -1,12 +1,12 @@
 """Work phases and the task hand inferred from the motion, against the annotations of the
-SYNTHETIC task collection (roofopt.demonstrations, seed 0)."""
+SYNTHETIC task collection (roofopt.synthetic, seed 0)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from roofopt import demonstrations, g1
+from roofopt import g1, synthetic
 from roofopt.kinematics import shared_kinematics
 from roofopt.motion import RobotMotion
 from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
@@ -22,8 +22,8 @@ def interval_iou(a: np.ndarray, b: np.ndarray) -> float:
 def clips(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("tasks")
     out = {}
-    for task in demonstrations.TASKS:
-        log, ann_path = demonstrations.generate_task_clip(task, seed=0).write(tmp)
+    for task in synthetic.TASKS:
+        log, ann_path = synthetic.generate_task_clip(task, seed=0).write(tmp)
         outs, _ = run_clip(log, tmp)
         motion = RobotMotion.load(outs.registered)
         ann = load_annotation(ann_path)

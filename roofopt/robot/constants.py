@@ -1,6 +1,6 @@
 """G1 motor constants, PD gains, default pose and action scale (tracking.md's tables).
 
-One source for the training scene (:mod:`roofopt_rl.scene`: actuators, armature, effort
+One source for the training scene (:mod:`roofopt_rl.sim.scene`: actuators, armature, effort
 limits), the safety layer (torque limits, the pose it interpolates to) and the hardware
 runner (the default pose a policy's actions are relative to).
 

@@ -1,6 +1,6 @@
 """The train/deploy contract: what a tracking policy assumes about time and its inputs.
 
-The training env (:mod:`roofopt_rl.env`, :mod:`roofopt_rl.observations`) and the
+The training env (:mod:`roofopt_rl.tasks.tracking.env`, :mod:`roofopt_rl.tasks.tracking.observations`) and the
 deployed observation and runner (:mod:`roofopt_rl.deploy.observation`,
 :mod:`roofopt_rl.deploy.runner`) read these numbers from here, so a policy trained with
 one set cannot be run with another by accident; the runner also compares the exported
@@ -15,7 +15,7 @@ actor's ``observation_layout`` and ``policy_rate_hz`` metadata with what it buil
   ``HEIGHT_SCAN_SPACING_M`` apart; the deployed actor does not read it, but the layout's
   critic columns (and so the exported metadata) depend on its size.
 - Actor observation: the blocks of ``ACTOR_TERMS`` in this order (sizes in
-  :func:`roofopt_rl.observations.observation_layout`).
+  :func:`roofopt_rl.tasks.tracking.observations.observation_layout`).
 """
 
 from __future__ import annotations

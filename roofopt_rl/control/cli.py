@@ -46,7 +46,7 @@ def summary(result, out_paths: dict) -> dict:
 def run(args) -> dict:
     from dataclasses import replace
 
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     from .executor import ExecutorConfig, PlantPerturbation, WholeBodyExecutor, env_pushes
 
@@ -70,7 +70,7 @@ def run(args) -> dict:
 
         executed = result.executed_motion(ref.roof_spec, ex.info.joint_qpos_adr, ex.info.free_qpos_adr,
                                           result.meta["synthetic"])
-        from roofopt_rl.evaluation import reference_motion, reference_task_spec
+        from roofopt_rl.learn.evaluation import reference_motion, reference_task_spec
 
         mc = inspection.record_meshcat(executed, ref.roof(), raw=reference_motion(ref), spec=reference_task_spec(ref))
         paths["html"] = str(inspection.save_html(mc, out / f"{base}.html"))

@@ -13,7 +13,7 @@ reference in real time at the control rate. Each tick:
 4. the QP gives joint accelerations, contact forces and torques; the command is written
    as the SDK's (q, dq, kp, kd, tau) per motor and applied through the motor model.
 
-Every 50 Hz frame the env's own termination rules (:mod:`roofopt_rl.terminations`)
+Every 50 Hz frame the env's own termination rules (:mod:`roofopt_rl.tasks.tracking.terminations`)
 decide a fall. The result (:class:`ExecutionResult`) keeps states at 50 Hz, per-tick
 torques, contact forces and QP status, the paper's metrics of what was executed, and
 where it failed, the first failing time and its cause.
@@ -31,16 +31,16 @@ import mujoco
 import numpy as np
 
 from roofopt import g1
+from roofopt.atomic import atomic_savez
 from roofopt.geometry import Roof
-from roofopt.motion import RobotMotion, atomic_savez
-from roofopt_rl.batch import TRACKED_LINKS
-from roofopt_rl.reference import PolicyReference
-from roofopt_rl.terminations import TerminationConfig, terminations
+from roofopt.motion import RobotMotion
+from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
 from .contacts import Contact, PlanarContact, PointContact
 from .planner import ComPlan, ContactSchedule, ReferenceTrack, plan_com
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
-from .recovery import RecoveryConfig, Step, capture_point, outside_distance, plan_step
+from .recovery import RecoveryConfig, capture_point, outside_distance, plan_step
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, WholeBodyQP
 from .tasks import ComTask, FrameTask, OrientationTask, PositionTask, PostureTask
 
@@ -68,10 +68,10 @@ class Push:
 
 def env_pushes(duration_s: float, seed: int = 0, dr=None) -> tuple[Push, ...]:
     """The tracking env's training pushes over ``duration_s``: every U(interval) s a kick of
-    U(-1, 1) times its push magnitudes (:class:`roofopt_rl.env.DomainRandomization`)."""
-    from roofopt_rl.env import DomainRandomization
+    U(-1, 1) times its push magnitudes (:class:`roofopt_rl.sim.randomization.RandomizationConfig`)."""
+    from roofopt_rl.sim.randomization import RandomizationConfig
 
-    dr = dr or DomainRandomization()
+    dr = dr or RandomizationConfig()
     rng = np.random.default_rng(seed)
     out, t = [], rng.uniform(*dr.push_interval_s)
     while t < duration_s:
@@ -572,8 +572,8 @@ class WholeBodyExecutor:
                                                                             for n, v in first.items()}}
 
     def score(self, result: ExecutionResult) -> dict:
-        """The paper's metrics of the executed motion (:func:`roofopt_rl.evaluation.score_rollouts`)."""
-        from roofopt_rl.evaluation import score_rollouts
+        """The paper's metrics of the executed motion (:func:`roofopt_rl.learn.evaluation.score_rollouts`)."""
+        from roofopt_rl.learn.evaluation import score_rollouts
 
         if result.frames < 2:
             return {"completed": False, "frames": result.frames}

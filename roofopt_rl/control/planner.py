@@ -1,7 +1,7 @@
 """What the controller follows: the reference at any time, its contact schedule, and a
 centre-of-mass plan the robot can balance.
 
-:class:`ReferenceTrack` samples a 50 Hz :class:`~roofopt_rl.reference.PolicyReference`
+:class:`ReferenceTrack` samples a 50 Hz :class:`~roofopt_rl.tasks.tracking.reference.PolicyReference`
 at the control rate (linear in positions and velocities, normalized-linear in
 quaternions) and carries what the tasks need: tracked-link poses and velocities,
 joints, the reference's own CoM, sole corners and knee patches.
@@ -30,10 +30,9 @@ import scipy.sparse.linalg as spla
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import ConvexHull
 
-from roofopt import g1
-from roofopt_rl.batch import TRACKED_LINKS
-from roofopt_rl.reference import PolicyReference
-from roofopt_rl.scene import SceneInfo
+from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
+from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt_rl.sim.scene import SceneInfo
 
 GRAVITY_MPS2 = 9.81
 SIDES = ("left", "right")

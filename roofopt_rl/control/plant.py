@@ -1,6 +1,6 @@
 """The plant the executor drives and the dynamics its controller reads.
 
-The simulated robot is the tracking env's own scene (:func:`roofopt_rl.scene.build_model`:
+The simulated robot is the tracking env's own scene (:func:`roofopt_rl.sim.scene.build_model`:
 same G1 description, armatures, collision set, roof), at the control step, with each
 position actuator turned into the G1 motor's low-level law
 
@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 
 from roofopt.geometry import Roof
-from roofopt_rl.scene import SceneInfo, build_model
+from roofopt_rl.sim.scene import SceneInfo, build_model
 
 CONTROL_DT_S = 0.002  # 500 Hz: the G1's low-level loop runs at 500 Hz - 1 kHz
 

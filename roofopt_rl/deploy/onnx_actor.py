@@ -1,6 +1,6 @@
 """The exported actor on the robot side: ONNX Runtime, no torch.
 
-An actor exported by :mod:`roofopt_rl.export` maps the raw actor observation (input
+An actor exported by :mod:`roofopt_rl.learn.export` maps the raw actor observation (input
 ``"obs"``, (batch, actor_obs_dim) float32, before normalization: the normalizer is folded
 into the graph) to the deterministic action (output ``"actions"``, (batch, 29)). Its
 ``metadata_props`` (all strings) carry what the runner needs to turn actions into motor

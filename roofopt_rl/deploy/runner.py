@@ -38,7 +38,7 @@ import numpy as np
 
 from . import unitree_msgs as um
 from roofopt.robot import constants, contract
-from roofopt_rl.reference import PolicyReference
+from roofopt_rl.tasks.tracking.reference import PolicyReference
 
 from .observation import DeployObservation
 from .runlog import FAULT_SHIFT, FLAG_CLAMPED, FLAG_FAULT, FLAG_REF_DONE, LogRecord, RunLogWriter
@@ -70,7 +70,7 @@ class DeployConfig:
         the actor observation's layout (that :class:`DeployObservation` builds with
         ``obs_cfg``) and the default pose the safety layer interpolates to."""
         from roofopt import g1
-        from roofopt_rl import observations as obs_terms
+        from roofopt_rl.tasks.tracking import observations as obs_terms
 
         names = tuple(meta["joint_names"])
         if names != tuple(g1.robot_points().joint_names):
@@ -305,7 +305,7 @@ def main(argv=None) -> int:
     ap.add_argument("--log", required=True, help="run log (append-only, 50 Hz)")
     ap.add_argument("--seconds", type=float, default=60.0)
     args = ap.parse_args(argv)
-    from roofopt_rl.reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import load_reference
 
     from .onnx_actor import onnx_actor
 

@@ -15,7 +15,7 @@ primitives, a 1 ms explicit PD instead of the training's implicit 200 Hz positio
 actuators, and optional ground and joint friction, command delay, sensor noise and
 mass scaling.
 
-Model: ``roofopt_rl.scene.build_model(roof, collision, visuals=False, timestep=0.001)``,
+Model: ``roofopt_rl.sim.scene.build_model(roof, collision, visuals=False, timestep=0.001)``,
 whose position actuators are turned into torque motors in place
 (:func:`make_torque_motors`: gain 1, bias 0, so actuator force = ctrl = the bridge's
 tau; the effort limits stay as the actuators' force ranges). Joint armature (the
@@ -65,8 +65,9 @@ import mujoco
 import numpy as np
 
 from roofopt.geometry import Roof
-from roofopt_rl import scene
+from roofopt.spatial import quat_to_rpy as _quat_to_rpy
 from roofopt_rl.deploy import unitree_msgs as um
+from roofopt_rl.sim import randomization, scene
 
 SIM_TIMESTEP_S = 0.001        # one PD update per ms, as the bridge convention
 STATE_PERIOD_MS = 2           # LowState at 500 Hz, as the G1
@@ -149,15 +150,6 @@ def make_torque_motors(model: mujoco.MjModel) -> None:
     model.actuator_ctrllimited[:] = 0
 
 
-def _quat_to_rpy(q_wxyz: np.ndarray) -> np.ndarray:
-    """Roll, pitch, yaw (rad, ZYX convention, as the G1 reports) of a wxyz quaternion."""
-    w, x, y, z = q_wxyz
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
-
-
 @dataclass
 class _ActiveCmd:
     enabled: np.ndarray   # (29,) bool
@@ -235,10 +227,10 @@ class BridgeCore:
         elif physics.mass_scale != 1.0:
             mass_scale = np.ones(model.nbody)
             mass_scale[robot_bodies] = float(physics.mass_scale)
-        # scene.apply_domain_params: friction on every colliding geom (a contact takes the
+        # randomization.apply_domain_params: friction on every colliding geom (a contact takes the
         # larger of its two geoms' coefficients), masses with mj_setConst afterwards.
-        model = scene.apply_domain_params(model, scene.DomainParams(friction=physics.friction,
-                                                                    mass_scale=mass_scale))
+        model = randomization.apply_domain_params(model, randomization.DomainParams(friction=physics.friction,
+                                                                                    mass_scale=mass_scale))
         model.dof_frictionloss[self.info.joint_dof_adr] = physics.joint_friction_nm
         return model
 

@@ -51,7 +51,6 @@ import json
 import os
 import pickle
 import shutil
-import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -68,7 +67,8 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoard
 from stable_baselines3.common.utils import FloatSchedule, explained_variance, set_random_seed, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
-from roofopt_rl.policy import AsymmetricActorCriticPolicy
+from roofopt.atomic import atomic_copytree, atomic_dir, atomic_write_text
+from roofopt_rl.learn.policy import AsymmetricActorCriticPolicy
 
 EnvFactory = Callable[[dict, int, int], VecEnv]
 
@@ -77,6 +77,9 @@ LATEST = "latest.json"
 MODEL_FILE = "model.zip"
 VECNORM_FILE = "vecnormalize.pkl"
 STATE_FILE = "state.json"
+# A checkpoint pickles its policy class by module path; naming it here keeps checkpoints
+# loadable when the module that defines it moves.
+POLICY_CLASS = {"policy_class": AsymmetricActorCriticPolicy}
 
 
 # --------------------------------------------------------------------------- settings
@@ -396,7 +399,7 @@ class RewardTermLogger(BaseCallback):
 
 class AssistCurriculum(BaseCallback):
     """After each rollout, lets the env fade (or strengthen) its training hoist from the
-    falls it counted (``roofopt_rl.assist``) and logs ``curriculum/assist_scale``."""
+    falls it counted (``roofopt_rl.tasks.tracking.assist``) and logs ``curriculum/assist_scale``."""
 
     def __init__(self):
         super().__init__(verbose=0)
@@ -418,32 +421,6 @@ def _env_assist_scale(venv: VecEnv) -> float | None:
 
 
 # --------------------------------------------------------------------------- checkpoints
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _save_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: Path, state: dict, keep: int) -> Path:
     """Write model + normalizer + state into a temporary folder, fsync, rename it into place,
     then move ``latest.json`` to it (both renames are atomic): a kill at any moment leaves
@@ -451,25 +428,12 @@ def _save_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: Path, state:
     ck_root = out_dir / CHECKPOINT_DIR
     ck_root.mkdir(parents=True, exist_ok=True)
     name = f"iter_{state['iterations']:06d}"
-    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=ck_root))
-    try:
+    final = ck_root / name         # already there when a rerun after a kill reached the same iteration
+    with atomic_dir(final, durable=True) as tmp:
         model.save(tmp / MODEL_FILE)
         vecnorm.save(str(tmp / VECNORM_FILE))
         (tmp / STATE_FILE).write_text(json.dumps(state, indent=2))
-        for f in tmp.iterdir():
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        final = ck_root / name
-        if final.exists():  # a rerun after a kill reached the same iteration again
-            stale = ck_root / f".stale-{name}-{os.getpid()}-{time.time_ns()}"
-            os.replace(final, stale)
-            shutil.rmtree(stale, ignore_errors=True)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    _fsync_dir(ck_root)
-    _atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2))
+    atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2), durable=True)
     # prune: keep the newest `keep` complete checkpoints (never the one just written)
     complete = sorted(p for p in ck_root.glob("iter_*") if (p / STATE_FILE).exists())
     for old in complete[:-max(keep, 1)]:
@@ -507,13 +471,8 @@ def start_from_checkpoint(out_dir: str | Path, checkpoint: str | Path) -> bool:
         return False
     ck_root = Path(out_dir) / CHECKPOINT_DIR
     name = f"iter_{int(state['iterations']):06d}"
-    tmp = ck_root / (name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    ck_root.mkdir(parents=True, exist_ok=True)
-    shutil.copytree(checkpoint, tmp)
-    shutil.rmtree(ck_root / name, ignore_errors=True)
-    tmp.rename(ck_root / name)
-    _atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2))
+    atomic_copytree(checkpoint, ck_root / name, durable=True)
+    atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2), durable=True)
     return True
 
 
@@ -542,10 +501,8 @@ class TrainResult:
 
 
 def _default_env_factory() -> EnvFactory:
-    try:
-        from roofopt_rl.env import make_vec_env
-    except ImportError as e:  # pragma: no cover - depends on the env landing
-        raise ImportError("roofopt_rl.env.make_vec_env is not available yet; pass env_factory=") from e
+    from roofopt_rl.tasks.tracking.env import make_vec_env
+
     return make_vec_env
 
 
@@ -592,7 +549,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
     """Train (or continue training) a tracking policy; see the module docstring.
 
     ``config`` goes unchanged to ``env_factory(config, num_envs, seed)`` (default
-    ``roofopt_rl.env.make_vec_env``). With ``resume`` the run continues from
+    ``roofopt_rl.tasks.tracking.env.make_vec_env``). With ``resume`` the run continues from
     ``out_dir``'s newest checkpoint: weights, optimizer state, normalizer statistics,
     ``num_timesteps`` and the adapted lr are restored; what ran after that checkpoint is
     redone. The env is freshly built and reset (MuJoCo states are not checkpointed), with a
@@ -624,7 +581,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
                              f"{budget.num_envs}x{budget.n_steps} (budget {budget.name})")
         if int(state["seed"]) != int(seed):
             warnings.warn(f"resuming a run started with seed {state['seed']} under seed {seed}", stacklevel=2)
-    _atomic_write_text(cfg_file, json.dumps(config, indent=2, sort_keys=True))
+    atomic_write_text(cfg_file, json.dumps(config, indent=2, sort_keys=True))
 
     seg_seed = _segment_seed(seed, int(state["iterations"]) if state else 0)
     prev_threads = th.get_num_threads()
@@ -655,13 +612,13 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
     except Exception:  # the attribute is optional (not in the env contract yet)
         deploy_meta = None
     if deploy_meta:
-        _atomic_write_text(out_dir / "deploy_metadata.json", json.dumps(_jsonable(deploy_meta), indent=2))
+        atomic_write_text(out_dir / "deploy_metadata.json", json.dumps(_jsonable(deploy_meta), indent=2))
     venv = wrap_env(venv)
 
     if state is not None:
         vecnorm = VecNormalize.load(str(ckpt / VECNORM_FILE), venv)
         vecnorm.training, vecnorm.norm_reward = True, False
-        model = RslPPO.load(ckpt / MODEL_FILE, env=vecnorm, device=budget.device)
+        model = RslPPO.load(ckpt / MODEL_FILE, env=vecnorm, device=budget.device, custom_objects=POLICY_CLASS)
         model.set_lr(float(state["learning_rate"]))
         model.set_random_seed(seg_seed)
         if model.num_timesteps != int(state["num_timesteps"]):
@@ -759,7 +716,7 @@ def load(out_dir: str | Path, device: str = "cpu", venv: VecEnv | None = None,
     ckpt = Path(checkpoint) if checkpoint else latest_checkpoint(out_dir)
     if ckpt is None:
         raise FileNotFoundError(f"no complete checkpoint under {Path(out_dir) / CHECKPOINT_DIR}")
-    model = RslPPO.load(ckpt / MODEL_FILE, device=device)
+    model = RslPPO.load(ckpt / MODEL_FILE, device=device, custom_objects=POLICY_CLASS)
     state = read_state(ckpt)
     model.set_lr(float(state["learning_rate"]))
     if venv is not None:

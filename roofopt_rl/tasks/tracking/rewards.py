@@ -34,8 +34,9 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from .batch import ANCHOR, StepBatch
-from .rotations import quat_angle_between, quat_apply, quat_conj, quat_mul, yaw_quat
+from roofopt.spatial import quat_angle_between, quat_apply, quat_conj, quat_mul, yaw_quat
+
+from roofopt_rl.tasks.tracking.batch import ANCHOR, StepBatch
 
 TermFn = Callable[[StepBatch, Mapping[str, float]], np.ndarray]
 
@@ -253,14 +254,14 @@ DEFAULT_TERMS: tuple[RewardTerm, ...] = WBT_TERMS + CLEAR_TERMS + PEN_TERMS + CO
 
 def base_velocity(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
     """exp(-||v_xy - v_cmd,xy||^2 / sigma^2) of the pelvis; the command is the (command)
-    reference's pelvis velocity (roofopt_rl.reference.command_reference)."""
+    reference's pelvis velocity (roofopt_rl.tasks.tracking.reference.command_reference)."""
     err = _sq_norm(b.body_lin_vel_w[:, 0, :2] - b.ref_body_lin_vel_w[:, 0, :2])
     return _kernel(err, p["sigma"])
 
 
 def upright(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
     """exp(-||g_xy||^2 / sigma^2) of the anchor's projected gravity (1 when the torso is upright)."""
-    from .rotations import projected_gravity
+    from roofopt.spatial import projected_gravity
 
     g = projected_gravity(b.body_quat_w[:, ANCHOR])
     return _kernel(_sq_norm(g[:, :2]), p["sigma"])

@@ -1,4 +1,4 @@
-"""A designed ankle balance layer under residual actions (issue 7's sample-efficiency options).
+"""A designed ankle balance layer under residual actions (one of the sample-efficiency options).
 
 Why: with ``action_mode="reference_residual"`` and feedforward, a = 0 holds the reference
 posture against gravity but not balance: the robot falls about its ankles like an
@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotations import quat_apply_inverse, yaw_quat
+from roofopt.spatial import quat_apply_inverse, yaw_quat
 
 ANKLE_JOINTS = ("left_ankle_pitch_joint", "right_ankle_pitch_joint",
                 "left_ankle_roll_joint", "right_ankle_roll_joint")

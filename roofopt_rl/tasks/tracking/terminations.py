@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .batch import ANCHOR, END_EFFECTORS, StepBatch
-from .rotations import projected_gravity
+from roofopt.spatial import projected_gravity
+
+from roofopt_rl.tasks.tracking.batch import ANCHOR, END_EFFECTORS, StepBatch
 
 
 @dataclass(frozen=True)

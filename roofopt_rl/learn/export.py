@@ -28,6 +28,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from roofopt.atomic import atomic_path
 from roofopt_rl.deploy.onnx_actor import REQUIRED_KEYS, VECTOR_KEYS, read_metadata  # noqa: F401 (the schema)
 
 NUM_JOINTS = 29
@@ -98,7 +99,7 @@ def build_metadata(metadata: Mapping[str, Any], actor_obs_dim: int, action_dim: 
     props.setdefault("input", "obs: raw actor observation obs[:actor_obs_dim], before normalization (folded in)")
     props.setdefault("output", "actions: deterministic action (Gaussian mean), before the env's scaling: "
                                "target = default_joint_pos + action_scale * action")
-    props.setdefault("producer", "roofopt_rl.export")
+    props.setdefault("producer", "roofopt_rl.learn.export")
     return props
 
 
@@ -126,16 +127,15 @@ def export_onnx(model, vecnorm, path: str | Path, metadata: Mapping[str, Any], o
         entry = proto.metadata_props.add()
         entry.key, entry.value = str(k), v
     onnx.checker.check_model(proto)
-    tmp = path.with_name(f".{path.name}.tmp")
-    onnx.save_model(proto, str(tmp))
-    tmp.replace(path)
+    with atomic_path(path, suffix=".onnx") as tmp:
+        onnx.save_model(proto, str(tmp))
     return path
 
 
 def export_run(run_dir: str | Path, out_path: str | Path, metadata: Mapping[str, Any] | None = None) -> Path:
     """Export a training run's newest checkpoint. Metadata: the given dict, else the run's
     ``deploy_metadata.json`` (written by ``train`` when the env exposes ``deploy_metadata``)."""
-    from roofopt_rl.learning import load
+    from roofopt_rl.learn.learning import load
 
     run_dir = Path(run_dir)
     if metadata is None:

@@ -1,4 +1,4 @@
-"""Feedforward joint targets that make the G1's soft PD hold the reference (issue 7).
+"""Feedforward joint targets that make the G1's soft PD hold the reference.
 
 The position actuators are soft (kp = J w^2 at 10 Hz: 28.5 N m/rad at the ankles and
 the waist pitch, 14.3 at the shoulders), so a target equal to the reference joint angle
@@ -26,7 +26,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .rotations import quat_apply_inverse
+from roofopt.spatial import quat_apply_inverse
 
 
 def feedforward_offsets(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, qacc: np.ndarray,
@@ -69,8 +69,8 @@ def feedforward_offsets(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarra
 
 def reference_offsets(model: mujoco.MjModel, ref, info, kp: np.ndarray, kd: np.ndarray,
                       effort_limit: np.ndarray) -> np.ndarray:
-    """:func:`feedforward_offsets` of a :class:`~roofopt_rl.reference.PolicyReference`, with the
-    env's address table ``info`` (:class:`~roofopt_rl.env.EnvIndex`)."""
+    """:func:`feedforward_offsets` of a :class:`~roofopt_rl.tasks.tracking.reference.PolicyReference`, with the
+    env's address table ``info`` (:class:`~roofopt_rl.tasks.tracking.env.EnvIndex`)."""
     T = ref.num_frames
     qpos = np.zeros((T, model.nq))
     qvel = np.zeros((T, model.nv))

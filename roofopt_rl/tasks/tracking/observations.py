@@ -49,9 +49,9 @@ from typing import Mapping
 import numpy as np
 
 from roofopt.robot import contract
+from roofopt.spatial import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
 
-from .batch import ANCHOR, StepBatch
-from .rotations import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
+from roofopt_rl.tasks.tracking.batch import ANCHOR, StepBatch
 
 # Uniform-noise half-widths per actor term (BeyondMimic / Isaac Lab defaults). Reference
 # commands computed only from the clip (joint horizons) are exact on the robot too; the
@@ -99,7 +99,7 @@ def proprio_frame(b: StepBatch) -> np.ndarray:
     ], axis=-1)
 
 
-proprio = proprio_frame  # short name, used by roofopt_rl.env
+proprio = proprio_frame  # short name, used by roofopt_rl.tasks.tracking.env
 
 
 class History:
