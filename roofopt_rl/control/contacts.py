@@ -3,8 +3,12 @@
 Each contact point carries a force f_i in W (3 QP variables). Hard constraints:
 - the contact does not move: J qdd + Jdot qdot = -kd v (a planar foot: its 6-D body
   acceleration; a point contact: the point's 3-D acceleration);
-- friction: a linearized (inner) pyramid about the surface normal n,
-  |f . t_k| <= mu / sqrt(2) f . n for the two tangents t_k;
+- friction: a four-sided pyramid about the surface normal n with its edges down, up and
+  across the slope, |f . t1| + |f . t2| <= mu f . n: the full mu where a roof needs it
+  (down the slope: tan(25 deg) = 0.47 to stand on a 25 deg roof; an inner pyramid
+  |f . t_k| <= mu / sqrt(2) f . n leaves 0.42 at mu 0.6), and inside the circular cone
+  of mu everywhere, so inside the simulation's own friction pyramid whenever the
+  controller's mu is at most 1/sqrt(2) of the terrain's (0.6 against the scene's 1.0);
 - unilateral and bounded normal force: f_min <= f . n <= f_max * ramp, where ``ramp``
   (0..1) lets the planner unload a contact before lift-off and load it after touch-down.
 
@@ -27,10 +31,13 @@ def skew(r: np.ndarray) -> np.ndarray:
 
 
 def tangent_basis(n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t1, t2): t1 down the surface's steepest slope (any horizontal direction on a level
+    surface), t2 = n x t1 along its contour."""
     n = n_W / np.linalg.norm(n_W)
-    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    t1 = np.cross(n, a)
-    t1 /= np.linalg.norm(t1)
+    down = np.array([0.0, 0.0, -1.0]) - (-n[2]) * n        # gravity's direction within the plane
+    if np.linalg.norm(down) < 1e-6:
+        down = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    t1 = down / np.linalg.norm(down)
     return t1, np.cross(n, t1)
 
 
@@ -61,28 +68,30 @@ class Contact:
         """(C (R, 3P), lo (R,), hi (R,)): friction pyramid and normal bounds on this
         contact's stacked point forces."""
         t1, t2 = tangent_basis(self.n_W)
-        mu = self.mu / np.sqrt(2.0)
+        mu = self.mu
         P = self.num_points
         C = np.zeros((5 * P, 3 * P))
         lo = np.full(5 * P, -np.inf)
         hi = np.zeros(5 * P)
         for i in range(P):
             s = slice(3 * i, 3 * i + 3)
-            C[5 * i + 0, s] = t1 - mu * self.n_W
-            C[5 * i + 1, s] = -t1 - mu * self.n_W
-            C[5 * i + 2, s] = t2 - mu * self.n_W
-            C[5 * i + 3, s] = -t2 - mu * self.n_W
+            C[5 * i + 0, s] = t1 + t2 - mu * self.n_W
+            C[5 * i + 1, s] = t1 - t2 - mu * self.n_W
+            C[5 * i + 2, s] = -t1 + t2 - mu * self.n_W
+            C[5 * i + 3, s] = -t1 - t2 - mu * self.n_W
             C[5 * i + 4, s] = self.n_W
             lo[5 * i + 4] = self.f_min_n * self.ramp
             hi[5 * i + 4] = self.f_max_n * self.ramp / P
         return C, lo, hi
 
     def friction_usage(self, f: np.ndarray) -> float:
-        """Largest |f_t| / (mu f_n) over the points (1: on the cone's edge)."""
+        """Largest (|f . t1| + |f . t2|) / (mu f . n) over the points (1: on the pyramid's face)."""
         f = f.reshape(-1, 3)
-        fn = f @ self.n_W
-        ft = np.linalg.norm(f - fn[:, None] * self.n_W, axis=1)
-        return float(np.max(ft / np.maximum(self.mu * fn, 1e-6))) if len(f) else 0.0
+        if not len(f):
+            return 0.0
+        t1, t2 = tangent_basis(self.n_W)
+        ft = np.abs(f @ t1) + np.abs(f @ t2)
+        return float(np.max(ft / np.maximum(self.mu * (f @ self.n_W), 1e-6)))
 
 
 class PlanarContact(Contact):
