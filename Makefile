@@ -30,6 +30,7 @@ bench: setup
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_recipes.py
 	$(PY) benchmarks/bench_warp.py
+	$(PY) benchmarks/bench_execute.py
 
 clean-cache:
 	rm -rf .cache
