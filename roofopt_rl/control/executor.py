@@ -38,7 +38,7 @@ from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
 from .contacts import Contact, PlanarContact, PointContact
-from .planner import ComPlan, ContactSchedule, ReferenceTrack, plan_com
+from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, plan_com
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
 from .recovery import RecoveryConfig, capture_point, outside_distance, plan_step
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, WholeBodyQP
@@ -391,13 +391,22 @@ class WholeBodyExecutor:
             self._com_hold = None  # the reference's own contact plan resumes
         if not all(self._active.get(f"{s}_foot", False) for s in SIDES):
             return
+        # only where the plan stands on both feet for longer than a step takes: a walking
+        # double support hands over to the next stance by itself
+        horizon = rc.swing_s + rc.standing_margin_s
+        if min(self.schedule.time_to_liftoff("foot", k, t_ref) for k in range(2)) < horizon:
+            return
         com, vel, _ = self.dyn.com()
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
-        xi = capture_point(com, vel, com[2] - centres[:, 2].mean())
+        h = com[2] - centres[:, 2].mean()
+        xi = capture_point(com, vel, h)
+        i, j, a = self.track._ia(t_ref)
+        xi_plan = capture_point((1 - a) * self.plan.com[i] + a * self.plan.com[j],
+                                (1 - a) * self.plan.com_vel[i] + a * self.plan.com_vel[j], h)
+        if np.linalg.norm(xi - xi_plan) < rc.trigger_deviation_m:
+            return
         corners = np.concatenate([self.foot_contact[s].corners_W(self.dyn)[:, :2] for s in SIDES])
-        from .planner import _hull_xy
-
-        if outside_distance(xi, _hull_xy(corners)) <= rc.trigger_margin_m:
+        if outside_distance(xi, hull_xy(corners)) <= rc.trigger_margin_m:
             return
         origins = np.array([self.dyn.pose(self.foot_body[s])[0] for s in SIDES])
         R = np.array([self.dyn.pose(self.foot_body[s])[1] for s in SIDES])

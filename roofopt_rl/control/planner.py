@@ -186,7 +186,7 @@ class ContactSchedule:
 
 # ----------------------------------------------------------------------------- balance planner
 
-def _hull_xy(points_xy: np.ndarray) -> np.ndarray:
+def hull_xy(points_xy: np.ndarray) -> np.ndarray:
     """Counter-clockwise hull vertices (V, 2); degenerate sets are returned as they are."""
     if len(points_xy) < 3:
         return points_xy
@@ -269,7 +269,7 @@ def desired_zmp(track: ReferenceTrack, schedule: ContactSchedule, margin_m: floa
             single[t] = k
             zmp[t] = track.sole_centre[t, k, :2]
             continue
-        zmp[t] = project_into_polygon(own[t], _hull_xy(np.concatenate(pts)), margin_m)
+        zmp[t] = project_into_polygon(own[t], hull_xy(np.concatenate(pts)), margin_m)
     # carry the ZMP between the stance feet over each double-support run
     n_tr = max(1, int(round(transfer_s * track.fps)))
     t = 0

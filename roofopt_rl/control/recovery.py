@@ -1,6 +1,7 @@
 """Push recovery by stepping: when the capture point leaves both feet, take a step to it.
 
-In double support the divergent component of motion (the capture point of the linear
+In double support (one the reference plans to hold for longer than a step takes) the
+divergent component of motion (the capture point of the linear
 inverted pendulum) is xi = c + v / omega, omega = sqrt(g / h). While xi stays inside the
 support polygon the ankles and the QP's centre-of-pressure control can stop the CoM; once
 it leaves (a kick of more than ~0.3 m/s to a standing G1), no force the feet can exert
@@ -30,7 +31,9 @@ GRAVITY_MPS2 = 9.81
 @dataclass(frozen=True)
 class RecoveryConfig:
     enabled: bool = True
-    trigger_margin_m: float = 0.01   # xi this far outside the (QP's) support starts a step
+    trigger_margin_m: float = 0.01   # xi this far outside the (QP's) support starts a step...
+    trigger_deviation_m: float = 0.04  # ...when it is this far from the plan's own capture point
+    standing_margin_s: float = 0.2   # and no lift-off is planned within the swing plus this
     swing_s: float = 0.25
     apex_m: float = 0.05
     max_step_m: float = 0.45
