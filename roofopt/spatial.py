@@ -134,6 +134,24 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     return np.where(s > 1e-12, q[..., 1:] / np.maximum(s, 1e-12), 0.0) * angle
 
 
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of one rotation matrix (axis * angle, rad), the matrix log: a
+    per-tick controller error, without the quaternion round trip of :func:`quat_to_rotvec`."""
+    c = np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)
+    angle = np.arccos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = np.sin(angle)
+    if s < 1e-6:
+        if c > 0:  # near identity: the skew part is the rotation vector
+            return 0.5 * w
+        # near pi: the axis is the dominant column of R + I
+        A = R + np.eye(3)
+        k = int(np.argmax(np.diag(A)))
+        axis = A[:, k] / np.linalg.norm(A[:, k])
+        return axis * angle
+    return w * (angle / (2.0 * s))
+
+
 def angular_velocity_between(q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:
     """World angular velocity (rad/s) that takes q0 to q1 in dt: rotvec(q1 q0^-1) / dt."""
     w0, v0 = q0[..., :1], q0[..., 1:]

@@ -51,22 +51,25 @@ def execute_clip(clip, variant: str, runs: Path, force: bool = False, condition:
     nominal plant or under ``condition`` (a PlantPerturbation and/or the env's pushes)."""
     from reference_ablation import force_line_columns
 
+    from roofopt.artifacts import stem_of
     from roofopt.motion import RobotMotion
     from roofopt.semantics import TaskSpec
     from roofopt_rl.control.executor import PlantPerturbation, env_pushes, execute
-    from roofopt_rl.tasks.tracking.reference import load_reference
+    from roofopt_rl.tasks.tracking.reference import build_reference
 
+    stem = stem_of(clip.motion)
     tag = "" if condition == "nominal" else f"_{condition}"
-    out = Path(runs) / "execution" / f"{Path(clip.motion).name.split('.')[0]}_{variant}{tag}.json"
+    out = Path(runs) / "execution" / f"{stem}_{variant}{tag}.json"
     if out.exists() and not force:
         return json.loads(out.read_text())
-    ref = load_reference(clip.motion, clip.spec)
+    motion, spec = RobotMotion.load(clip.motion), TaskSpec.load(clip.spec)
+    ref = build_reference(motion, spec, name=stem)
     t0 = time.perf_counter()
     pushes = env_pushes(ref.duration_s, push_seed) if push_seed is not None else ()
     r = execute(ref, perturbation=perturbation or PlantPerturbation(), pushes=pushes)
     m = r.metrics
-    fl = force_line_columns(RobotMotion.load(clip.motion), TaskSpec.load(clip.spec))
-    row = {"clip": Path(clip.motion).name.split(".")[0], "task": ref.meta.get("task"), "variant": variant,
+    fl = force_line_columns(motion, spec)
+    row = {"clip": stem, "task": ref.meta.get("task"), "variant": variant,
            "condition": condition, "pushes": len(pushes),
            "completed": r.completed, "survived_s": round((r.frames - 1) / r.fps, 2),
            "duration_s": round(ref.duration_s, 2), "e_foot_cm": m.get("e_foot_cm"), "e_work_cm": m.get("e_work_cm"),
@@ -90,32 +93,19 @@ def _commit() -> str:
         return "unknown"
 
 
-def _fmt(v):
-    if v is None or (isinstance(v, float) and np.isnan(v)):
-        return "-"
-    if isinstance(v, (bool, np.bool_)):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.2f}"
-    return str(v)
-
-
 def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_dir: Path,
                 columns=COLUMNS) -> tuple[Path, Path]:
+    from grid import write_table as write_md_csv
+
     df = pd.DataFrame(rows)[list(columns)]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    csv = atomic_write_text(out_dir / f"{name}.csv", df.to_csv(index=False))
     n, done, ok = len(df), int(df["completed"].sum()), int(df["success"].sum())
-    lines = [f"# {title}", "",
-             f"SYNTHETIC demonstrations (seeded generator): measured by this toolkit, not the paper's numbers. "
-             f"{done}/{n} executions completed, {ok}/{n} met the success criterion in physics "
-             f"(E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 over the safety interval).", ""]
-    lines += [f"- {x}" for x in notes]
-    lines += ["", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for _, r in df.iterrows():
-        lines.append("| " + " | ".join(_fmt(r[c]) for c in columns) + " |")
-    md = atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
-    return md, csv
+    header = [f"# {title}", "",
+              f"SYNTHETIC demonstrations (seeded generator): measured by this toolkit, not the paper's numbers. "
+              f"{done}/{n} executions completed, {ok}/{n} met the success criterion in physics "
+              f"(E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 over the safety interval).", ""]
+    header += [f"- {x}" for x in notes]
+    md = write_md_csv(Path(out_dir), name, header, df)
+    return md, Path(out_dir) / f"{name}.csv"
 
 
 def _provenance(rows, wall_s: float) -> list[str]:
@@ -136,7 +126,8 @@ def _provenance(rows, wall_s: float) -> list[str]:
         "the CoM where the reference's own would need that (com_departure_*).",
         f"Machine: {platform.node()} ({os.cpu_count()} cores), commit {_commit()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; jobs' wall-clock {wall_s:.0f} s, "
-        f"real-time factor {min(rtf):.2f}-{max(rtf):.2f} (one core).",
+        f"real-time factor {min(rtf):.2f}-{max(rtf):.2f} (jobs not pinned to a core; benchmarks/bench_execute.py "
+        f"measures it on one).",
     ]
 
 

@@ -125,12 +125,11 @@ def test_a_foot_lifts_and_relands_when_its_contact_is_released(standing):
 def test_torque_limits_hold_under_a_saturating_request(standing):
     cfg = replace(ExecutorConfig(), hand_kp=1e5, hand_kd=1e3, w_task_hand=100.0, w_other_hand=100.0)
     ex = WholeBodyExecutor(standing, cfg)
-    ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))  # a pull 5 m away
     q, v = ex.initial_state()
     ex.dyn.update(q, v)
     contacts = ex._update_contacts(0.0, 1.0, {ex.foot_body["left"], ex.foot_body["right"]})
-    tasks = [t for t in ex._set_targets(0.0, True) if t is not ex.hand_task["right"]] + [ex.hand_task["right"]]
-    ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))
+    tasks = ex._set_targets(0.0, True)
+    ex.hand_task["right"].set_target(np.array([5.0, 5.0, 5.0]), np.zeros(3))  # a pull 5 m away
     sol = ex.qp.solve(ex.dyn, tasks, contacts)
     assert sol.ok
     assert np.all(np.abs(sol.tau) <= ex.qp.tau_max + 1e-6)

@@ -42,3 +42,12 @@ def test_matrix_round_trip_keeps_w_non_negative():
     np.testing.assert_allclose(spatial.quat_wxyz_to_matrix(q), R, atol=1e-12)
     np.testing.assert_allclose(spatial.quat_to_matrix(q), R, atol=1e-12)
     np.testing.assert_array_equal(spatial.xyzw_to_wxyz(spatial.wxyz_to_xyzw(q)), q)
+
+
+def test_matrix_to_rotvec_matches_scipy_including_near_pi():
+    rng = np.random.default_rng(0)
+    vecs = list(rng.normal(size=(20, 3))) + [np.array([0.0, 0.0, 1e-9]), np.array([np.pi - 1e-8, 0.0, 0.0])]
+    for v in vecs:
+        R = Rotation.from_rotvec(v).as_matrix()
+        got = spatial.matrix_to_rotvec(R)
+        np.testing.assert_allclose(Rotation.from_rotvec(got).as_matrix(), R, atol=1e-6)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from roofopt.artifacts import stem_of
 from roofopt.atomic import atomic_write_text
 
 
@@ -61,8 +62,10 @@ def run(args) -> dict:
     result = ex.run(args.max_s)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = Path(args.motion).name.split(".")[0]
-    variant = Path(args.motion).name.split(".")[1] if Path(args.motion).name.count(".") > 1 else "ref"
+    name = Path(args.motion).name
+    stem = stem_of(name)
+    parts = name[len(stem) + 1:].split(".")
+    variant = parts[0] if len(parts) > 1 else "ref"   # "ref_C" of <stem>.ref_C.npz
     base = f"{stem}.{variant}.execution"
     paths = {"execution": str(result.save(out / f"{base}.npz"))}
     if args.html:

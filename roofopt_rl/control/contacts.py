@@ -50,11 +50,21 @@ class Contact:
 
     def __init__(self, mu: float, f_min_n: float = 0.0, f_max_n: float = 1000.0, kd: float = 20.0):
         self.mu, self.f_min_n, self.f_max_n, self.kd = mu, f_min_n, f_max_n, kd
-        self.n_W = np.array([0.0, 0.0, 1.0])
         self.ramp = 1.0
+        self.set_normal(np.array([0.0, 0.0, 1.0]))
 
     def set_normal(self, n_W) -> None:
+        """The surface normal; the pyramid's rows depend only on it (and mu), so they are
+        built here, once per touch-down, not every tick."""
         self.n_W = np.asarray(n_W, float) / np.linalg.norm(n_W)
+        self.t1, self.t2 = tangent_basis(self.n_W)
+        P = self.num_points
+        self._C = np.zeros((5 * P, 3 * P))
+        for i, row in enumerate((self.t1 + self.t2, self.t1 - self.t2, -self.t1 + self.t2, -self.t1 - self.t2)):
+            for k in range(P):
+                self._C[5 * k + i, 3 * k:3 * k + 3] = row - self.mu * self.n_W
+        for k in range(P):
+            self._C[5 * k + 4, 3 * k:3 * k + 3] = self.n_W
 
     def point_jacobians(self, dyn: Dynamics) -> np.ndarray:
         """(P, 3, nv) translational Jacobians of the contact points."""
@@ -67,30 +77,19 @@ class Contact:
     def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(C (R, 3P), lo (R,), hi (R,)): friction pyramid and normal bounds on this
         contact's stacked point forces."""
-        t1, t2 = tangent_basis(self.n_W)
-        mu = self.mu
         P = self.num_points
-        C = np.zeros((5 * P, 3 * P))
         lo = np.full(5 * P, -np.inf)
         hi = np.zeros(5 * P)
-        for i in range(P):
-            s = slice(3 * i, 3 * i + 3)
-            C[5 * i + 0, s] = t1 + t2 - mu * self.n_W
-            C[5 * i + 1, s] = t1 - t2 - mu * self.n_W
-            C[5 * i + 2, s] = -t1 + t2 - mu * self.n_W
-            C[5 * i + 3, s] = -t1 - t2 - mu * self.n_W
-            C[5 * i + 4, s] = self.n_W
-            lo[5 * i + 4] = self.f_min_n * self.ramp
-            hi[5 * i + 4] = self.f_max_n * self.ramp / P
-        return C, lo, hi
+        lo[4::5] = self.f_min_n * self.ramp
+        hi[4::5] = self.f_max_n * self.ramp / P
+        return self._C, lo, hi
 
     def friction_usage(self, f: np.ndarray) -> float:
         """Largest (|f . t1| + |f . t2|) / (mu f . n) over the points (1: on the pyramid's face)."""
         f = f.reshape(-1, 3)
         if not len(f):
             return 0.0
-        t1, t2 = tangent_basis(self.n_W)
-        ft = np.abs(f @ t1) + np.abs(f @ t2)
+        ft = np.abs(f @ self.t1) + np.abs(f @ self.t2)
         return float(np.max(ft / np.maximum(self.mu * (f @ self.n_W), 1e-6)))
 
 
@@ -105,12 +104,12 @@ class PlanarContact(Contact):
 
     def __init__(self, body: int, name: str, corners_B: np.ndarray, mu: float, corner_scale: float = 0.8,
                  kp: float = 100.0, **kw):
-        super().__init__(mu, **kw)
-        self.body, self.name, self.kp = body, name, kp
         corners_B = np.asarray(corners_B, float)
         c = corners_B.mean(axis=0)
         self.corners_B = c + corner_scale * (corners_B - c)
         self.num_points = len(self.corners_B)
+        super().__init__(mu, **kw)
+        self.body, self.name, self.kp = body, name, kp
         self.p_anchor, self.R_anchor = None, None
 
     def anchor(self, dyn: Dynamics, flat: bool = True) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -34,13 +35,14 @@ from roofopt import g1
 from roofopt.atomic import atomic_savez
 from roofopt.geometry import Roof
 from roofopt.motion import RobotMotion
+from roofopt_rl.sim.randomization import DomainParams, apply_domain_params
 from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
 from .contacts import Contact, PlanarContact, PointContact
-from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, plan_com
+from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
-from .recovery import RecoveryConfig, capture_point, outside_distance, plan_step
+from .recovery import RecoveryConfig, capture_point, plan_step
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, WholeBodyQP
 from .tasks import ComTask, FrameTask, OrientationTask, PositionTask, PostureTask
 
@@ -193,7 +195,7 @@ class WholeBodyExecutor:
         self.roof = Roof.from_spec(ref.roof_spec)
         self.model, self.info = torque_plant(self.roof, cfg.control_dt_s, noslip_iterations=cfg.noslip_iterations)
         self.dyn = Dynamics(self.model, self.info)     # nominal copy, taken before perturbing
-        self._perturb(self.model, perturbation)
+        self.model = self._perturb(self.model, perturbation)
         self.data = mujoco.MjData(self.model)
         self.track = ReferenceTrack(ref, self.dyn.model, self.info)
         self.schedule = ContactSchedule.from_reference(ref, cfg.contact_ramp_s)
@@ -212,15 +214,14 @@ class WholeBodyExecutor:
 
     # ------------------------------------------------------------------ setup
     @staticmethod
-    def _perturb(model: mujoco.MjModel, p: PlantPerturbation) -> None:
-        if p.friction is not None:
-            terrain = model.geom_bodyid == 0
-            model.geom_friction[terrain, 0] = p.friction
-            model.geom_friction[~terrain, 0] = p.friction
-        if p.mass_scale != 1.0:
-            robot = np.arange(1, model.nbody)
-            model.body_mass[robot] *= p.mass_scale
-            model.body_inertia[robot] *= p.mass_scale
+    def _perturb(model: mujoco.MjModel, p: PlantPerturbation) -> mujoco.MjModel:
+        """A copy of the plant with the perturbation, by the env's own domain randomization."""
+        if p.friction is None and p.mass_scale == 1.0:
+            return model
+        mass = np.full(model.nbody, float(p.mass_scale))
+        mass[0] = 1.0
+        return apply_domain_params(model, DomainParams(friction=p.friction,
+                                                       mass_scale=None if p.mass_scale == 1.0 else mass))
 
     def _body(self, name: str) -> int:
         return mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -230,6 +231,8 @@ class WholeBodyExecutor:
         self.com_task = ComTask(c.com_kp, c.com_kd, c.w_com)
         self.orient = [OrientationTask(self._body(n), n, c.orientation_kp, c.orientation_kd, c.w_orientation)
                        for n in ("pelvis", "torso_link")]
+        self.foot_link = dict(pts.foot_bodies)
+        self.sole_centre_B = np.asarray(pts.sole_points[pts.foot_bodies["left"]][4], float)  # same both feet
         self.foot_body = {s: self._body(pts.foot_bodies[s]) for s in SIDES}
         self.foot_task = {s: FrameTask(self.foot_body[s], f"{s}_foot", c.foot_kp, c.foot_kd, c.w_swing_foot)
                           for s in SIDES}
@@ -317,8 +320,7 @@ class WholeBodyExecutor:
     def _set_targets(self, t_ref: float, frozen: bool, t_clock: float = 0.0) -> list:
         tr, c = self.track, self.cfg
         z3 = np.zeros(3)
-        i, j, a = tr._ia(t_ref)
-        p_com = (1 - a) * self.plan.com[i] + a * self.plan.com[j]
+        p_com = tr.sample(self.plan.com, t_ref)
         p_com[2] = tr.sample(tr.com[:, 2], t_ref)
         if self._step is not None:
             # stepping: let the CoM fall over the stance foot as the pendulum does
@@ -340,19 +342,18 @@ class WholeBodyExecutor:
             self.com_task.set_target(p_com, tr.sample(self.plan.com_vel, t_ref), tr.sample(self.plan.com_acc, t_ref))
         tasks = [self.com_task]
         for ot in self.orient:
-            name = self.model.body(ot.body).name
-            _, R = tr.link_pose(name, t_ref)
-            v, w, acc, dw = tr.link_motion(name, t_ref)
+            _, R = tr.link_pose(ot.name, t_ref)
+            v, w, acc, dw = tr.link_motion(ot.name, t_ref)
             ot.set_target(R, z3 if frozen else w, z3 if frozen else dw)
             tasks.append(ot)
         for k, s in enumerate(SIDES):
             if not self._active.get(f"{s}_foot", False):
-                name = g1.robot_points().foot_bodies[s]
+                name = self.foot_link[s]
                 p, R = tr.link_pose(name, t_ref)
                 v, w, acc, dw = tr.link_motion(name, t_ref)
                 if frozen:
                     v = w = acc = dw = z3
-                late = self._late_s(k, t_ref)
+                late = self.schedule.time_since_start("foot", k, t_ref)  # > 0: due, not touching
                 reach_mps = c.touchdown_reach_mps
                 if self._step is not None and self._step.side == k:
                     rc = c.recovery
@@ -400,9 +401,7 @@ class WholeBodyExecutor:
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
         h = com[2] - centres[:, 2].mean()
         xi = capture_point(com, vel, h)
-        i, j, a = self.track._ia(t_ref)
-        xi_plan = capture_point((1 - a) * self.plan.com[i] + a * self.plan.com[j],
-                                (1 - a) * self.plan.com_vel[i] + a * self.plan.com_vel[j], h)
+        xi_plan = capture_point(self.track.sample(self.plan.com, t_ref), self.track.sample(self.plan.com_vel, t_ref), h)
         if np.linalg.norm(xi - xi_plan) < rc.trigger_deviation_m:
             return
         corners = np.concatenate([self.foot_contact[s].corners_W(self.dyn)[:, :2] for s in SIDES])
@@ -411,8 +410,7 @@ class WholeBodyExecutor:
         origins = np.array([self.dyn.pose(self.foot_body[s])[0] for s in SIDES])
         R = np.array([self.dyn.pose(self.foot_body[s])[1] for s in SIDES])
         loads = np.array([last_forces.get(f"{s}_foot", np.zeros((1, 3)))[:, 2].sum() for s in SIDES])
-        sole_centre_B = np.asarray(g1.robot_points().sole_points[g1.robot_points().foot_bodies["left"]][4])
-        self._step = plan_step(xi, com[2] - centres[:, 2].mean(), centres, origins, R, sole_centre_B, loads, rc,
+        self._step = plan_step(xi, h, centres, origins, R, self.sole_centre_B, loads, rc,
                                lambda xy: float(self.roof.surface_height(xy)), self.roof.surface_normal, t_clock)
         self._steps_taken.append({"t_s": round(t_ref, 3), "side": SIDES[self._step.side],
                                   "to_W": [round(float(x), 3) for x in self._step.p1_W]})
@@ -424,17 +422,6 @@ class WholeBodyExecutor:
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
         self._com_hold = (com[:2].copy(), centres[:, :2].mean(axis=0), t_clock)
         self._step = None
-
-    def _late_s(self, side: int, t_ref: float) -> float:
-        """How long a planned foot contact has waited for its touch-down (0: not late)."""
-        m = self.schedule.feet[:, side]
-        i = self.track.frame(t_ref)
-        if not m[i]:
-            return 0.0
-        start = i
-        while start > 0 and m[start - 1]:
-            start -= 1
-        return max(0.0, t_ref - start / self.schedule.fps)
 
     # ------------------------------------------------------------------ the loop
     def run(self, max_s: float | None = None) -> ExecutionResult:
@@ -456,7 +443,8 @@ class WholeBodyExecutor:
         friction_use, torque_use, com_err = np.zeros(K), np.zeros(K), np.zeros(K)
         frames_q, frames_v, frames_com = [], [], []
         latency = int(round(self.perturbation.latency_s / dt))
-        queue: list[np.ndarray] = []
+        # commands in flight: the plant applies the one sent `latency` ticks ago (nothing before)
+        queue = deque([np.zeros(J)] * latency)
         pelvis = self._body("pelvis")
         failure, term_name = {}, None
         infeasible_run = 0
@@ -504,7 +492,7 @@ class WholeBodyExecutor:
             torque_use[k] = float(np.max(np.abs(tau) / self.qp.tau_max))
             com_err[k] = float(np.linalg.norm(self.com_task.error_m))
             queue.append(motor_ctrl(cmd))
-            d.ctrl[info.actuator_ids] = queue.pop(0) if len(queue) > latency else 0.0 * queue[0]
+            d.ctrl[info.actuator_ids] = queue.popleft()
             mujoco.mj_step(m, d)
             if not frozen:
                 self._kick(t_ref, t_ref + dt)

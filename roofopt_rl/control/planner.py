@@ -32,6 +32,8 @@ from scipy.spatial import ConvexHull
 
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt.semantics import mask_to_intervals
+from roofopt.spatial import quat_to_matrix
 from roofopt_rl.sim.scene import SceneInfo
 
 GRAVITY_MPS2 = 9.81
@@ -45,12 +47,6 @@ def _gradient(x: np.ndarray, dt: float) -> np.ndarray:
 def _smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
     """Gaussian low-pass along time (edges held), for derivatives of a jittery capture."""
     return gaussian_filter1d(x, sigma_frames, axis=0, mode="nearest") if sigma_frames > 0 and len(x) > 1 else x
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, q / np.linalg.norm(q))
-    return R.reshape(3, 3)
 
 
 class ReferenceTrack:
@@ -122,7 +118,7 @@ class ReferenceTrack:
         p = (1.0 - a) * self.body_pos[i, k] + a * self.body_pos[j, k]
         q0, q1 = self.body_quat[i, k], self.body_quat[j, k]
         q = (1.0 - a) * q0 + a * (q1 if q0 @ q1 >= 0 else -q1)
-        return p, _quat_mat(q)
+        return p, quat_to_matrix(q / np.linalg.norm(q))
 
     def link_motion(self, name: str, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(v, w, a, dw) of a tracked link, W."""
@@ -140,6 +136,17 @@ class ContactSchedule:
     knees: np.ndarray
     ramp_s: float = 0.06
 
+    def __post_init__(self):
+        # per frame, the first frame of its contact segment and the one past its last (the
+        # per-tick questions "how late is this touch-down", "how long to lift-off")
+        self._start, self._end = {}, {}
+        for kind, m in (("foot", self.feet), ("knee", self.knees)):
+            start, end = np.zeros(m.shape, int), np.zeros(m.shape, int)
+            for k in range(m.shape[1]):
+                for a, b in mask_to_intervals(m[:, k]):
+                    start[a:b, k], end[a:b, k] = a, b
+            self._start[kind], self._end[kind] = start, end
+
     @classmethod
     def from_reference(cls, ref: PolicyReference, ramp_s: float = 0.06, bridge_flight_s: float = 0.06
                        ) -> "ContactSchedule":
@@ -149,35 +156,36 @@ class ContactSchedule:
         feet, knees = ref.support.astype(bool).copy(), ref.knee.astype(bool).copy()
         none = ~(feet.any(axis=1) | knees.any(axis=1))
         n_max = int(round(bridge_flight_s * ref.fps))
-        t = 0
-        while t < len(none):
-            if not none[t]:
-                t += 1
-                continue
-            a = t
-            while t < len(none) and none[t]:
-                t += 1
-            if 0 < a and t < len(none) and t - a <= n_max:
-                feet[a:t] = feet[a - 1]
+        for a, b in mask_to_intervals(none):
+            if 0 < a and b < len(none) and b - a <= n_max:
+                feet[a:b] = feet[a - 1]
         return cls(ref.fps, feet, knees, ramp_s)
 
     @property
     def num_frames(self) -> int:
         return len(self.feet)
 
+    def _frame(self, t_s: float) -> int:
+        return int(np.clip(np.floor(t_s * self.fps + 1e-9), 0, len(self.feet) - 1))
+
     def planned(self, kind: str, side: int, t_s: float) -> bool:
         m = self.feet if kind == "foot" else self.knees
-        i = int(np.clip(np.floor(t_s * self.fps + 1e-9), 0, len(m) - 1))
-        return bool(m[i, side])
+        return bool(m[self._frame(t_s), side])
+
+    def time_since_start(self, kind: str, side: int, t_s: float) -> float:
+        """Seconds since this contact's segment began (0 outside a segment)."""
+        i = self._frame(t_s)
+        if not self.planned(kind, side, t_s):
+            return 0.0
+        return max(0.0, t_s - self._start[kind][i, side] / self.fps)
 
     def time_to_liftoff(self, kind: str, side: int, t_s: float) -> float:
         """Seconds until this contact's segment ends (inf if it lasts to the clip's end)."""
-        m = (self.feet if kind == "foot" else self.knees)[:, side]
-        i = int(np.clip(np.floor(t_s * self.fps + 1e-9), 0, len(m) - 1))
-        if not m[i]:
+        i = self._frame(t_s)
+        if not self.planned(kind, side, t_s):
             return 0.0
-        off = np.flatnonzero(~m[i:])
-        return np.inf if len(off) == 0 else (i + off[0]) / self.fps - t_s
+        end = self._end[kind][i, side]
+        return np.inf if end >= self.num_frames else end / self.fps - t_s
 
     def unload_ramp(self, kind: str, side: int, t_s: float) -> float:
         """1 in a segment, falling linearly to 0 over the last ``ramp_s`` before lift-off."""
@@ -208,7 +216,7 @@ def project_into_polygon(p_xy: np.ndarray, poly_xy: np.ndarray, margin_m: float)
         np.linalg.norm(e, axis=1), 1e-12)
     s = max(0.0, 1.0 - margin_m / max(dist.min(), 1e-9))
     poly = c + s * (poly_xy - c)
-    if _inside(p_xy, poly):
+    if outside_distance(p_xy, poly) <= 0.0:
         return p_xy
     best, best_d = c, np.inf
     for k in range(len(poly)):
@@ -222,13 +230,11 @@ def project_into_polygon(p_xy: np.ndarray, poly_xy: np.ndarray, margin_m: float)
     return best
 
 
-def _inside(p, poly) -> bool:
-    n = len(poly)
-    for k in range(n):
-        a, b = poly[k], poly[(k + 1) % n]
-        if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) < 0:
-            return False
-    return True
+def outside_distance(p_xy: np.ndarray, poly_xy: np.ndarray) -> float:
+    """How far ``p_xy`` lies outside the convex counter-clockwise polygon (<= 0 inside)."""
+    e = np.roll(poly_xy, -1, axis=0) - poly_xy
+    normal = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.maximum(np.linalg.norm(e, axis=1), 1e-12)[:, None]
+    return float(np.max(np.einsum("ij,ij->i", p_xy - poly_xy, normal)))
 
 
 def _smoothstep(x):

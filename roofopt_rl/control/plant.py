@@ -89,6 +89,7 @@ class Dynamics:
         self.mass_kg = float(model.body_subtreemass[self.root_body])
         self._jp = np.zeros((3, model.nv))
         self._jr = np.zeros((3, model.nv))
+        self._cache: dict = {}
 
     def update(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         m, d = self.model, self.data
@@ -99,33 +100,52 @@ class Dynamics:
         mujoco.mj_fullM(m, d, self.M)
         # M qdd + h = tau + J^T f, with passive forces (damping, springs) moved to the left
         self.h[:] = d.qfrc_bias - d.qfrc_passive
+        # a tick's tasks, contacts and checks ask for the same Jacobians and poses: each is
+        # computed once per state (callers treat them as read-only)
+        self._cache.clear()
 
     @property
     def qvel(self) -> np.ndarray:
         return self.data.qvel
 
+    def _cached(self, key, compute):
+        value = self._cache.get(key)
+        if value is None:
+            value = self._cache[key] = compute()
+        return value
+
     def com(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p_WCoM (3,), v_WCoM (3,), J_CoM (3, nv))."""
-        J = np.zeros((3, self.nv))
-        mujoco.mj_jacSubtreeCom(self.model, self.data, J, self.root_body)
-        return self.data.subtree_com[self.root_body].copy(), J @ self.data.qvel, J
+        def compute():
+            J = np.zeros((3, self.nv))
+            mujoco.mj_jacSubtreeCom(self.model, self.data, J, self.root_body)
+            return self.data.subtree_com[self.root_body].copy(), J @ self.data.qvel, J
+
+        return self._cached("com", compute)
 
     def body_jacobian(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         """(J_v (3, nv) of the body origin, J_w (3, nv)), world frame."""
-        jp, jr = np.zeros((3, self.nv)), np.zeros((3, self.nv))
-        mujoco.mj_jacBody(self.model, self.data, jp, jr, body)
-        return jp, jr
+        def compute():
+            jp, jr = np.zeros((3, self.nv)), np.zeros((3, self.nv))
+            mujoco.mj_jacBody(self.model, self.data, jp, jr, body)
+            return jp, jr
+
+        return self._cached(("jac", body), compute)
 
     def body_drift(self, body: int) -> np.ndarray:
         """(6,) Jdot qdot of the body origin (linear, angular), world frame: the body's
         acceleration when qdd = 0."""
-        mujoco.mj_jacDot(self.model, self.data, self._jp, self._jr, self.data.xpos[body], body)
-        v = self.data.qvel
-        return np.concatenate([self._jp @ v, self._jr @ v])
+        def compute():
+            mujoco.mj_jacDot(self.model, self.data, self._jp, self._jr, self.data.xpos[body], body)
+            v = self.data.qvel
+            return np.concatenate([self._jp @ v, self._jr @ v])
+
+        return self._cached(("drift", body), compute)
 
     def pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         """(p_WB (3,), R_WB (3, 3))."""
-        return self.data.xpos[body].copy(), self.data.xmat[body].reshape(3, 3).copy()
+        return self._cached(("pose", body), lambda: (self.data.xpos[body].copy(),
+                                                      self.data.xmat[body].reshape(3, 3).copy()))
 
     def site(self, site: int) -> np.ndarray:
         return self.data.site_xpos[site].copy()

@@ -39,7 +39,6 @@ class QPSolution:
     tau: np.ndarray        # (29,) actuated joints, SDK order
     forces: dict           # contact name -> (P, 3) forces in W, N
     status: str
-    iterations: int
 
     @property
     def ok(self) -> bool:
@@ -122,20 +121,19 @@ class WholeBodyQP:
 
         A = np.vstack(rows)
         blo, bhi, sen = np.concatenate(lo), np.concatenate(hi), np.concatenate(sense).astype(np.int32)
-        x, _, flag, info = daqp.solve(H, g, A, bhi, blo, sen)
+        x, _, flag, _ = daqp.solve(H, g, A, bhi, blo, sen)
         status = STATUS_OK
         if flag < 1:
             sen[motion_first:motion_last] = _SOFT
-            x, _, flag, info = daqp.solve(H, g, A, bhi, blo, sen)
+            x, _, flag, _ = daqp.solve(H, g, A, bhi, blo, sen)
             status = STATUS_SOFT_CONTACTS if flag >= 1 else STATUS_INFEASIBLE
         if flag < 1:
             return QPSolution(np.zeros(nv), np.zeros(len(self.act)), {c.name: np.zeros((c.num_points, 3))
-                                                                       for c in contacts}, status, 0)
+                                                                       for c in contacts}, status)
         qdd, f = x[:nv], x[nv:]
         tau = M[self.act] @ qdd + h[self.act] - Jc[:, self.act].T @ f
         forces, k = {}, 0
         for c in contacts:
             forces[c.name] = f[3 * k: 3 * (k + c.num_points)].reshape(-1, 3)
             k += c.num_points
-        return QPSolution(qdd, np.clip(tau, -self.tau_max, self.tau_max), forces, status,
-                          int(info.get("iterations", 0)) if isinstance(info, dict) else 0)
+        return QPSolution(qdd, np.clip(tau, -self.tau_max, self.tau_max), forces, status)

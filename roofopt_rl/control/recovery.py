@@ -71,18 +71,6 @@ def capture_point(com_W: np.ndarray, com_vel_W: np.ndarray, height_m: float) -> 
     return com_W[:2] + com_vel_W[:2] / omega
 
 
-def outside_distance(p_xy: np.ndarray, poly_xy: np.ndarray) -> float:
-    """How far ``p_xy`` lies outside the convex counter-clockwise polygon (<= 0 inside)."""
-    d = -np.inf
-    n = len(poly_xy)
-    for k in range(n):
-        a, b = poly_xy[k], poly_xy[(k + 1) % n]
-        e = b - a
-        normal = np.array([e[1], -e[0]]) / max(np.linalg.norm(e), 1e-12)  # outward for ccw
-        d = max(d, float((p_xy - a) @ normal))
-    return d
-
-
 def plan_step(xi_xy: np.ndarray, height_m: float, feet_centre_W: np.ndarray, foot_origin_W: np.ndarray,
               foot_R_W: np.ndarray, sole_centre_B: np.ndarray, loads: np.ndarray, cfg: RecoveryConfig,
               surface_height, surface_normal, t0_s: float) -> Step:

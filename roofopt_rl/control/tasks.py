@@ -11,29 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from roofopt.spatial import matrix_to_rotvec
+
 from .plant import Dynamics
-
-
-def rotation_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) of a rotation matrix (axis * angle, rad)."""
-    c = np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)
-    angle = np.arccos(c)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = np.sin(angle)
-    if s < 1e-6:
-        if c > 0:  # near identity: the skew part is the rotation vector
-            return 0.5 * w
-        # near pi: the axis is the dominant column of R + I
-        A = R + np.eye(3)
-        k = int(np.argmax(np.diag(A)))
-        axis = A[:, k] / np.linalg.norm(A[:, k])
-        return axis * angle
-    return w * (angle / (2.0 * s))
 
 
 def orientation_error_W(R_ref: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Rotation vector in W taking R to R_ref (R_ref = exp(e) R)."""
-    return rotation_log(R_ref @ R.T)
+    return matrix_to_rotvec(R_ref @ R.T)
 
 
 class Task:
@@ -42,11 +27,6 @@ class Task:
 
     def rows(self, dyn: Dynamics) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
-
-    def residual(self, dyn: Dynamics, qdd: np.ndarray) -> float:
-        """||A qdd - b|| of the last :meth:`rows` at the chosen acceleration."""
-        A, b = self._last
-        return float(np.linalg.norm(A @ qdd - b))
 
 
 class ComTask(Task):
@@ -67,7 +47,6 @@ class ComTask(Task):
         p, v, J = dyn.com()
         self.error_m = self.p_ref - p
         b = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - v)
-        self._last = (J, b)
         return J, b
 
 
@@ -87,7 +66,6 @@ class OrientationTask(Task):
         drift = dyn.body_drift(self.body)[3:]
         b = (self.dw_ref + self.kp * orientation_error_W(self.R_ref, R)
              + self.kd * (self.w_ref - Jw @ dyn.qvel) - drift)
-        self._last = (Jw, b)
         return Jw, b
 
 
@@ -120,7 +98,6 @@ class FrameTask(Task):
         s = self.rot_scale
         A = np.vstack([Jv, s * Jw])
         b = np.concatenate([b_lin, s * b_ang])
-        self._last = (A, b)
         return A, b
 
 
@@ -142,7 +119,6 @@ class PositionTask(Task):
         drift = dyn.body_drift(self.body)[:3]
         self.error_m = self.p_ref - p
         b = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - Jv @ dyn.qvel) - drift
-        self._last = (Jv, b)
         return Jv, b
 
 
@@ -168,5 +144,4 @@ class PostureTask(Task):
         q = dyn.data.qpos[self.qpos_adr]
         dq = dyn.qvel[self.dof_adr]
         b = self.ddq_ref + self.kp * (self.q_ref - q) + self.kd * (self.dq_ref - dq)
-        self._last = (self.A, b)
         return self.A, b
