@@ -31,7 +31,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 def rate(ref, n, backend, seconds, device=None):
     from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
-    env = TrackingVecEnv([ref], n, EnvConfig(condition="D", backend=backend, warp_device=device), seed=0)
+    # MuJoCo Warp has no no-slip pass: both backends run soft friction only, to compare alike
+    env = TrackingVecEnv([ref], n, EnvConfig(condition="D", backend=backend, warp_device=device, noslip_iterations=0),
+                         seed=0)
     env.reset()
     act = np.random.default_rng(0).normal(scale=0.3, size=(n, 29)).astype(np.float32)
     env.step(act)                      # compiles / warms up
@@ -45,7 +47,7 @@ def rate(ref, n, backend, seconds, device=None):
 def agreement(ref, n, steps, device=None):
     from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingCore
 
-    cores = [TrackingCore([ref], n, EnvConfig(condition="D", backend=b, warp_device=device), seed=3)
+    cores = [TrackingCore([ref], n, EnvConfig(condition="D", backend=b, warp_device=device, noslip_iterations=0), seed=3)
              for b in ("cpu", "warp")]
     rng = np.random.default_rng(1)
     d_pos, d_rew, same_fail = [], [], True

@@ -36,6 +36,7 @@ from roofopt.atomic import atomic_savez
 from roofopt.geometry import Roof
 from roofopt.motion import RobotMotion
 from roofopt_rl.sim.randomization import DomainParams, apply_domain_params
+from roofopt_rl.sim.scene import NOSLIP_ITERATIONS
 from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
@@ -43,7 +44,7 @@ from .contacts import Contact, PlanarContact, PointContact
 from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
 from .recovery import RecoveryConfig, capture_point, plan_step
-from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, WholeBodyQP
+from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, QPSolution, WholeBodyQP
 from .tasks import ComTask, FrameTask, OrientationTask, PositionTask, PostureTask
 
 SIDES = ("left", "right")
@@ -95,7 +96,7 @@ class PlantPerturbation:
 @dataclass(frozen=True)
 class ExecutorConfig:
     control_dt_s: float = CONTROL_DT_S
-    noslip_iterations: int = 3        # see plant.torque_plant: soft contacts creep without it
+    noslip_iterations: int = NOSLIP_ITERATIONS  # see roofopt_rl.sim.scene: soft contacts creep without it
     settle_s: float = 0.5
     mu: float = 0.6                   # friction the controller plans with (below the scene's)
     contact_ramp_s: float = 0.06
@@ -211,6 +212,21 @@ class WholeBodyExecutor:
         """Forget the contacts, recovery steps and CoM holds of a previous run."""
         self._active, self._loaded_at = {}, {}
         self._step, self._com_hold, self._steps_taken = None, None, []
+        self._last_forces: dict = {}
+
+    def command(self, qpos: np.ndarray, qvel: np.ndarray, t_ref: float, t_clock: float,
+                touching: set[int], frozen: bool = False) -> tuple[QPSolution, list[Contact]]:
+        """One control update at a measured state: the QP's solution and the contacts it held.
+        ``t_ref``: reference time, s; ``t_clock``: controller time, s (contact ramps, recovery
+        steps); ``touching``: the bodies the sensors report in contact."""
+        self.dyn.update(qpos, qvel)
+        if not frozen:
+            self._check_recovery(t_ref, t_clock, self._last_forces)
+        contacts = self._update_contacts(t_ref, t_clock, touching)
+        tasks = self._set_targets(t_ref, frozen, t_clock)
+        sol = self.qp.solve(self.dyn, tasks, contacts)
+        self._last_forces = sol.forces
+        return sol, contacts
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -431,7 +447,6 @@ class WholeBodyExecutor:
         d.qpos[:], d.qvel[:] = qpos0, qvel0
         mujoco.mj_forward(m, d)
         self.reset_state()
-        last_forces = {}
         settle = int(round(cfg.settle_s / dt))
         per_frame = int(round(1.0 / (self.ref.fps * dt)))
         duration = self.ref.duration_s if max_s is None else min(max_s, self.ref.duration_s)
@@ -462,13 +477,7 @@ class WholeBodyExecutor:
                 if fell:
                     term_name = fell
                     break
-            self.dyn.update(d.qpos, d.qvel)
-            if not frozen:
-                self._check_recovery(t_ref, k * dt, last_forces)
-            contacts = self._update_contacts(t_ref, k * dt, self._in_contact())
-            tasks = self._set_targets(t_ref, frozen, k * dt)
-            sol = self.qp.solve(self.dyn, tasks, contacts)
-            last_forces = sol.forces
+            sol, contacts = self.command(d.qpos, d.qvel, t_ref, k * dt, self._in_contact(), frozen)
             rec["qp_status"][k] = STATUS_CODES[sol.status]
             rec["contact_active"][k] = [self._active.get(n, False) for n in CONTACT_NAMES]
             if sol.ok:

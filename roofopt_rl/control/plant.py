@@ -24,22 +24,21 @@ import mujoco
 import numpy as np
 
 from roofopt.geometry import Roof
-from roofopt_rl.sim.scene import SceneInfo, build_model
+from roofopt_rl.sim.scene import NOSLIP_ITERATIONS, SceneInfo, build_model
 
 CONTROL_DT_S = 0.002  # 500 Hz: the G1's low-level loop runs at 500 Hz - 1 kHz
 
 
 def torque_plant(roof: Roof, timestep_s: float = CONTROL_DT_S, collision: str = "training",
-                 noslip_iterations: int = 3) -> tuple[mujoco.MjModel, SceneInfo]:
+                 noslip_iterations: int = NOSLIP_ITERATIONS) -> tuple[mujoco.MjModel, SceneInfo]:
     """The tracking env's scene stepped at ``timestep_s`` with SDK-law motors (kp = kd = 0:
     pure torque until :func:`set_motor_gains` says otherwise).
 
-    ``noslip_iterations``: MuJoCo's no-slip pass after the main solver. Without it the soft
-    friction constraints let a foot creep under a steady tangential load: a G1 standing
-    still on the 17 deg roof slid downhill at 0.85 cm/s (measured with this executor), which
-    no controller can stop and real rubber soles do not do. 0 gives the env's contacts."""
-    model, info = build_model(roof, collision=collision, timestep=timestep_s, visuals=False)
-    model.opt.noslip_iterations = int(noslip_iterations)
+    ``noslip_iterations``: MuJoCo's no-slip pass after the main solver, as in the env
+    (:data:`roofopt_rl.sim.scene.NOSLIP_ITERATIONS`): without it a foot creeps under a
+    steady tangential load, which no controller can stop and real rubber soles do not do."""
+    model, info = build_model(roof, collision=collision, timestep=timestep_s, visuals=False,
+                              noslip_iterations=noslip_iterations)
     set_motor_gains(model, info, np.zeros(len(info.joint_names)), np.zeros(len(info.joint_names)))
     return model, info
 

@@ -54,6 +54,12 @@ from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 COLLISION_MODES = ("training", "full")
 
 TIMESTEP_S = 0.005
+# MuJoCo's no-slip pass after the main solver. MuJoCo's friction is soft: under a steady
+# tangential load a contact creeps. A G1 standing still on the 17 deg roof slid downhill
+# at 0.85 cm/s without it (8.9 cm in 10 s) and 0.0 with 3 iterations; the whole-body
+# executor, acting through the env's own PD targets, fell in 3 of 4 clips it completes
+# with it. Real rubber soles on shingles stick.
+NOSLIP_ITERATIONS = 3
 DEFAULT_BASE_HEIGHT_M = 0.76
 
 # Geom groups (see the module docstring).
@@ -201,14 +207,15 @@ class SceneInfo:
 # ----------------------------------------------------------------------------- build
 
 def build_model(roof: Roof, collision: str = "training", camera: bool = False,
-                timestep: float = TIMESTEP_S, visuals: bool = True
-                ) -> tuple[mujoco.MjModel, SceneInfo]:
+                timestep: float = TIMESTEP_S, visuals: bool = True,
+                noslip_iterations: int = NOSLIP_ITERATIONS) -> tuple[mujoco.MjModel, SceneInfo]:
     """Compile the scene of one environment: the G1, the floor and ``roof``.
 
     collision: "training" (primitives + hand hulls, no self-collision) or "full"
                (Unitree's mesh collisions as in its XML).
     camera:    add the torso depth camera ``"d435"``.
     timestep:  physics step, s.
+    noslip_iterations: MuJoCo's no-slip pass (:data:`NOSLIP_ITERATIONS`); 0: soft friction only.
     visuals:   keep the robot's visual meshes. A compiled G1 with them is ~80 MB
                (mostly ray-cast trees of the visual meshes); pass False for the many
                model copies of batched training (roofopt_rl.sim.randomization): the
@@ -220,7 +227,7 @@ def build_model(roof: Roof, collision: str = "training", camera: bool = False,
     points = g1.robot_points()
     joint_names = points.joint_names
 
-    _set_physics(spec, timestep)
+    _set_physics(spec, timestep, noslip_iterations)
     _replace_actuators(spec, joint_names)
     if collision == "training":
         _use_training_collisions(spec)
@@ -241,8 +248,11 @@ def build_model(roof: Roof, collision: str = "training", camera: bool = False,
     return model, info
 
 
-def _set_physics(spec: mujoco.MjSpec, timestep: float) -> None:
+def _set_physics(spec: mujoco.MjSpec, timestep: float, noslip_iterations: int) -> None:
+    if noslip_iterations < 0:
+        raise ValueError(f"noslip_iterations must be >= 0, got {noslip_iterations}")
     spec.option.timestep = float(timestep)
+    spec.option.noslip_iterations = int(noslip_iterations)
     # implicitfast integrates the actuators' velocity feedback (kd) implicitly, so the
     # stiff PD of the light wrist joints is stable at 200 Hz.
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST

@@ -75,6 +75,7 @@ class EnvConfig:
     assist: AssistConfig | None = None         # training-only hoist on the pelvis (roofopt_rl.tasks.tracking.assist)
     balance: BalanceConfig | None = None       # reference_residual: ankle CoM feedback (roofopt_rl.tasks.tracking.balance)
     terminations: term_mod.TerminationConfig = field(default_factory=term_mod.TerminationConfig)
+    noslip_iterations: int = scene_mod.NOSLIP_ITERATIONS  # MuJoCo's no-slip pass (0: soft friction creeps)
     backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.sim.warp_backend)
     warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
 
@@ -208,7 +209,8 @@ class TrackingCore:
         self.obs_cfg = self.cfg.obs
         # no visual meshes: each randomized copy then costs ~0.6 MB instead of ~74 MB
         self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False,
-                                                       camera=self.obs_cfg.include_depth)
+                                                       camera=self.obs_cfg.include_depth,
+                                                       noslip_iterations=self.cfg.noslip_iterations)
         self.camera_id = scene_info.camera_id if self.obs_cfg.include_depth else None
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
@@ -665,6 +667,9 @@ class TrackingCore:
 def _check_backend_options(cfg: EnvConfig) -> None:
     if cfg.backend == "warp" and cfg.obs.include_depth:
         raise ValueError("the warp backend does not render depth images; use backend='cpu'")
+    if cfg.backend == "warp" and cfg.noslip_iterations:
+        raise ValueError("MuJoCo Warp has no no-slip solver: set noslip_iterations=0 for the warp backend "
+                         "(its soft friction then lets standing feet creep downhill, ~0.85 cm/s on 17 deg)")
     if cfg.backend == "warp" and cfg.balance is not None:
         raise ValueError("the warp backend has no CoM kinematics for the balance layer; use backend='cpu'")
 
