@@ -3,6 +3,8 @@
     roofopt rl train (--config CONFIG.json | --motion M.npz [--spec S.taskspec.npz] --condition C|D)
                      [--recipe NAME] --budget smoke|cpu|paper --seed 42 --out DIR [--no-resume] [--json]
                      [--iterations N] [--time-limit S] [--env-factory MODULE:FUNC]
+    roofopt rl distill (--config CONFIG.json | --motion M.npz [--spec S] --condition C|D) --out DIR
+                       [--budget cpu] [--envs 16] [--rounds 5] [--steps 300] [--updates 3000] [--json]
     roofopt rl export --run DIR --out actor.onnx [--metadata META.json]
     roofopt rl evaluate --run DIR --motion M.npz --spec S.taskspec.npz [--episodes N] [--json]
 
@@ -38,7 +40,8 @@ def _resolve_factory(spec: str | None):
     return getattr(importlib.import_module(module), name)
 
 
-def _cmd_train(args) -> int:
+def _config_from_args(args):
+    """(env config, PPO settings) from --config or --motion/--spec/--condition and --recipe."""
     from roofopt_rl.learn import learning
 
     if args.config:
@@ -59,6 +62,13 @@ def _cmd_train(args) -> int:
 
         env_over, settings = recipe(args.recipe)
         config = {**config, "recipe": args.recipe, "env": {**env_over, **config.get("env", {})}}
+    return config, settings
+
+
+def _cmd_train(args) -> int:
+    from roofopt_rl.learn import learning
+
+    config, settings = _config_from_args(args)
     budget = learning.get_budget(args.budget)
     overrides = {}
     if args.iterations is not None:
@@ -74,6 +84,25 @@ def _cmd_train(args) -> int:
     else:
         print(f"{result.iterations} iterations, {result.num_timesteps} steps, {result.wall_clock_s:.0f} s "
               f"(stopped by {result.stopped_by}), lr {result.learning_rate:.2e}; checkpoint {result.checkpoint}")
+    return 0
+
+
+def _cmd_distill(args) -> int:
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.distill import DistillSettings, distill
+
+    config, settings = _config_from_args(args)
+    dset = DistillSettings(num_envs=args.envs, rounds=args.rounds, steps_per_round=args.steps,
+                           updates_per_round=args.updates)
+    report = distill(config, learning.get_budget(args.budget), args.seed, args.out, dset, settings,
+                     progress=not args.json)
+    last = report["rounds"][-1]
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        ev = ", ".join(f"{e['clip']} {e['frames']}/{e['of_frames']} frames" for e in last.get("student_evaluation", []))
+        print(f"{report['teacher_samples']} teacher-labelled samples in {report['wall_s']:.0f} s; student: {ev}; "
+              f"checkpoint {report['checkpoint']} (fine-tune: roofopt rl train ... --out {args.out})")
     return 0
 
 
@@ -98,6 +127,7 @@ def _evaluate(argv: list[str], prog: str) -> int:
 
 
 def build_parser(prog: str = "roofopt rl") -> argparse.ArgumentParser:
+    from roofopt_rl.learn.distill import DistillSettings
     from roofopt_rl.learn.recipes import RECIPES
 
     p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
@@ -121,6 +151,26 @@ def build_parser(prog: str = "roofopt rl") -> argparse.ArgumentParser:
     t.add_argument("--env-factory", help="MODULE:FUNCTION(config, num_envs, seed) -> VecEnv "
                                          "(default roofopt_rl.tasks.tracking.env:make_vec_env)")
     t.set_defaults(func=_cmd_train)
+
+    d = sub.add_parser("distill", help="distil the whole-body executor into the actor (BC + DAgger), "
+                                       "saved as iteration 0 of a run that `train` fine-tunes")
+    dsrc = d.add_mutually_exclusive_group(required=True)
+    dsrc.add_argument("--config", help="env config JSON, as for train")
+    dsrc.add_argument("--motion", help="reference motion .npz")
+    d.add_argument("--spec", help="with --motion: its TaskSpec .npz")
+    d.add_argument("--condition", choices=("C", "D"), help="with --motion: C or D")
+    d.add_argument("--recipe", choices=sorted(RECIPES), help="as for train")
+    d.add_argument("--budget", default="cpu", choices=("smoke", "cpu", "paper"),
+                   help="the PPO budget that will fine-tune the student (its env count)")
+    d.add_argument("--seed", type=int, default=42)
+    d.add_argument("--out", required=True, help="run directory")
+    d.add_argument("--envs", type=int, default=DistillSettings.num_envs, help="envs collecting teacher data")
+    d.add_argument("--rounds", type=int, default=DistillSettings.rounds, help="round 0 cloning, then DAgger")
+    d.add_argument("--steps", type=int, default=DistillSettings.steps_per_round, help="policy steps per env and round")
+    d.add_argument("--updates", type=int, default=DistillSettings.updates_per_round,
+                   help="gradient steps after each round")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=_cmd_distill)
 
     e = sub.add_parser("export", help="export a run's actor to ONNX (normalizer folded, metadata attached)")
     e.add_argument("--run", required=True, help="run directory of `train`")

@@ -32,7 +32,10 @@ def nailgun_refined(nailgun_clip):
     from roofopt.pipeline import ground_clip, load_annotation
     from roofopt_rl.tasks.tracking.reference import build_reference
 
-    _, motion_path, _, _ = nailgun_clip
+    _, motion_path, _, out = nailgun_clip
     refs, spec, _ = ground_clip(RobotMotion.load(motion_path), load_annotation(f"{NAILGUN}.annotation.json"),
                                 on_infeasible="record")
+    # saved too: a training config names its clips by file
+    refs["C"].save(out / "nailgun_C.npz")
+    spec.save(out / "nailgun_C.taskspec.npz")
     return build_reference(refs["C"], spec, name="nailgun_C")

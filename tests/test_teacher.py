@@ -44,3 +44,55 @@ def test_teacher_completes_the_nailgun_clip_through_the_env(nailgun_refined):
     assert info.get("completed"), (steps, info.get("termination"))
     assert teacher.qp_failures == 0
     assert steps * POLICY_DT >= ref.duration_s - 2 * POLICY_DT
+
+
+def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_clip, tmp_path):
+    """Cloning + one DAgger round at a tiny size: the data counts and the mixing schedule are
+    what the settings say, the cloning loss falls, and the result is iteration 0 of a run
+    that load() reads and train() fine-tunes."""
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.distill import DistillSettings, distill
+
+    out_dir = nailgun_clip[3]
+    config = {"motions": [{"motion": str(out_dir / "nailgun_C.npz"), "spec": str(out_dir / "nailgun_C.taskspec.npz")}],
+              "condition": "C", "env": {"nthread": 1}}
+    settings = DistillSettings(num_envs=2, rounds=2, steps_per_round=12, updates_per_round=60, batch_size=16,
+                               eval_every_round=False)
+    rep = distill(config, learning.SMOKE, 3, tmp_path / "run", settings)
+    assert [r["beta"] for r in rep["rounds"]] == [1.0, 0.5]
+    assert [r["dataset"] for r in rep["rounds"]] == [24, 48]
+    assert rep["rounds"][0]["teacher_executed"] == 24
+    assert 0 < rep["rounds"][1]["teacher_executed"] < 24
+    assert rep["teacher_evaluation"][0]["completed"]          # the teacher, through the env's PD targets
+    assert "student_evaluation" in rep["rounds"][-1]
+    model, _ = learning.load(tmp_path / "run")
+    assert np.allclose(model.policy.log_std.detach().numpy(), np.log(settings.action_std))
+    res = learning.train(config, learning.SMOKE, 3, tmp_path / "run", progress=False)
+    assert res.resumed_from_iteration == 0 and res.iterations == learning.SMOKE.iterations
+
+
+def test_cloning_fits_the_labels(nailgun_refined):
+    """fit() lowers the weighted error of the actor's mean on a fixed labelled batch."""
+    import torch as th
+
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.distill import DistillSettings, fit
+
+    env = TrackingVecEnv([nailgun_refined], 2, EnvConfig(nthread=1), 0)
+    obs = np.concatenate([env.reset()] + [env.step(np.zeros((2, 29)))[0] for _ in range(15)]).astype(np.float32)
+    labels = np.random.default_rng(0).normal(0.0, 0.5, (len(obs), 29)).astype(np.float32)
+    labels[:, :6] += obs[:, :6]                            # something the observation explains
+    small = replace(learning.PAPER_PPO, actor_net=(64, 64), critic_net=(64,))
+    vecnorm, model = learning.new_model(learning.wrap_env(env), learning.SMOKE, small, 0,
+                                        int(env.get_attr("actor_obs_dim")[0]))
+    w = np.ones(29)
+
+    def err():
+        x = th.as_tensor(vecnorm.normalize_obs(obs)[:, :model.policy.actor_obs_dim])
+        with th.no_grad():
+            return float(((model.policy.actor_mean(x).numpy() - labels) ** 2).mean())
+
+    fit(model, vecnorm, obs, labels, w, DistillSettings(updates_per_round=1), np.random.default_rng(0))
+    before = err()
+    fit(model, vecnorm, obs, labels, w, DistillSettings(updates_per_round=200, batch_size=32), np.random.default_rng(0))
+    assert err() < 0.7 * before

@@ -594,6 +594,43 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
         th.set_num_threads(prev_threads)
 
 
+def new_model(venv: VecEnv, budget: Budget, settings: PPOSettings, seed: int, actor_obs_dim: int,
+              verbose: int = 0) -> tuple[VecNormalize, RslPPO]:
+    """A fresh observation normalizer on ``venv`` (already :func:`wrap_env`-ped) and the
+    paper's PPO with the asymmetric actor-critic on it: the one way a policy is built."""
+    vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=settings.clip_obs,
+                           gamma=settings.gamma)
+    model = RslPPO(
+        AsymmetricActorCriticPolicy, vecnorm, learning_rate=settings.learning_rate,
+        n_steps=budget.n_steps, batch_size=budget.batch_size(settings.n_minibatches), n_epochs=settings.n_epochs,
+        gamma=settings.gamma, gae_lambda=settings.gae_lambda, clip_range=settings.clip_range,
+        clip_range_vf=settings.clip_range_vf, normalize_advantage=True, ent_coef=settings.ent_coef,
+        vf_coef=settings.vf_coef, max_grad_norm=settings.max_grad_norm,
+        adaptive_lr=settings.adaptive_lr, desired_kl=settings.desired_kl, lr_factor=settings.lr_factor,
+        lr_min=settings.lr_min, lr_max=settings.lr_max,
+        policy_kwargs=dict(actor_obs_dim=actor_obs_dim,
+                           net_arch=dict(pi=list(settings.actor_net), vf=list(settings.critic_net)),
+                           activation_fn=settings.activation, log_std_init=settings.log_std_init),
+        seed=seed, device=budget.device, verbose=verbose)
+    model.set_lr(settings.learning_rate)
+    return vecnorm, model
+
+
+def initial_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: str | Path, config: dict, budget: Budget,
+                       settings: PPOSettings, seed: int, wall_clock_s: float, extra: dict | None = None) -> Path:
+    """Save a policy made outside PPO (e.g. distilled) as iteration 0 of a run in ``out_dir``,
+    so that :func:`train` with ``resume`` fine-tunes it with ``config`` and ``budget``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "config.json", json.dumps(_jsonable(config), indent=2, sort_keys=True))
+    state = {"iterations": 0, "num_timesteps": int(model.num_timesteps), "wall_clock_s": round(wall_clock_s, 3),
+             "learning_rate": model.current_lr, "seed": int(seed), "segment": 0, "segment_seed": int(seed),
+             "budget": dataclasses.asdict(budget), "settings": dataclasses.asdict(settings),
+             "actor_obs_dim": int(model.policy.actor_obs_dim), "obs_dim": int(vecnorm.observation_space.shape[0]),
+             "assist_scale": None, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **(extra or {})}
+    return _save_checkpoint(model, vecnorm, out_dir, state, budget.keep_checkpoints)
+
+
 def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, state, ckpt, seg_seed,
            t_start, batch_size) -> TrainResult:
     from tqdm.auto import tqdm
@@ -624,21 +661,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
         if model.num_timesteps != int(state["num_timesteps"]):
             raise RuntimeError(f"checkpoint {ckpt}: model has {model.num_timesteps} steps, state {state['num_timesteps']}")
     else:
-        vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=settings.clip_obs,
-                               gamma=settings.gamma)
-        model = RslPPO(
-            AsymmetricActorCriticPolicy, vecnorm, learning_rate=settings.learning_rate,
-            n_steps=budget.n_steps, batch_size=batch_size, n_epochs=settings.n_epochs,
-            gamma=settings.gamma, gae_lambda=settings.gae_lambda, clip_range=settings.clip_range,
-            clip_range_vf=settings.clip_range_vf, normalize_advantage=True, ent_coef=settings.ent_coef,
-            vf_coef=settings.vf_coef, max_grad_norm=settings.max_grad_norm,
-            adaptive_lr=settings.adaptive_lr, desired_kl=settings.desired_kl, lr_factor=settings.lr_factor,
-            lr_min=settings.lr_min, lr_max=settings.lr_max,
-            policy_kwargs=dict(actor_obs_dim=actor_obs_dim,
-                               net_arch=dict(pi=list(settings.actor_net), vf=list(settings.critic_net)),
-                               activation_fn=settings.activation, log_std_init=settings.log_std_init),
-            seed=seed, device=budget.device, verbose=verbose)
-        model.set_lr(settings.learning_rate)
+        vecnorm, model = new_model(venv, budget, settings, seed, actor_obs_dim, verbose)
     model.update_threads = budget.update_threads
     model.set_logger(_make_logger(out_dir, segment))
     has_assist = config.get("env", {}).get("assist") is not None
