@@ -67,8 +67,18 @@ def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_
     assert "student_evaluation" in rep["rounds"][-1]
     model, _ = learning.load(tmp_path / "run")
     assert np.allclose(model.policy.log_std.detach().numpy(), np.log(settings.action_std))
-    res = learning.train(config, learning.SMOKE, 3, tmp_path / "run", progress=False)
+    actor0 = [p.detach().clone() for p in model.policy.mlp_extractor.policy_net.parameters()]
+    critic0 = [p.detach().clone() for p in model.policy.mlp_extractor.value_net.parameters()]
+    # fine-tuning starts with the critic alone: the cloned actor and its std stay as they are
+    warm = replace(learning.PAPER_PPO, critic_warmup_iterations=learning.SMOKE.iterations)
+    res = learning.train(config, learning.SMOKE, 3, tmp_path / "run", progress=False, settings=warm)
     assert res.resumed_from_iteration == 0 and res.iterations == learning.SMOKE.iterations
+    tuned, _ = learning.load(tmp_path / "run")
+    for a, b in zip(actor0, tuned.policy.mlp_extractor.policy_net.parameters()):
+        assert np.array_equal(a.numpy(), b.detach().numpy())
+    assert np.allclose(tuned.policy.log_std.detach().numpy(), np.log(settings.action_std))
+    assert any(not np.allclose(a.numpy(), b.detach().numpy())
+               for a, b in zip(critic0, tuned.policy.mlp_extractor.value_net.parameters()))
 
 
 def test_cloning_fits_the_labels(nailgun_refined):

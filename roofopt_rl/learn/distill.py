@@ -216,15 +216,20 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
         data_obs, data_act = [], []
         for r in range(settings.rounds):
             beta = settings.beta_decay ** r
+            t_round = time.monotonic()
             o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs)
             data_obs.append(o)
             data_act.append(a)
+            t_fit = time.monotonic()
             loss = fit(model, vecnorm, np.concatenate(data_obs), np.concatenate(data_act), weights, settings, rng)
             entry = {"round": r, "beta": beta, **stats, "dataset": int(sum(len(x) for x in data_obs)),
-                     "mse": loss, "wall_s": round(time.monotonic() - t0, 1)}
+                     "mse": loss, "collect_s": round(t_fit - t_round, 1), "fit_s": round(time.monotonic() - t_fit, 1),
+                     "wall_s": round(time.monotonic() - t0, 1)}
             if settings.eval_every_round or r == settings.rounds - 1:
                 entry["student_evaluation"] = evaluate_student(model, vecnorm, core.refs, env_cfg)
             report["rounds"].append(entry)
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+            atomic_write_text(Path(out_dir) / REPORT_FILE, json.dumps(report, indent=2))  # progress so far
             if progress:
                 ev = entry.get("student_evaluation", [])
                 print(f"round {r} beta {beta:.3f} data {entry['dataset']} mse {loss:.4f} falls {stats['falls']} "

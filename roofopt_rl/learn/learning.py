@@ -106,6 +106,9 @@ class PPOSettings:
     activation: str = "elu"
     log_std_init: float = 0.0             # initial action std 1.0
     clip_obs: float = 10.0                # VecNormalize's clip of normalized observations
+    critic_warmup_iterations: int = 0     # first iterations train the critic only (actor and std frozen):
+                                          # a policy that starts good (distilled) keeps its actions
+                                          # while the value function learns what they are worth
 
 
 PAPER_PPO = PPOSettings()
@@ -215,6 +218,7 @@ class RslPPO(PPO):
         self.lr_factor = lr_factor
         self.lr_min = lr_min
         self.lr_max = lr_max
+        self.actor_frozen = False
 
     # the lr lives in three places; keep them equal
     @property
@@ -268,7 +272,7 @@ class RslPPO(PPO):
                 with th.no_grad():
                     approx_kl = th.mean((ratio - 1) - log_ratio).item()
                 all_kls.append(approx_kl)
-                if self.adaptive_lr:
+                if self.adaptive_lr and not self.actor_frozen:
                     new_lr = kl_adapted_lr(self.current_lr, approx_kl, self.desired_kl, self.lr_factor,
                                            self.lr_min, self.lr_max)
                     if new_lr != self.current_lr:
@@ -293,6 +297,8 @@ class RslPPO(PPO):
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
                 entropy_losses.append(entropy_loss.item())
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                if self.actor_frozen:   # the critic's own parameters are the only ones with a gradient
+                    loss = self.vf_coef * value_loss
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
@@ -692,6 +698,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
                 stopped_by = "time_limit"  # the next iteration would (likely) end past the cap
                 break
             t_it = time.monotonic()
+            model.actor_frozen = it < settings.critic_warmup_iterations
             model.logger.record("time/total_iterations", it + 1)
             model.logger.record("time/wall_clock_s", wall)
             # one learn() call = exactly one rollout of num_envs * n_steps and one update
