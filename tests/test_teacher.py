@@ -106,3 +106,20 @@ def test_cloning_fits_the_labels(nailgun_refined):
     before = err()
     fit(model, vecnorm, obs, labels, w, DistillSettings(updates_per_round=200, batch_size=32), np.random.default_rng(0))
     assert err() < 0.7 * before
+
+
+def test_past_action_columns_hold_the_actions_sent(nailgun_refined):
+    from roofopt_rl.learn.distill import past_action_columns
+
+    cfg = replace(EnvConfig(nthread=1), evaluation=True)
+    env = TrackingVecEnv([nailgun_refined], 1, cfg, 0)
+    env.reset()
+    cols = past_action_columns(env.core)
+    sent = [np.full((1, 29), 0.01 * (k + 1)) for k in range(5)]
+    for a in sent:
+        obs, *_ = env.step(a)
+    seen = obs[0, cols].reshape(-1, 29)
+    assert len(seen) == 1 + env.core.obs_cfg.history
+    # the last action, then the history oldest first: what was sent, in that order
+    expected = [sent[-1]] + sent[-1 - env.core.obs_cfg.history:-1]
+    np.testing.assert_allclose(seen, np.concatenate(expected), atol=1e-6)

@@ -51,6 +51,26 @@ class DistillSettings:
     action_std: float = 0.05          # the student's std after cloning (PPO explores from it)
     eval_every_round: bool = True
     torch_threads: int = 1
+    ignore_past_actions: bool = False  # True: the student's first layer reads no past action (see fit)
+    teacher_noise: float = 0.1        # std of the noise on executed teacher actions (DART): the data
+                                      # then holds the states a slightly wrong policy reaches, labelled clean
+    validation_share: float = 0.1     # envs whose data only measure the cloning error
+
+
+def past_action_columns(core) -> np.ndarray:
+    """Actor-observation columns that hold the policy's own past actions: ``last_action`` and
+    the action part of every history frame."""
+    from roofopt_rl.tasks.tracking import observations as obs_terms
+
+    S = int(np.prod(core.cfg.height_scan_shape))
+    layout = obs_terms.observation_layout(core.obs_cfg, J=core.J, S=S)
+    cols = list(range(layout["last_action"].start, layout["last_action"].stop))
+    hist = layout["proprio_history"]
+    P = obs_terms.proprio_dim(core.J)
+    for f in range((hist.stop - hist.start) // P):
+        end = hist.start + (f + 1) * P      # a proprio frame ends with the action
+        cols += range(end - core.J, end)
+    return np.array(cols, int)
 
 
 def _core_of(venv):
@@ -62,10 +82,11 @@ def _core_of(venv):
 
 
 def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rng: np.random.Generator,
-            obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-    """Run ``steps`` policy steps, executing per env the teacher's action with probability
-    ``beta`` else ``student(obs)``; returns (observations (S, D), teacher actions (S, A),
-    the last observation, counts of falls, time-outs and steps)."""
+            obs: np.ndarray, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """Run ``steps`` policy steps, executing per env the teacher's action (plus Gaussian
+    ``noise``) with probability ``beta`` else ``student(obs)``; returns (observations
+    (steps, N, D), teacher actions (steps, N, A), the last observation, counts of falls,
+    time-outs and steps)."""
     obs_buf, act_buf = [], []
     falls = timeouts = teacher_steps = 0
     clip = teacher.core.cfg.action_clip
@@ -75,7 +96,8 @@ def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rn
         act_buf.append(label.astype(np.float32))
         use_teacher = rng.random(len(label)) < beta
         teacher_steps += int(use_teacher.sum())
-        action = label if use_teacher.all() else np.where(use_teacher[:, None], label, student(obs))
+        executed = label + rng.normal(0.0, noise, label.shape) if noise > 0 else label
+        action = executed if use_teacher.all() else np.where(use_teacher[:, None], executed, student(obs))
         obs, _, done, infos = venv.step(action)
         for i in np.flatnonzero(done):
             if infos[i].get("TimeLimit.truncated") or infos[i].get("completed"):
@@ -83,17 +105,24 @@ def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rn
             else:
                 falls += 1
         teacher.reset(np.flatnonzero(done))
-    S = np.concatenate(obs_buf), np.concatenate(act_buf)
-    stats = {"steps": int(len(S[0])), "teacher_executed": teacher_steps, "falls": falls, "timeouts": timeouts,
-             "falls_per_s": falls / (len(S[0]) * POLICY_DT)}
-    return S[0], S[1], obs, stats
+    O, A = np.stack(obs_buf), np.stack(act_buf)
+    n = O.shape[0] * O.shape[1]
+    stats = {"steps": int(n), "teacher_executed": teacher_steps, "falls": falls, "timeouts": timeouts,
+             "falls_per_s": falls / (n * POLICY_DT)}
+    return O, A, obs, stats
 
 
 def fit(model, vecnorm, obs: np.ndarray, actions: np.ndarray, weights: np.ndarray, settings: DistillSettings,
-        rng: np.random.Generator) -> float:
+        rng: np.random.Generator, ignore_cols: np.ndarray | None = None,
+        validation: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, float | None]:
     """Regress the actor's mean onto ``actions``; the normalizer's statistics become those of
     ``obs`` (all collected observations). ``weights`` (A,): per-joint weights of the squared
-    error. Returns the weighted mean squared error of the last 100 minibatches."""
+    error. ``ignore_cols``: actor-observation columns whose first-layer weights are held at
+    zero. A teacher's actions are smooth in time, so a student that sees its past actions
+    learns to repeat them (the copycat problem of behaviour cloning): a low training error,
+    and at run time the first error persists. PPO may grow these weights again.
+    Returns (the weighted mean squared error of the last 100 minibatches, the same error on
+    ``validation`` = (observations, actions) not trained on, or None)."""
     rms = vecnorm.obs_rms
     rms.mean = obs.mean(axis=0).astype(np.float64)
     rms.var = obs.var(axis=0).astype(np.float64)
@@ -107,6 +136,13 @@ def fit(model, vecnorm, obs: np.ndarray, actions: np.ndarray, weights: np.ndarra
     params = list(policy.mlp_extractor.policy_net.parameters()) + list(policy.action_net.parameters())
     opt = th.optim.Adam(params, lr=settings.learning_rate)
     n, bs = len(x), min(settings.batch_size, len(x))
+    first = policy.mlp_extractor.policy_net[0]
+    mask = None
+    if ignore_cols is not None and len(ignore_cols):
+        mask = th.ones_like(first.weight)
+        mask[:, th.as_tensor(ignore_cols)] = 0.0
+        with th.no_grad():
+            first.weight.mul_(mask)
     policy.train()
     recent = []
     for _ in range(settings.updates_per_round):
@@ -115,10 +151,18 @@ def fit(model, vecnorm, obs: np.ndarray, actions: np.ndarray, weights: np.ndarra
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if mask is not None:
+            with th.no_grad():
+                first.weight.mul_(mask)
         recent.append(loss.item())
     loss_value = float(np.mean(recent[-100:])) if recent else math.nan
     policy.eval()
-    return loss_value
+    val = None
+    if validation is not None and len(validation[0]):
+        xv = th.as_tensor(vecnorm.normalize_obs(validation[0])[:, :policy.actor_obs_dim], dtype=th.float32)
+        with th.no_grad():
+            val = float((w * (policy.actor_mean(xv) - th.as_tensor(validation[1])) ** 2).mean())
+    return loss_value, val
 
 
 def _student_fn(model, vecnorm):
@@ -206,6 +250,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     teacher = ExecutorTeacher(core, executor_cfg)
     student = _student_fn(model, vecnorm)
     weights = np.asarray(core.scene_info.effort_limit, float) ** 2
+    ignore = past_action_columns(core) if settings.ignore_past_actions else None
     env_cfg = env_config_from_dict(config.get("env", {}), config.get("condition", "C"))
     report = {"settings": asdict(settings), "seed": int(seed), "clips": [r.name for r in core.refs],
               "synthetic": bool(all(r.meta.get("synthetic") for r in core.refs)), "rounds": []}
@@ -213,17 +258,23 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
         report["teacher_evaluation"] = evaluate_teacher(core.refs, env_cfg, executor_cfg)
         obs = venv.reset()
         teacher.reset(np.arange(core.N))
-        data_obs, data_act = [], []
+        data_obs, data_act, val_obs, val_act = [], [], [], []
+        n_val = int(round(settings.validation_share * core.N))
         for r in range(settings.rounds):
             beta = settings.beta_decay ** r
             t_round = time.monotonic()
-            o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs)
-            data_obs.append(o)
-            data_act.append(a)
+            o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs,
+                                       settings.teacher_noise)
+            train_envs, val_envs = np.arange(n_val, core.N), np.arange(n_val)
+            data_obs.append(o[:, train_envs].reshape(-1, o.shape[-1]))
+            data_act.append(a[:, train_envs].reshape(-1, a.shape[-1]))
+            val_obs.append(o[:, val_envs].reshape(-1, o.shape[-1]))
+            val_act.append(a[:, val_envs].reshape(-1, a.shape[-1]))
             t_fit = time.monotonic()
-            loss = fit(model, vecnorm, np.concatenate(data_obs), np.concatenate(data_act), weights, settings, rng)
+            loss, val = fit(model, vecnorm, np.concatenate(data_obs), np.concatenate(data_act), weights, settings,
+                            rng, ignore, (np.concatenate(val_obs), np.concatenate(val_act)))
             entry = {"round": r, "beta": beta, **stats, "dataset": int(sum(len(x) for x in data_obs)),
-                     "mse": loss, "collect_s": round(t_fit - t_round, 1), "fit_s": round(time.monotonic() - t_fit, 1),
+                     "mse": loss, "validation_mse": val, "collect_s": round(t_fit - t_round, 1), "fit_s": round(time.monotonic() - t_fit, 1),
                      "wall_s": round(time.monotonic() - t0, 1)}
             if settings.eval_every_round or r == settings.rounds - 1:
                 entry["student_evaluation"] = evaluate_student(model, vecnorm, core.refs, env_cfg)
@@ -232,11 +283,11 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
             atomic_write_text(Path(out_dir) / REPORT_FILE, json.dumps(report, indent=2))  # progress so far
             if progress:
                 ev = entry.get("student_evaluation", [])
-                print(f"round {r} beta {beta:.3f} data {entry['dataset']} mse {loss:.4f} falls {stats['falls']} "
+                print(f"round {r} beta {beta:.3f} data {entry['dataset']} mse {loss:.4f} val {val} falls {stats['falls']} "
                       f"eval {[(e['frames'], e['of_frames']) for e in ev]} {entry['wall_s']} s", flush=True)
         with th.no_grad():
             model.policy.log_std.fill_(math.log(settings.action_std))
-        report["teacher_samples"] = int(sum(len(x) for x in data_obs))
+        report["teacher_samples"] = int(sum(len(x) for x in data_obs + val_obs))
         report["wall_s"] = round(time.monotonic() - t0, 1)
         ckpt = initial_checkpoint(model, vecnorm, out_dir, config, budget, ppo, seed, report["wall_s"],
                                   extra={"distilled": True, "teacher_samples": report["teacher_samples"]})
