@@ -62,6 +62,9 @@ class SemanticsConfig:
     work_still_pelvis_mps: float = 0.05  # while the pelvis holds its height (stooped, not moving down/up)
     work_min_duration_s: float = 1.5    # a continuous work phase lasts at least this
     work_gap_fill_s: float = 0.2        # interruptions of a work phase shorter than this are filled
+    work_hold_speed_mps: float = 0.05   # a held phase ends where the palm moves along n faster than this
+    work_hold_pelvis_mps: float = 0.15  # or the pelvis moves vertically faster than this (0.5 s mean:
+                                        # the bob of side-steps averages out, standing up does not)
     work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
     work_strike_tol_m: float = 0.01     # a strike: the frames within this of its minimum
     work_min_strikes: int = 3
@@ -186,7 +189,8 @@ class WorkInference:
     clearance_m: float | None        # the task hands' median palm clearance in the work frames
 
 
-def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, fps: float, cfg: SemanticsConfig):
+def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndarray, fps: float,
+               cfg: SemanticsConfig):
     """(clearance level, work mask) of one hand, or None: repeated strikes (gap minima of
     a swing, each the frames within a centimetre of its bottom) or a continuous dwell at
     the hand's lowest steady clearance while the pelvis holds its height."""
@@ -213,8 +217,22 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, fps: float, c
     if dwell.sum() < 3:
         return None
     level = float(np.percentile(g[dwell], 5))
-    at = fill_gaps(dwell & (g <= level + cfg.work_level_tol_m), int(round(cfg.work_gap_fill_s * fps)))
-    keep = [(a, b) for a, b in mask_to_intervals(at) if b - a >= cfg.work_min_duration_s * fps]
+    # Hysteresis: a phase is entered at the hand's lowest steady clearance, and held while
+    # the palm stays near the roof without moving along its normal. A hand that works
+    # along the roof (pushing an object across it) drifts a few cm off its entry level
+    # as the body side-steps; only lifting it away, or the pelvis rising, ends the phase.
+    g_dot = np.gradient(moving_average(g[:, None], max(1, int(round(cfg.smooth_window_s * fps))))[:, 0], 1.0 / fps)
+    hold = fill_gaps(near & held & (np.abs(g_dot) < cfg.work_hold_speed_mps), int(round(cfg.work_gap_fill_s * fps)))
+    entry = dwell & (g <= level + cfg.work_level_tol_m)
+    keep = []
+    for a, b in mask_to_intervals(hold):
+        if not entry[a:b].any():
+            continue
+        # the phase's ends are where the stance is still (stooped, not yet rising)
+        d = np.flatnonzero(dwell[a:b])
+        a, b = a + d[0], a + d[-1] + 1
+        if b - a >= cfg.work_min_duration_s * fps:
+            keep.append((a, b))
     return (level, intervals_to_mask(keep, T)) if keep else None
 
 
@@ -224,21 +242,25 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
 
     A hand works where it dwells near the roof (within ``work_max_gap_m``, over the roof):
     either in repeated strikes (hammering: at least ``work_min_strikes`` gap minima of a
-    swing) or held at its lowest steady clearance for ``work_min_duration_s`` while the
-    pelvis holds its height (tool work, pushing; a brief reach down, as when picking
-    something up, is too short). The task hands are those working nearest the roof (within
+    swing) or held for ``work_min_duration_s`` (tool work, pushing; a brief reach down, as
+    when picking something up, is too short): entered at the hand's lowest steady clearance
+    while the pelvis holds its height, held while the palm does not move along the roof
+    normal and the pelvis does not rise or sink (hysteresis: slow drift and the bob of
+    side-steps do not split it), its ends where the stance is still. The task hands are those working nearest the roof (within
     ``work_hand_tie_m`` of the lowest: a hand holding the nail beside the hammer is higher),
     and the work phase is where all of them work."""
     T = len(pelvis_z_m)
     vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], 5)[:, 0], 1.0 / fps)
     still = np.abs(vz) < cfg.work_still_pelvis_mps
+    vz_mean = moving_average(vz[:, None], max(1, int(round(0.5 * fps))))[:, 0]
+    held = np.abs(vz_mean) < cfg.work_hold_pelvis_mps
     found, gaps = {}, {}
     for side in FEET:
         p = moving_average(palm_W[side], 3)
         g = roof.signed_gap(p)
         near = roof.in_footprint(p) & (g < cfg.work_max_gap_m)
         gaps[side] = g
-        got = _hand_work(g, near, still, fps, cfg)
+        got = _hand_work(g, near, still, held, fps, cfg)
         if got is not None and got[1].any():
             found[side] = got
     if not found:

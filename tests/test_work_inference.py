@@ -74,3 +74,49 @@ def test_an_unannotated_clip_gets_the_inferred_phases_in_its_task_spec(clips):
     assert blind.task_hands == ("right",) and blind.d_w_m is not None
     assert interval_iou(blind.work_mask, spec.work_mask) >= 0.9
     assert blind.safety_mask.sum() > blind.work_mask.sum()          # padded around the work
+
+
+def _hold_with_drift(roof, T=300, fps=30.0, drift_m=0.05, bob_mps=0.10):
+    """A crafted work phase on the platform (frames 60..240): the palm comes down to 12 cm,
+    then drifts up by drift_m while the pelvis bobs vertically (side-steps), then lifts."""
+    t = np.arange(T)
+    s = np.clip((t - 20) / 40, 0, 1)                  # stoop over frames 20..60
+    r = np.clip((t - 240) / 40, 0, 1)                 # stand up over frames 240..280
+    f_bob = 1.6
+    bob = (bob_mps / (2 * np.pi * f_bob)) * np.sin(2 * np.pi * f_bob * t / fps) * ((t >= 70) & (t < 230))
+    pelvis_z = 0.75 - 0.2 * (3 * s**2 - 2 * s**3) + 0.2 * (3 * r**2 - 2 * r**3) + bob
+    gap = 0.6 - 0.48 * (3 * s**2 - 2 * s**3) + drift_m * np.clip((t - 60) / 180, 0, 1) \
+        + 0.48 * (3 * r**2 - 2 * r**3)
+    n = roof.basis()[:, 2]
+    on_roof = roof.closest_point(np.array([1.2, 0.0, 2.0]))
+    right = on_roof + gap[:, None] * n
+    left = on_roof + np.array([0.0, 0.3, 0.0]) + 0.6 * n + np.zeros((T, 1))
+    return {"left": left, "right": right}, pelvis_z, fps
+
+
+def test_a_work_phase_holds_through_a_slow_drift_and_a_bobbing_pelvis():
+    from roofopt.geometry import Roof
+
+    roof = Roof.platform(17.0)
+    palm, pelvis_z, fps = _hold_with_drift(roof)
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    assert got.task_hands == ("right",)
+    (a, b), = mask_to_intervals(got.work_mask)        # one phase, not pieces
+    # the hold lasts frames 60..240; its ends are where the stoop is reached and left
+    assert abs(a - 60) <= 4 and abs(b - 240) <= 4
+    assert 0.12 <= got.clearance_m <= 0.17
+
+
+def test_a_hand_lifted_away_ends_the_work_phase():
+    from roofopt.geometry import Roof
+
+    roof = Roof.platform(17.0)
+    palm, pelvis_z, fps = _hold_with_drift(roof, drift_m=0.0, bob_mps=0.0)
+    # the hand lifts 15 cm away at frame 150 and comes back at 165, the body stays stooped
+    lift = np.zeros(len(pelvis_z))
+    lift[150:165] = 0.15 * np.sin(np.linspace(0, np.pi, 15))
+    palm["right"] = palm["right"] + lift[:, None] * roof.basis()[:, 2]
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    phases = mask_to_intervals(got.work_mask)
+    assert len(phases) == 2
+    assert phases[0][1] <= 152 and phases[1][0] >= 163
