@@ -104,13 +104,28 @@ def _cmd_demo(args) -> int:
     if not clip.exists():
         print(f"error: default clip {clip} not found", file=sys.stderr)
         return 2
+    if args.out is None:
+        roof_name = None if args.roof is None else (
+            "roof" if str(args.roof).lstrip().startswith("{") else Path(args.roof).stem)
+        args.out = "runs/demo" if roof_name is None else f"runs/demo_{roof_name}"
+    ann_path = Path(args.annotation) if args.annotation else annotation_path_for(clip)
+    annotation = load_annotation(ann_path)
     prog = _Progress(not args.json)
-    outs, report = run_clip(clip, args.out, progress=prog)
+    if args.roof is None:
+        outs, report = run_clip(clip, args.out, annotation_path=ann_path, progress=prog)
+    else:
+        # The same take on another roof (a mesh or a spec): placed by the annotation's measured
+        # toe-to-edge distance and lateral offset from that roof's lower edge; the task and its
+        # phases stay the annotation's.
+        reg = annotation["registration"]
+        placement = (float(reg["toe_to_edge_m"]), float(reg["lateral_offset_m"]), reg.get("initial_facing", "uphill"))
+        outs, report = run_clip(clip, args.out, annotation_path=ann_path, progress=prog, roof=args.roof,
+                                placement=placement, stem=stem_of(ann_path))
     from .motion import RobotMotion
 
     stem = stem_of(outs.report)
-    grounding = _write_grounding(Path(args.out), stem, RobotMotion.load(outs.registered),
-                                 load_annotation(annotation_path_for(clip)), args.solver, not args.no_html, prog)
+    grounding = _write_grounding(Path(args.out), stem, RobotMotion.load(outs.registered), annotation, args.solver,
+                                 not args.no_html, prog, "record" if args.allow_infeasible else "raise")
     prog.close()
     summary = {"outputs": {**{k: str(v) for k, v in vars(outs).items()}, **grounding["outputs"]}, **report,
                "ablation": grounding["table"], "refine_seconds": grounding["solve_seconds"]}
@@ -118,7 +133,9 @@ def _cmd_demo(args) -> int:
         print(json.dumps(summary))
     else:
         r = report["retarget"]
-        print(f"[synthetic data] {clip.name}: {report['frames_30hz']} frames at 30 Hz ({report['duration_s']:.2f} s)")
+        data = "synthetic data" if report.get("synthetic", True) else "recorded data"
+        roof = f" on {args.roof}" if args.roof else ""
+        print(f"[{data}] {clip.name}{roof}: {report['frames_30hz']} frames at 30 Hz ({report['duration_s']:.2f} s)")
         print(f"retargeting: {r['frames_per_s']:.0f} frames/s; keypoint error mean foot {1000 * r['foot']['mean_m']:.1f} mm,"
               f" pelvis {1000 * r['pelvis']['mean_m']:.1f} mm, hand {1000 * r['hand']['mean_m']:.1f} mm")
         g = report["registered_lowest_sole_gap_m"]
@@ -319,10 +336,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="ingest -> retarget -> register the default (synthetic) clip")
     d.add_argument("--clip", default=str(DEFAULT_CLIP))
-    d.add_argument("--out", default="runs/demo")
+    d.add_argument("--out", default=None, help="default: runs/demo, or runs/demo_<roof> with --roof")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     d.add_argument("--solver", default="banded", help="refinement solver: banded | osqp | clarabel | snopt | ipopt")
     d.add_argument("--no-html", action="store_true", help="skip the Meshcat HTML file")
+    d.add_argument("--annotation", default=None, help="default: <clip>.annotation.json beside the clip")
+    d.add_argument("--roof", default=None,
+                   help="run the clip on this roof instead of the annotation's: a mesh (.obj/.ply/.stl, e.g. "
+                        "meshes/scanned_gable_17deg.obj) or a spec (.json file or JSON text), placed by the "
+                        "annotation's measured toe-to-edge distance and lateral offset")
+    d.add_argument("--allow-infeasible", action="store_true",
+                   help="keep best-effort B/C where the G1 cannot meet a request on that roof")
     d.set_defaults(func=_cmd_demo)
 
     rf = sub.add_parser("refine", help="variants A/M/B/C of a registered motion, with metrics and plots")

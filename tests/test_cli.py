@@ -215,3 +215,33 @@ def test_refine_writes_a_beyondmimic_file_per_corrected_variant(capsys, outs, tm
     np.testing.assert_allclose(z["joint_pos"][[0, -1]], ref_c.joint_pos[[0, -1]], atol=1e-9)
     assert np.abs(ref_c.joint_pos - registered.joint_pos).max() > 1e-3
     assert not (tmp_path / "nailgun_17deg.A.beyondmimic50.npz").exists()
+
+
+# ----------------------------------------------------------------------------- demo on a mesh roof
+
+def test_demo_on_a_mesh_roof_runs_end_to_end_on_a_short_clip(capsys, tmp_path, log_lines):
+    """``roofopt demo --roof MESH``: the first 8 s of the nailgun take (SYNTHETIC) on the
+    scanned-roof stand-in, placed by the annotation's measured placement."""
+    clip = tmp_path / "nailgun_short.txt.gz"
+    with gzip.open(clip, "wt", encoding="utf-8") as f:
+        f.writelines(log_lines[:1 + 8 * 72])           # header + 8 s at 72 Hz
+    out = tmp_path / "demo"
+    mesh = REPO / "meshes" / "scanned_gable_17deg.obj"
+    rc, stdout, _ = _run(capsys, ["demo", "--clip", clip, "--annotation", ANN, "--roof", mesh, "--out", out,
+                                  "--no-html", "--json"])
+    assert rc == 0
+    summary = json.loads(stdout)
+    registered = RobotMotion.load(summary["outputs"]["registered"])
+    assert Path(summary["outputs"]["registered"]).parent == out
+    assert registered.num_frames == 240
+    assert registered.meta["roof"]["kind"] == "mesh" and Path(registered.meta["roof"]["path"]).name == mesh.name
+    # the scan's eave is the platform's lower edge: the same measured placement puts the
+    # robot where it stands on the parametric platform
+    outs, _ = run_clip(clip, tmp_path / "planar", annotation_path=ANN)
+    planar = RobotMotion.load(outs.registered)
+    assert abs(registered.root_pos[0] - planar.root_pos[0]).max() < 0.02
+    # the refinement ran against the mesh: B and C stand on it, C meets the clearance
+    table = summary["ablation"]
+    assert table["B"]["e_foot_cm"] <= 1.0 and table["C"]["e_foot_cm"] <= 1.0
+    assert table["C"]["e_work_cm"] < 0.5 * table["A"]["e_work_cm"]
+    assert Path(summary["outputs"]["plot"]).is_file()
