@@ -1,20 +1,25 @@
 """Look at a refined reference: Drake Meshcat animation and matplotlib gap plots.
 
-``show`` builds one MultibodyPlant with two G1s (``refined`` opaque, ``raw``
+``record_meshcat`` builds one MultibodyPlant with two G1s (``refined`` opaque, ``raw``
 translucent, each toggled in Meshcat's scene tree), the roof mesh, and markers
 for the phases: green discs under feet in support, a red sphere at the hand
-target during the work phase. The recording can be saved as one self-contained
-HTML file (``Meshcat.StaticHtml``) that opens in a browser without a server.
+target during the work phase (``phases/work_annotation``, or ``phases/work_inferred``
+when the phases were inferred from the motion), a blue sphere at a palm in planned
+contact. The gap plot shades the same phases (:func:`phase_spans`). The recording can
+be saved as one self-contained HTML file (``Meshcat.StaticHtml``) that opens in a
+browser without a server.
 """
 
 from __future__ import annotations
 
+import io
+import json
 from pathlib import Path
 
 import numpy as np
 
 from . import g1
-from .atomic import atomic_write_text
+from .atomic import atomic_write_bytes, atomic_write_text
 from .geometry import Roof
 from .motion import RobotMotion
 from .semantics import TaskSpec
@@ -64,8 +69,13 @@ def record_meshcat(refined: RobotMotion, roof: Roof, raw: RobotMotion | None = N
             meshcat.SetObject(path, Cylinder(0.06, 0.004), Rgba(0.1, 0.8, 0.2, 0.8))
             markers[path] = ("support", foot)
         if spec.work_mask.any():
-            meshcat.SetObject("phases/hand_target", Sphere(0.02), Rgba(0.9, 0.1, 0.1, 0.9))
-            markers["phases/hand_target"] = ("work", None)
+            path = f"phases/work_{spec.work_source}"
+            meshcat.SetObject(path, Sphere(0.02), Rgba(0.9, 0.1, 0.1, 0.9))
+            markers[path] = ("work", None)
+        for side in spec.hand_contact:
+            path = f"phases/hand_contact_{side}"
+            meshcat.SetObject(path, Sphere(0.03), Rgba(0.1, 0.3, 0.9, 0.8))
+            markers[path] = ("hand_contact", side)
 
     from .kinematics import shared_kinematics
 
@@ -74,11 +84,9 @@ def record_meshcat(refined: RobotMotion, roof: Roof, raw: RobotMotion | None = N
     T = refined.num_frames
     sole_c = {f: kin.points_W(refined.qpos(), {b: pts.sole_points[b][4:5]})[b][:, 0]
               for f, b in pts.foot_bodies.items()}
-    hand_c = None
-    if spec is not None and spec.task_hands:
-        h = spec.task_hands[0]
-        b = pts.hand_bodies[h]
-        hand_c = kin.points_W(refined.qpos(), {b: pts.palm_centers[h][None]})[b][:, 0]
+    palm_c = {h: kin.points_W(refined.qpos(), {b: pts.palm_centers[h][None]})[b][:, 0]
+              for h, b in pts.hand_bodies.items()}
+    hand_c = palm_c[spec.task_hands[0]] if spec is not None and spec.task_hands else None
 
     meshcat.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
     animation = meshcat.get_mutable_recording()
@@ -100,6 +108,10 @@ def record_meshcat(refined: RobotMotion, roof: Roof, raw: RobotMotion | None = N
                 on = bool(spec.work_mask[t])
                 target = roof.closest_point(hand_c[t]) + spec.d_w_m * roof.basis()[:, 2]
                 animation.SetTransform(frame, f"/drake/{path}", RigidTransform(target))
+                animation.SetProperty(frame, f"/drake/{path}", "visible", on)
+            elif kind == "hand_contact":
+                on = bool(spec.hand_contact_mask(which)[t])
+                animation.SetTransform(frame, f"/drake/{path}", RigidTransform(palm_c[which][t]))
                 animation.SetProperty(frame, f"/drake/{path}", "visible", on)
     meshcat.StopRecording()
     meshcat.PublishRecording()
@@ -142,27 +154,47 @@ def plot_gaps(variants: dict[str, RobotMotion], roof: Roof, spec: TaskSpec, path
             axes[1 + k].plot(t, 100 * d, label=name)
     if spec.d_w_m is not None:
         axes[0].axhline(100 * spec.d_w_m, color="k", ls="--", lw=1, label="target d_w")
+    spans = phase_spans(spec)
+    work_label = f"work phase ({spec.work_source})"
     for ax in axes:
-        for a, b in _runs(spec.work_mask):
-            ax.axvspan(a / spec.fps, b / spec.fps, color="red", alpha=0.08)
+        for t0, t1 in spans["work"]:
+            ax.axvspan(t0, t1, color=PHASE_COLORS["work"], alpha=0.08)
+    for side in ("left", "right"):
+        for t0, t1 in spans[f"hand_contact_{side}"]:
+            axes[0].axvspan(t0, t1, color=PHASE_COLORS["hand_contact"], alpha=0.12)
     for k, foot in enumerate(pts.foot_bodies):
-        for a, b in _runs(spec.support_mask(foot)):
-            axes[1 + k].axvspan(a / spec.fps, b / spec.fps, color="green", alpha=0.08)
+        for t0, t1 in spans[f"support_{foot}"]:
+            axes[1 + k].axvspan(t0, t1, color=PHASE_COLORS["support"], alpha=0.08)
         axes[1 + k].axhline(0, color="k", lw=0.8)
         axes[1 + k].set_ylabel(f"{foot} sole\nlowest gap (cm)")
     axes[0].set_ylabel(f"{hands[0]} hand gap (cm)")
-    axes[-1].set_xlabel("time (s)   [red: work phase, green: support]")
+    axes[-1].set_xlabel(f"time (s)   [red: {work_label}, blue: hand contact, green: support]")
     axes[0].legend(loc="upper right", fontsize=8)
     fig.suptitle(title or "gaps to the roof (synthetic data)")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    # the phases drawn, machine-readable in the PNG's text chunk ("roofopt:phases")
+    phases = {"work_source": spec.work_source, "fps": spec.fps, **spans}
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=100, metadata={"roofopt:phases": json.dumps(phases)})
     plt.close(fig)
-    return path
+    return atomic_write_bytes(path, png.getvalue())
 
 
-def _runs(mask):
+PHASE_COLORS = {"work": "red", "hand_contact": "blue", "support": "green"}
+
+
+def phase_spans(spec: TaskSpec) -> dict[str, list[tuple[float, float]]]:
+    """The phases the views draw, as [t0_s, t1_s) spans: "work", "support_<foot>",
+    "hand_contact_<side>" (a frame run [a, b) spans a/fps .. b/fps)."""
     from .semantics import mask_to_intervals
 
-    return mask_to_intervals(mask)
+    def spans(mask):
+        return [(a / spec.fps, b / spec.fps) for a, b in mask_to_intervals(mask)]
+
+    out = {"work": spans(spec.work_mask)}
+    for side in ("left", "right"):
+        out[f"support_{side}"] = spans(spec.support_mask(side))
+        out[f"hand_contact_{side}"] = spans(spec.hand_contact_mask(side))
+    return out

@@ -478,6 +478,9 @@ class TaskSpec:
     config: SemanticsConfig = field(default_factory=SemanticsConfig)
     # planned hand contact (a hand bearing weight on a surface), side -> intervals
     hand_contact: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    # where the work phases, task hands and d_w come from: "annotation", or "inferred" from
+    # the motion (a recording nobody annotated); the views label them so
+    work_source: str = "annotation"
 
     def support_mask(self, foot: str) -> np.ndarray:
         """Frames the foot is a planned support (unmet supports, on no surface, included)."""
@@ -496,7 +499,7 @@ class TaskSpec:
             "knee_contact": {k: [list(map(int, iv)) for iv in v] for k, v in self.knee_contact.items()},
             "hand_contact": {k: [list(map(int, iv)) for iv in v] for k, v in self.hand_contact.items()},
             "d_w_m": self.d_w_m, "task_hands": list(self.task_hands), "safe_hands": list(self.safe_hands),
-            "config": asdict(self.config),
+            "config": asdict(self.config), "work_source": self.work_source,
         }
         masks = {f"support_{f}": self.support_mask(f) for f in FEET}
         masks.update({f"knee_{k}": self.knee_mask(k) for k in FEET})
@@ -514,7 +517,8 @@ class TaskSpec:
                        {k: [tuple(iv) for iv in v] for k, v in m["knee_contact"].items()},
                        z["work_mask"], z["safety_mask"], m["d_w_m"], tuple(m["task_hands"]),
                        tuple(m["safe_hands"]), SemanticsConfig(**m["config"]),
-                       {k: [tuple(iv) for iv in v] for k, v in m.get("hand_contact", {}).items()})
+                       {k: [tuple(iv) for iv in v] for k, v in m.get("hand_contact", {}).items()},
+                       m.get("work_source", "annotation"))
 
 
 def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: float) -> list[SupportSegment]:
@@ -606,4 +610,4 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
         if mask.any():
             hands[side] = [(int(a), int(b)) for a, b in mask_to_intervals(mask)]
     return TaskSpec(task, fps, T, support, knees, work, safety, None if d_w is None else float(d_w),
-                    task_hands, safe_hands, cfg, hands)
+                    task_hands, safe_hands, cfg, hands, "annotation" if inferred is None else "inferred")

@@ -155,3 +155,89 @@ def test_plot_gaps_writes_a_png(registered, annotation, tmp_path):
     img = _load_png(path)
     assert img.shape[:2] == (800, 900)          # figsize (9, 8) at 100 dpi
     assert img.std() > 0.05
+
+
+# ----------------------------------------------------------------------------- inferred phases
+
+def _meshcat_tracks(html: str) -> dict[str, dict[str, list]]:
+    """path -> track name -> keys of the animation a Meshcat page embeds (base64 msgpack
+    commands passed to the viewer)."""
+    import base64
+
+    import msgpack
+
+    tracks = {}
+    for b64 in re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]*)"\)', html):
+        cmd = msgpack.unpackb(base64.b64decode(b64), raw=False, strict_map_key=False)
+        if isinstance(cmd, dict) and cmd.get("type") == "set_animation":
+            for a in cmd["animations"]:
+                tracks[a["path"]] = {t["name"]: t["keys"] for t in a["clip"]["tracks"]}
+    return tracks
+
+
+@pytest.fixture(scope="module")
+def blind_spec(registered):
+    """The nailgun take as a recording nobody annotated: its phases inferred from the motion."""
+    spec = task_spec_for(registered, roof_of(registered), {})
+    assert spec.work_source == "inferred" and spec.work_mask.any()
+    return spec
+
+
+def test_the_meshcat_view_shows_the_inferred_work_phase_frame_by_frame(registered, blind_spec, tmp_path):
+    mc = inspection.record_meshcat(registered, roof_of(registered), spec=blind_spec)
+    html = inspection.save_html(mc, tmp_path / "blind.html").read_text()
+    tracks = _meshcat_tracks(html)
+    assert "/drake/phases/work_annotation" not in tracks
+    keys = tracks["/drake/phases/work_inferred"][".visible"]
+    # keys at frame times (the clip's fps); a value holds until the next key
+    visible = np.zeros(blind_spec.num_frames, bool)
+    for k in sorted(keys, key=lambda k: k["time"]):
+        visible[int(round(k["time"])):] = bool(k["value"])
+    np.testing.assert_array_equal(visible, blind_spec.work_mask)
+
+
+def test_the_gap_plot_shades_and_records_the_inferred_phases(registered, blind_spec, tmp_path):
+    from dataclasses import replace
+
+    from PIL import Image
+
+    from roofopt.semantics import mask_to_intervals
+
+    roof = roof_of(registered)
+    path = inspection.plot_gaps({"A": registered}, roof, blind_spec, tmp_path / "blind.png")
+    phases = json.loads(Image.open(path).text["roofopt:phases"])
+    assert phases["work_source"] == "inferred"
+    fps = blind_spec.fps
+    assert phases["work"] == [[a / fps, b / fps] for a, b in mask_to_intervals(blind_spec.work_mask)]
+    assert phases["support_left"] == [[a / fps, b / fps] for a, b in mask_to_intervals(blind_spec.support_mask("left"))]
+    # drawn: the same plot without the work phase has no red-tinted columns in the hand axis
+    bare = inspection.plot_gaps({"A": registered}, roof, replace(blind_spec, work_mask=np.zeros_like(blind_spec.work_mask)),
+                                tmp_path / "bare.png")
+
+    def red_columns(p):
+        img = _load_png(p)[150:250]                     # rows inside the top (hand) axis
+        tint = (img[..., 0] > 0.97) & (img[..., 1] < 0.95) & (img[..., 1] > 0.85) & (np.abs(img[..., 1] - img[..., 2]) < 0.02)
+        return tint.mean(axis=0) > 0.5
+
+    shaded, plain = red_columns(path), red_columns(bare)
+    assert not plain.any()
+    work_s = blind_spec.work_mask.sum() / fps
+    # the shaded share of the plot's width is the work phase's share of the clip (x margins 5 %)
+    assert shaded.mean() == pytest.approx(work_s / (1.1 * blind_spec.num_frames / fps) * (_plot_width_share(bare)),
+                                          rel=0.15)
+
+
+def _plot_width_share(png) -> float:
+    """Fraction of the image width inside the axes (between the top axis's frame lines)."""
+    img = _load_png(png)[150:250]
+    dark = (img.max(axis=-1) < 0.3).mean(axis=0) > 0.9          # vertical frame lines
+    cols = np.flatnonzero(dark)
+    return (cols[-1] - cols[0]) / img.shape[1]
+
+
+def test_a_saved_task_spec_keeps_where_its_phases_come_from(blind_spec, tmp_path):
+    from roofopt.semantics import TaskSpec
+
+    loaded = TaskSpec.load(blind_spec.save(tmp_path / "blind.taskspec.npz"))
+    assert loaded.work_source == "inferred"
+    np.testing.assert_array_equal(loaded.work_mask, blind_spec.work_mask)
