@@ -289,13 +289,17 @@ def _cmd_retarget(args) -> int:
     if args.annotation:
         stem = Path(args.annotation).name[: -len(".annotation.json")] if args.annotation.endswith(
             ".annotation.json") else stem
-    summaries = []
+    summaries, registration = [], None
     for k, human in enumerate(pieces):
         prog = _Progress(not args.json)
         outs, report = run_clip(args.log, args.out, annotation_path=args.annotation, progress=prog, roof=args.roof,
                                 placement=placement, human=human,
-                                stem=stem if len(pieces) == 1 else f"{stem}.part{k}")
+                                stem=stem if len(pieces) == 1 else f"{stem}.part{k}", registration=registration)
         prog.close()
+        if k == 0:      # the placement was measured at the take's first frame: one transform for all pieces
+            from .motion import RobotMotion
+
+            registration = RobotMotion.load(outs.registered).meta.get("registration")
         summaries.append({"outputs": {k2: str(v) for k2, v in vars(outs).items()}, **report})
     summary = summaries[0] if len(summaries) == 1 else {"pieces": summaries}
     print(json.dumps(summary) if args.json else json.dumps(summary, indent=2))

@@ -125,7 +125,8 @@ def roof_from_argument(value) -> Roof:
 
 def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progress=None, *, roof=None,
              placement: tuple[float, float] | None = None, capture_options: dict | None = None,
-             human: HumanMotion | None = None, stem: str | None = None) -> tuple[ClipOutputs, dict]:
+             human: HumanMotion | None = None, stem: str | None = None,
+             registration: dict | None = None) -> tuple[ClipOutputs, dict]:
     """Ingest -> retarget -> register one clip; write every artifact under ``out_dir``.
 
     The roof and the measured placement come from the annotation beside the log, unless
@@ -134,6 +135,9 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
     no placement, kept in its own world frame (a capture made in the roof's frame).
     ``capture_options``: passed to ``load_capture`` (joint_map, up_axis, units, ...);
     ``human``: an already loaded capture (e.g. one piece of a split clip).
+    ``registration``: a registration record (``motion.meta["registration"]`` of the take's
+    first piece) applied as it is: the placement was measured at the take's first frame, so
+    every later piece of a split take is moved by the same transform.
     ``progress``: optional callable(stage: str, done: int, total: int).
     """
     log_path, out_dir = Path(log_path), Path(out_dir)
@@ -164,7 +168,12 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
 
     t = time.perf_counter()
     roof = roof_obj
-    if placement is not None:
+    if registration is not None:
+        from .registration import Registration, apply_registration
+
+        reg = apply_registration(res.motion, Registration.from_meta(registration))
+        reg.meta["stage"] = "registered"
+    elif placement is not None:
         reg = register_motion(res.motion, roof, float(placement[0]), float(placement[1]),
                               placement[2] if len(placement) > 2 else "uphill")
     else:   # the capture's own world frame is the roof's
@@ -199,7 +208,8 @@ def run_clip(log_path, out_dir, annotation_path=None, fps: float = 30.0, progres
                                          "max": float(sole_gap.min(axis=1).max())},
         "timings_s": timings,
         "interpolated_gaps": human.meta.get("interpolated_gaps"),
-        "placement": "measured" if placement is not None else "capture world frame",
+        "placement": ("the take's first piece" if registration is not None else
+                      "measured" if placement is not None else "capture world frame"),
         "warnings": human.meta.get("warnings", []),
     }
     if "segment" in human.meta:
@@ -224,8 +234,10 @@ def task_spec_for(motion: RobotMotion, roof: Roof, annotation: dict, cfg=None, s
     knee = {s: kin.points_W(q, {b: pts.knee_patch_centers[s][None]})[b][:, 0] for s, b in pts.knee_bodies.items()}
     palm = {s: kin.points_W(q, {b: pts.palm_centers[s][None]})[b][:, 0] for s, b in pts.hand_bodies.items()}
     sole_B = {f: pts.sole_points[b] for f, b in pts.foot_bodies.items()}
+    piece = (motion.meta.get("human_meta") or {}).get("segment_start_s")   # a piece of a split take
     return build_task_spec(sole, knee, motion.fps, roof, annotation, cfg or SemanticsConfig(), source=source,
-                           palm_W=palm, sole_W=sole_W, sole_B=sole_B, pelvis_z_m=motion.root_pos[:, 2])
+                           palm_W=palm, sole_W=sole_W, sole_B=sole_B, pelvis_z_m=motion.root_pos[:, 2],
+                           piece_start_s=piece)
 
 
 def roof_of(motion: RobotMotion) -> Roof:

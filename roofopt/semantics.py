@@ -532,13 +532,21 @@ def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: fl
     return out
 
 
-def _seconds_to_mask(intervals_s, fps: float, T: int, what: str, source: str) -> np.ndarray:
+def _seconds_to_mask(intervals_s, fps: float, T: int, what: str, source: str,
+                     piece_start_s: float | None = None) -> np.ndarray:
+    """Annotated [start_s, end_s] intervals (seconds of the take) as a frame mask. For a piece
+    of a take split at a dropout (its first frame at ``piece_start_s`` of the take), the
+    intervals are shifted onto the piece, and those that fall in other pieces are left out."""
+    offset = 0.0 if piece_start_s is None else float(piece_start_s)
     iv = []
     for item in intervals_s:
         if len(item) != 2 or not item[0] < item[1]:
             raise ValueError(f"{source}: bad {what} interval {item!r} (need [start_s, end_s], start < end)")
-        a, b = int(np.floor(item[0] * fps + 1e-9)), int(np.ceil(item[1] * fps - 1e-9)) + 1
+        a = int(np.floor((item[0] - offset) * fps + 1e-9))
+        b = int(np.ceil((item[1] - offset) * fps - 1e-9)) + 1
         if a >= T or b <= 0:
+            if piece_start_s is not None:
+                continue
             raise ValueError(f"{source}: {what} interval {item!r} s lies outside the clip (0..{(T - 1) / fps:.2f} s)")
         iv.append((a, b))
     return intervals_to_mask(iv, T)
@@ -549,7 +557,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
                     source: str = "annotation", palm_W: dict[str, np.ndarray] | None = None,
                     sole_W: dict[str, np.ndarray] | None = None,
                     sole_B: dict[str, np.ndarray] | None = None,
-                    pelvis_z_m: np.ndarray | None = None) -> TaskSpec:
+                    pelvis_z_m: np.ndarray | None = None, piece_start_s: float | None = None) -> TaskSpec:
     """Psi from a registered motion's sole centres and knee patches (side -> (T, 3)) and
     its annotation (task, work phases in s, target clearance, task hand, safety interval).
 
@@ -559,7 +567,9 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     each support segment is resolved against its surface (:func:`resolve_support`).
     An annotation that names neither a task nor work phases (a recording nobody
     annotated): with palm_W and pelvis_z_m the work phases, the task hands and the
-    clearance (the demonstrated one) are inferred (:func:`infer_work_phases`)."""
+    clearance (the demonstrated one) are inferred (:func:`infer_work_phases`).
+    piece_start_s: the motion is the piece of a take (split at a dropout) that starts this
+    many seconds into it; the annotation's times are the take's."""
     T = len(next(iter(sole_center_W.values())))
     task = annotation.get("task", "unknown")
     support = [s for f in FEET for s in infer_support(sole_center_W[f], fps, roof, cfg, foot=f)]
@@ -569,7 +579,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     # While a knee is down, that leg is supported by the knee: its foot rests on the
     # toes with the sole tilted, so a flat-sole anchor would fight the knee target.
     support = _without_kneeling_feet(support, knees, T, cfg, fps)
-    work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source)
+    work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source, piece_start_s)
     inferred = None
     if ("work_phases_s" not in annotation and "task" not in annotation and palm_W is not None
             and pelvis_z_m is not None):
@@ -577,7 +587,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
         work = inferred.work_mask
     if annotation.get("safety_interval_s"):
         safety = _seconds_to_mask([annotation["safety_interval_s"]] if np.ndim(annotation["safety_interval_s"]) == 1
-                                  else annotation["safety_interval_s"], fps, T, "safety", source)
+                                  else annotation["safety_interval_s"], fps, T, "safety", source, piece_start_s)
     elif work.any():
         pad = int(round(cfg.safety_pad_s * fps))
         safety = intervals_to_mask([(a - pad, b + pad) for a, b in mask_to_intervals(work)], T)
@@ -600,7 +610,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     given = annotation.get("hand_contact_s") or {}
     for side in FEET:
         if side in given:
-            mask = _seconds_to_mask(given[side], fps, T, f"{side} hand contact", source)
+            mask = _seconds_to_mask(given[side], fps, T, f"{side} hand contact", source, piece_start_s)
         elif palm_W is not None and annotation.get("infer_hand_contact", True):
             mask = intervals_to_mask(infer_hand_contact(palm_W[side], fps, roof, cfg), T)
             if side in task_hands:
