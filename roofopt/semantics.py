@@ -66,7 +66,8 @@ class SemanticsConfig:
     work_hold_pelvis_mps: float = 0.15  # or the pelvis moves vertically faster than this (0.5 s mean:
                                         # the bob of side-steps averages out, standing up does not)
     work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
-    work_strike_tol_m: float = 0.01     # a strike: the frames within this of its minimum
+    work_strike_tol_m: float = 0.02     # a strike: the frames within this of its minimum (a retargeted
+                                        # palm still settles 1-2 cm while the hand rests on the nail)
     work_min_strikes: int = 3
     work_hand_tie_m: float = 0.015      # hands whose clearance is this close are both task hands
 
@@ -191,8 +192,8 @@ class WorkInference:
 
 def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndarray, fps: float,
                cfg: SemanticsConfig):
-    """(clearance level, work mask) of one hand, or None: repeated strikes (gap minima of
-    a swing, each the frames within a centimetre of its bottom) or a continuous dwell at
+    """(clearance level, work mask, "strikes" | "hold") of one hand, or None: repeated strikes (gap minima of
+    a swing, each the frames within ``work_strike_tol_m`` of its bottom) or a continuous dwell at
     the hand's lowest steady clearance while the pelvis holds its height."""
     from scipy.signal import find_peaks
 
@@ -202,6 +203,15 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndar
     mins = np.array([i for i in mins if near[i]], int)
     if len(mins) >= cfg.work_min_strikes:
         mins = mins[g[mins] <= np.median(g[mins]) + 2 * cfg.work_level_tol_m]
+    # Strikes come in a bout from one stance: the pelvis holds between them. Reaching down
+    # again and again with the body going down and up in between (stooping) is not a bout.
+    bouts = [[i] for i in mins[:1]]
+    for i in mins[1:]:
+        if held[bouts[-1][-1]:i + 1].all():
+            bouts[-1].append(i)
+        else:
+            bouts.append([i])
+    mins = np.array([i for bout in bouts if len(bout) >= cfg.work_min_strikes for i in bout], int)
     if len(mins) >= cfg.work_min_strikes:
         mask = np.zeros(T, bool)
         for i in mins:
@@ -212,7 +222,7 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndar
             while b < T - 1 and g[b + 1] <= g[i] + cfg.work_strike_tol_m:
                 b += 1
             mask[a:b + 1] = True
-        return float(np.median(g[mins])), mask
+        return float(np.median(g[mins])), mask, "strikes"
     dwell = near & still
     if dwell.sum() < 3:
         return None
@@ -233,7 +243,7 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndar
         a, b = a + d[0], a + d[-1] + 1
         if b - a >= cfg.work_min_duration_s * fps:
             keep.append((a, b))
-    return (level, intervals_to_mask(keep, T)) if keep else None
+    return (level, intervals_to_mask(keep, T), "hold") if keep else None
 
 
 def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps: float, roof,
@@ -265,12 +275,18 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
             found[side] = got
     if not found:
         return WorkInference(np.zeros(T, bool), (), None)
-    low = min(level for level, _ in found.values())
+    # A hand that strikes is the tool hand; a hand held still beside it holds the work piece.
+    if any(kind == "strikes" for _, _, kind in found.values()):
+        found = {s: w for s, w in found.items() if w[2] == "strikes"}
+    low = min(level for level, _, _ in found.values())
     hands = tuple(s for s in FEET if s in found and found[s][0] <= low + cfg.work_hand_tie_m)
     mask = np.logical_and.reduce([found[h][1] for h in hands])
     if not mask.any():
         return WorkInference(mask, (), None)
-    clearance = float(np.median(np.concatenate([gaps[h][mask] for h in hands])))
+    if found[hands[0]][2] == "strikes":       # the clearance struck at, not the frames settling above it
+        clearance = float(np.median([found[h][0] for h in hands]))
+    else:
+        clearance = float(np.median(np.concatenate([gaps[h][mask] for h in hands])))
     return WorkInference(mask, hands, clearance)
 
 

@@ -120,3 +120,44 @@ def test_a_hand_lifted_away_ends_the_work_phase():
     phases = mask_to_intervals(got.work_mask)
     assert len(phases) == 2
     assert phases[0][1] <= 152 and phases[1][0] >= 163
+
+
+def _over_roof(roof, gap_m: np.ndarray, lateral_m: float = 0.0) -> np.ndarray:
+    on_roof = roof.closest_point(np.array([1.2, lateral_m, 2.0]))
+    return on_roof + np.asarray(gap_m)[:, None] * roof.basis()[:, 2]
+
+
+def test_a_striking_hand_is_the_task_hand_not_the_hand_holding_beside_it():
+    """Crafted: stooped and still, the right palm strikes 6 times (30 cm -> 8 cm, 1.3 Hz),
+    the left palm holds still at 8 cm beside it (the nail)."""
+    from roofopt.geometry import Roof
+
+    roof, fps, T = Roof.platform(17.0), 30.0, 300
+    t = np.arange(T) / fps
+    phase = np.clip(t - 2.0, 0.0, 6 / 1.3) * 1.3               # 6 cycles from t = 2 s
+    swing = 0.5 + 0.5 * np.cos(2 * np.pi * phase)               # 1 at the top, 0 on the nail
+    strike = (0.08 + 0.22 * swing) * ((t >= 2.0) & (t < 2.0 + 6 / 1.3)) + 0.30 * ~((t >= 2.0) & (t < 2.0 + 6 / 1.3))
+    palm = {"right": _over_roof(roof, strike, -0.1), "left": _over_roof(roof, np.full(T, 0.08), 0.1)}
+    got = infer_work_phases(palm, np.full(T, 0.55), fps, roof)
+    assert got.task_hands == ("right",)
+    strikes = mask_to_intervals(got.work_mask)
+    assert len(strikes) == 6                   # one per swing, each at its bottom
+    for a, b in strikes:
+        assert (strike[a:b] <= 0.08 + 0.02 + 1e-9).all()
+    assert got.clearance_m == pytest.approx(0.08, abs=0.005)
+
+
+def test_stooping_down_again_and_again_is_not_a_bout_of_strikes():
+    """Crafted: three stoops, each bringing the palms 12 cm over the roof for 0.6 s (too short
+    for a held phase), the pelvis going down and up between them."""
+    from roofopt.geometry import Roof
+
+    roof, fps, T = Roof.platform(17.0), 30.0, 360
+    t = np.arange(T) / fps
+    down = sum(np.clip(1 - np.abs(t - c) / 1.0, 0, 1) for c in (3.0, 6.0, 9.0))   # 0..1 per stoop
+    down = np.clip(down * 1.6, 0, 1)                                               # a flat bottom
+    pelvis_z = 0.75 - 0.25 * down
+    gap = 0.60 - 0.48 * down
+    palm = {"right": _over_roof(roof, gap, -0.15), "left": _over_roof(roof, gap, 0.15)}
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    assert not got.work_mask.any() and got.task_hands == ()
