@@ -198,11 +198,11 @@ def test_bvh_errors_name_the_line(tmp_path):
         read_bvh(tmp_path / "c.bvh")
 
 
-def _humanik_bvh(path, body_W, units_per_m=100.0):
-    """The body as a MotionBuilder-named BVH, Y-up, in cm: every joint with translation
-    channels relative to its parent (so its positions are the body's exactly)."""
+def _humanik_bvh(path, body_W, units_per_m=100.0, up="y"):
+    """The body as a MotionBuilder-named BVH, Y-up (or Z-up), in cm: every joint with
+    translation channels relative to its parent (so its positions are the body's exactly)."""
     order = list(SMPL24_JOINTS)
-    p = units_per_m * _to_y_up(body_W)
+    p = units_per_m * (_to_y_up(body_W) if up == "y" else body_W)
     parents = [-1 if PARENT[n] is None else order.index(PARENT[n]) for n in order]
     rel = np.stack([p[:, j] - (p[:, parents[j]] if parents[j] >= 0 else 0.0) for j in range(len(order))], axis=1)
     chans = [["Xposition", "Yposition", "Zposition"]] * len(order)
@@ -219,6 +219,28 @@ def test_a_motionbuilder_bvh_loads_with_its_preset(tmp_path, body_W):
         load_capture(path, joint_map="motionbuilder")
     with pytest.raises(CaptureError, match="look like the 'mixamo' skeleton"):
         load_capture(path)                                             # no map: HumanIK names, not SMPL
+
+
+def test_a_bvh_declared_z_up_and_a_bvh_without_legs_are_refused(tmp_path, body_W):
+    path = _humanik_bvh(tmp_path / "walk.bvh", body_W)                 # Y-up, as BVH files are
+    with pytest.raises(CaptureError, match="looks y-up"):
+        load_capture(path, joint_map="motionbuilder", units="cm", up_axis="z")
+    # a Z-up export declared as such loads to the same body; declared Y-up (the BVH default) it is refused
+    zup = _humanik_bvh(tmp_path / "zup.bvh", body_W, up="z")
+    np.testing.assert_allclose(load_capture(zup, joint_map="motionbuilder", units="cm", up_axis="z").positions,
+                               body_W, atol=2e-6)
+    with pytest.raises(CaptureError, match="looks z-up"):
+        load_capture(zup, joint_map="motionbuilder", units="cm")
+    legs = {"Left_Hip", "Right_Hip", "Left_Knee", "Right_Knee", "Left_Ankle", "Right_Ankle", "Left_Foot", "Right_Foot"}
+    order = list(SMPL24_JOINTS)
+    keep = [j for j, n in enumerate(order) if n not in legs]
+    parents = [-1 if PARENT[order[j]] is None else keep.index(order.index(PARENT[order[j]])) for j in keep]
+    p = 100.0 * _to_y_up(body_W)[:, keep]
+    rel = np.stack([p[:, k] - (p[:, parents[k]] if parents[k] >= 0 else 0.0) for k in range(len(keep))], axis=1)
+    torso = write_bvh(tmp_path / "torso.bvh", [HUMANIK[order[j]] for j in keep], parents, np.zeros((len(keep), 3)),
+                      [["Xposition", "Yposition", "Zposition"]] * len(keep), 1 / FPS, rel.reshape(len(p), -1))
+    with pytest.raises(CaptureError, match="no legs"):
+        load_capture(torso, joint_map="motionbuilder", units="cm")
 
 
 # ----------------------------------------------------------------------------- command line
