@@ -181,3 +181,30 @@ def test_support_on_a_gable_names_the_slope_and_lies_on_its_plane():
     assert [s.contact for s in out] == ["flat", "flat"]
     a = support_anchor(feet["right"][0], SOLE_B, "roof", roof)
     np.testing.assert_allclose(roof.signed_gap(a.anchor_W), 0.0, atol=1e-9)    # on the back slope's plane
+
+
+def test_annotated_hand_contacts_and_a_piece_of_a_split_take():
+    roof = Roof.platform(17.0)
+    p = step_trajectory(roof, [0.3, 0.3])                      # 2.5 s standing on the roof
+    sole = {"left": p, "right": p + [0, -0.2, 0]}
+    knee = {k: v + [0, 0, 0.4] for k, v in sole.items()}
+    palm = {}
+    for k, v in sole.items():                                  # palms 3 cm over the roof, still: contacts
+        q = v + [0.3, 0.0, 0.0]
+        q[:, 2] = roof.surface_height(q[:, :2]) + 0.03
+        palm[k] = q
+    ann = {"task": "climbing", "hand_contact_s": {"left": [[0.5, 1.0]]}}
+    spec = build_task_spec(sole, knee, FPS, roof, ann, palm_W=palm)
+    assert spec.hand_contact["left"] == [(15, 31)]                # given: 0.5 s .. 1.0 s inclusive
+    assert spec.hand_contact["right"] == [(0, len(p))]            # inferred: the whole still clip
+    off = build_task_spec(sole, knee, FPS, roof, {**ann, "infer_hand_contact": False}, palm_W=palm)
+    assert list(off.hand_contact) == ["left"]
+    with pytest.raises(ValueError, match="bad left hand contact interval"):
+        build_task_spec(sole, knee, FPS, roof, {"task": "climbing", "hand_contact_s": {"left": [[1.0, 0.5]]}},
+                        palm_W=palm)
+    # the same annotation read by the piece of a take that starts 10 s in: times are the take's
+    work = {"task": "nailgun", "work_phases_s": [[10.5, 11.5], [30.0, 31.0]], "target_clearance_m": 0.25}
+    piece = build_task_spec(sole, knee, FPS, roof, work, piece_start_s=10.0)
+    assert np.flatnonzero(piece.work_mask)[[0, -1]].tolist() == [15, 45]
+    with pytest.raises(ValueError, match="outside the clip"):      # a whole take: a phase beyond it is an error
+        build_task_spec(sole, knee, FPS, roof, work)
