@@ -63,8 +63,9 @@ class SemanticsConfig:
     work_min_duration_s: float = 1.5    # a continuous work phase lasts at least this
     work_gap_fill_s: float = 0.2        # interruptions of a work phase shorter than this are filled
     work_hold_speed_mps: float = 0.05   # a held phase ends where the palm moves along n faster than this
-    work_hold_pelvis_mps: float = 0.15  # or the pelvis moves vertically faster than this (0.5 s mean:
-                                        # the bob of side-steps averages out, standing up does not)
+    work_hold_pelvis_mps: float = 0.15  # or the pelvis moves vertically faster than this, averaged
+    work_hold_window_s: float = 0.5     # over this window (the bob of side-steps averages out,
+                                        # standing up does not)
     work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
     work_strike_tol_m: float = 0.02     # a strike: the frames within this of its minimum (a retargeted
                                         # palm still settles 1-2 cm while the hand rests on the nail)
@@ -262,7 +263,7 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
     T = len(pelvis_z_m)
     vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], 5)[:, 0], 1.0 / fps)
     still = np.abs(vz) < cfg.work_still_pelvis_mps
-    vz_mean = moving_average(vz[:, None], max(1, int(round(0.5 * fps))))[:, 0]
+    vz_mean = moving_average(vz[:, None], max(1, int(round(cfg.work_hold_window_s * fps))))[:, 0]
     held = np.abs(vz_mean) < cfg.work_hold_pelvis_mps
     found, gaps = {}, {}
     for side in FEET:
