@@ -452,6 +452,11 @@ def main(argv=None) -> int:
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as e:   # bad input, unreadable files, a failed solver
         print(f"error: {e}", file=sys.stderr)
+        from .refinement import RefinementInfeasible
+
+        if isinstance(e, RefinementInfeasible) and hasattr(args, "allow_infeasible"):
+            print("(with --allow-infeasible, B and C are kept as the best effort and the unmet requests "
+                  "listed per frame)", file=sys.stderr)
         return 2
 
 

@@ -245,3 +245,20 @@ def test_demo_on_a_mesh_roof_runs_end_to_end_on_a_short_clip(capsys, tmp_path, l
     assert table["B"]["e_foot_cm"] <= 1.0 and table["C"]["e_foot_cm"] <= 1.0
     assert table["C"]["e_work_cm"] < 0.5 * table["A"]["e_work_cm"]
     assert Path(summary["outputs"]["plot"]).is_file()
+
+
+def test_demo_on_a_roof_the_take_does_not_fit_names_the_unmet_support_and_the_way_out(capsys, tmp_path, log_lines):
+    """The nailgun take (SYNTHETIC) before a gable whose eaves are 30 cm up: its roof steps land
+    on no surface. Without --allow-infeasible: exit 2 naming the foot and frames, and the option."""
+    clip = tmp_path / "nailgun_short.txt.gz"
+    with gzip.open(clip, "wt", encoding="utf-8") as f:
+        f.writelines(log_lines[:1 + 8 * 72])
+    argv = ["demo", "--clip", clip, "--annotation", ANN, "--roof", REPO / "meshes" / "gable_30deg_eave.obj",
+            "--out", tmp_path / "demo", "--no-html", "--json"]
+    rc, _, err = _run(capsys, argv)
+    assert rc == 2
+    assert "on no surface" in err and "frames" in err and "--allow-infeasible" in err
+    rc, out, _ = _run(capsys, argv + ["--allow-infeasible"])
+    assert rc == 0
+    table = json.loads(out)["ablation"]
+    assert any("on no surface" in k for k in table["B"]["infeasible"])
