@@ -62,8 +62,13 @@ class SemanticsConfig:
     work_still_pelvis_mps: float = 0.05  # while the pelvis holds its height (stooped, not moving down/up)
     work_min_duration_s: float = 1.5    # a continuous work phase lasts at least this
     work_gap_fill_s: float = 0.2        # interruptions of a work phase shorter than this are filled
+    work_hold_speed_mps: float = 0.05   # a held phase ends where the palm moves along n faster than this
+    work_hold_pelvis_mps: float = 0.15  # or the pelvis moves vertically faster than this, averaged
+    work_hold_window_s: float = 0.5     # over this window (the bob of side-steps averages out,
+                                        # standing up does not)
     work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
-    work_strike_tol_m: float = 0.01     # a strike: the frames within this of its minimum
+    work_strike_tol_m: float = 0.02     # a strike: the frames within this of its minimum (a retargeted
+                                        # palm still settles 1-2 cm while the hand rests on the nail)
     work_min_strikes: int = 3
     work_hand_tie_m: float = 0.015      # hands whose clearance is this close are both task hands
 
@@ -186,9 +191,10 @@ class WorkInference:
     clearance_m: float | None        # the task hands' median palm clearance in the work frames
 
 
-def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, fps: float, cfg: SemanticsConfig):
-    """(clearance level, work mask) of one hand, or None: repeated strikes (gap minima of
-    a swing, each the frames within a centimetre of its bottom) or a continuous dwell at
+def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndarray, fps: float,
+               cfg: SemanticsConfig):
+    """(clearance level, work mask, "strikes" | "hold") of one hand, or None: repeated strikes (gap minima of
+    a swing, each the frames within ``work_strike_tol_m`` of its bottom) or a continuous dwell at
     the hand's lowest steady clearance while the pelvis holds its height."""
     from scipy.signal import find_peaks
 
@@ -198,6 +204,15 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, fps: float, c
     mins = np.array([i for i in mins if near[i]], int)
     if len(mins) >= cfg.work_min_strikes:
         mins = mins[g[mins] <= np.median(g[mins]) + 2 * cfg.work_level_tol_m]
+    # Strikes come in a bout from one stance: the pelvis holds between them. Reaching down
+    # again and again with the body going down and up in between (stooping) is not a bout.
+    bouts = [[i] for i in mins[:1]]
+    for i in mins[1:]:
+        if held[bouts[-1][-1]:i + 1].all():
+            bouts[-1].append(i)
+        else:
+            bouts.append([i])
+    mins = np.array([i for bout in bouts if len(bout) >= cfg.work_min_strikes for i in bout], int)
     if len(mins) >= cfg.work_min_strikes:
         mask = np.zeros(T, bool)
         for i in mins:
@@ -208,14 +223,28 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, fps: float, c
             while b < T - 1 and g[b + 1] <= g[i] + cfg.work_strike_tol_m:
                 b += 1
             mask[a:b + 1] = True
-        return float(np.median(g[mins])), mask
+        return float(np.median(g[mins])), mask, "strikes"
     dwell = near & still
     if dwell.sum() < 3:
         return None
     level = float(np.percentile(g[dwell], 5))
-    at = fill_gaps(dwell & (g <= level + cfg.work_level_tol_m), int(round(cfg.work_gap_fill_s * fps)))
-    keep = [(a, b) for a, b in mask_to_intervals(at) if b - a >= cfg.work_min_duration_s * fps]
-    return (level, intervals_to_mask(keep, T)) if keep else None
+    # Hysteresis: a phase is entered at the hand's lowest steady clearance, and held while
+    # the palm stays near the roof without moving along its normal. A hand that works
+    # along the roof (pushing an object across it) drifts a few cm off its entry level
+    # as the body side-steps; only lifting it away, or the pelvis rising, ends the phase.
+    g_dot = np.gradient(moving_average(g[:, None], max(1, int(round(cfg.smooth_window_s * fps))))[:, 0], 1.0 / fps)
+    hold = fill_gaps(near & held & (np.abs(g_dot) < cfg.work_hold_speed_mps), int(round(cfg.work_gap_fill_s * fps)))
+    entry = dwell & (g <= level + cfg.work_level_tol_m)
+    keep = []
+    for a, b in mask_to_intervals(hold):
+        if not entry[a:b].any():
+            continue
+        # the phase's ends are where the stance is still (stooped, not yet rising)
+        d = np.flatnonzero(dwell[a:b])
+        a, b = a + d[0], a + d[-1] + 1
+        if b - a >= cfg.work_min_duration_s * fps:
+            keep.append((a, b))
+    return (level, intervals_to_mask(keep, T), "hold") if keep else None
 
 
 def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps: float, roof,
@@ -224,31 +253,41 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
 
     A hand works where it dwells near the roof (within ``work_max_gap_m``, over the roof):
     either in repeated strikes (hammering: at least ``work_min_strikes`` gap minima of a
-    swing) or held at its lowest steady clearance for ``work_min_duration_s`` while the
-    pelvis holds its height (tool work, pushing; a brief reach down, as when picking
-    something up, is too short). The task hands are those working nearest the roof (within
+    swing) or held for ``work_min_duration_s`` (tool work, pushing; a brief reach down, as
+    when picking something up, is too short): entered at the hand's lowest steady clearance
+    while the pelvis holds its height, held while the palm does not move along the roof
+    normal and the pelvis does not rise or sink (hysteresis: slow drift and the bob of
+    side-steps do not split it), its ends where the stance is still. The task hands are those working nearest the roof (within
     ``work_hand_tie_m`` of the lowest: a hand holding the nail beside the hammer is higher),
     and the work phase is where all of them work."""
     T = len(pelvis_z_m)
     vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], 5)[:, 0], 1.0 / fps)
     still = np.abs(vz) < cfg.work_still_pelvis_mps
+    vz_mean = moving_average(vz[:, None], max(1, int(round(cfg.work_hold_window_s * fps))))[:, 0]
+    held = np.abs(vz_mean) < cfg.work_hold_pelvis_mps
     found, gaps = {}, {}
     for side in FEET:
         p = moving_average(palm_W[side], 3)
         g = roof.signed_gap(p)
         near = roof.in_footprint(p) & (g < cfg.work_max_gap_m)
         gaps[side] = g
-        got = _hand_work(g, near, still, fps, cfg)
+        got = _hand_work(g, near, still, held, fps, cfg)
         if got is not None and got[1].any():
             found[side] = got
     if not found:
         return WorkInference(np.zeros(T, bool), (), None)
-    low = min(level for level, _ in found.values())
+    # A hand that strikes is the tool hand; a hand held still beside it holds the work piece.
+    if any(kind == "strikes" for _, _, kind in found.values()):
+        found = {s: w for s, w in found.items() if w[2] == "strikes"}
+    low = min(level for level, _, _ in found.values())
     hands = tuple(s for s in FEET if s in found and found[s][0] <= low + cfg.work_hand_tie_m)
     mask = np.logical_and.reduce([found[h][1] for h in hands])
     if not mask.any():
         return WorkInference(mask, (), None)
-    clearance = float(np.median(np.concatenate([gaps[h][mask] for h in hands])))
+    if found[hands[0]][2] == "strikes":       # the clearance struck at, not the frames settling above it
+        clearance = float(np.median([found[h][0] for h in hands]))
+    else:
+        clearance = float(np.median(np.concatenate([gaps[h][mask] for h in hands])))
     return WorkInference(mask, hands, clearance)
 
 
@@ -456,6 +495,9 @@ class TaskSpec:
     config: SemanticsConfig = field(default_factory=SemanticsConfig)
     # planned hand contact (a hand bearing weight on a surface), side -> intervals
     hand_contact: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    # where the work phases, task hands and d_w come from: "annotation", or "inferred" from
+    # the motion (a recording nobody annotated); the views label them so
+    work_source: str = "annotation"
 
     def support_mask(self, foot: str) -> np.ndarray:
         """Frames the foot is a planned support (unmet supports, on no surface, included)."""
@@ -474,7 +516,7 @@ class TaskSpec:
             "knee_contact": {k: [list(map(int, iv)) for iv in v] for k, v in self.knee_contact.items()},
             "hand_contact": {k: [list(map(int, iv)) for iv in v] for k, v in self.hand_contact.items()},
             "d_w_m": self.d_w_m, "task_hands": list(self.task_hands), "safe_hands": list(self.safe_hands),
-            "config": asdict(self.config),
+            "config": asdict(self.config), "work_source": self.work_source,
         }
         masks = {f"support_{f}": self.support_mask(f) for f in FEET}
         masks.update({f"knee_{k}": self.knee_mask(k) for k in FEET})
@@ -492,7 +534,8 @@ class TaskSpec:
                        {k: [tuple(iv) for iv in v] for k, v in m["knee_contact"].items()},
                        z["work_mask"], z["safety_mask"], m["d_w_m"], tuple(m["task_hands"]),
                        tuple(m["safe_hands"]), SemanticsConfig(**m["config"]),
-                       {k: [tuple(iv) for iv in v] for k, v in m.get("hand_contact", {}).items()})
+                       {k: [tuple(iv) for iv in v] for k, v in m.get("hand_contact", {}).items()},
+                       m.get("work_source", "annotation"))
 
 
 def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: float) -> list[SupportSegment]:
@@ -506,13 +549,21 @@ def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: fl
     return out
 
 
-def _seconds_to_mask(intervals_s, fps: float, T: int, what: str, source: str) -> np.ndarray:
+def _seconds_to_mask(intervals_s, fps: float, T: int, what: str, source: str,
+                     piece_start_s: float | None = None) -> np.ndarray:
+    """Annotated [start_s, end_s] intervals (seconds of the take) as a frame mask. For a piece
+    of a take split at a dropout (its first frame at ``piece_start_s`` of the take), the
+    intervals are shifted onto the piece, and those that fall in other pieces are left out."""
+    offset = 0.0 if piece_start_s is None else float(piece_start_s)
     iv = []
     for item in intervals_s:
         if len(item) != 2 or not item[0] < item[1]:
             raise ValueError(f"{source}: bad {what} interval {item!r} (need [start_s, end_s], start < end)")
-        a, b = int(np.floor(item[0] * fps + 1e-9)), int(np.ceil(item[1] * fps - 1e-9)) + 1
+        a = int(np.floor((item[0] - offset) * fps + 1e-9))
+        b = int(np.ceil((item[1] - offset) * fps - 1e-9)) + 1
         if a >= T or b <= 0:
+            if piece_start_s is not None:
+                continue
             raise ValueError(f"{source}: {what} interval {item!r} s lies outside the clip (0..{(T - 1) / fps:.2f} s)")
         iv.append((a, b))
     return intervals_to_mask(iv, T)
@@ -523,7 +574,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
                     source: str = "annotation", palm_W: dict[str, np.ndarray] | None = None,
                     sole_W: dict[str, np.ndarray] | None = None,
                     sole_B: dict[str, np.ndarray] | None = None,
-                    pelvis_z_m: np.ndarray | None = None) -> TaskSpec:
+                    pelvis_z_m: np.ndarray | None = None, piece_start_s: float | None = None) -> TaskSpec:
     """Psi from a registered motion's sole centres and knee patches (side -> (T, 3)) and
     its annotation (task, work phases in s, target clearance, task hand, safety interval).
 
@@ -533,7 +584,9 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     each support segment is resolved against its surface (:func:`resolve_support`).
     An annotation that names neither a task nor work phases (a recording nobody
     annotated): with palm_W and pelvis_z_m the work phases, the task hands and the
-    clearance (the demonstrated one) are inferred (:func:`infer_work_phases`)."""
+    clearance (the demonstrated one) are inferred (:func:`infer_work_phases`).
+    piece_start_s: the motion is the piece of a take (split at a dropout) that starts this
+    many seconds into it; the annotation's times are the take's."""
     T = len(next(iter(sole_center_W.values())))
     task = annotation.get("task", "unknown")
     support = [s for f in FEET for s in infer_support(sole_center_W[f], fps, roof, cfg, foot=f)]
@@ -543,7 +596,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     # While a knee is down, that leg is supported by the knee: its foot rests on the
     # toes with the sole tilted, so a flat-sole anchor would fight the knee target.
     support = _without_kneeling_feet(support, knees, T, cfg, fps)
-    work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source)
+    work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source, piece_start_s)
     inferred = None
     if ("work_phases_s" not in annotation and "task" not in annotation and palm_W is not None
             and pelvis_z_m is not None):
@@ -551,7 +604,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
         work = inferred.work_mask
     if annotation.get("safety_interval_s"):
         safety = _seconds_to_mask([annotation["safety_interval_s"]] if np.ndim(annotation["safety_interval_s"]) == 1
-                                  else annotation["safety_interval_s"], fps, T, "safety", source)
+                                  else annotation["safety_interval_s"], fps, T, "safety", source, piece_start_s)
     elif work.any():
         pad = int(round(cfg.safety_pad_s * fps))
         safety = intervals_to_mask([(a - pad, b + pad) for a, b in mask_to_intervals(work)], T)
@@ -574,7 +627,7 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     given = annotation.get("hand_contact_s") or {}
     for side in FEET:
         if side in given:
-            mask = _seconds_to_mask(given[side], fps, T, f"{side} hand contact", source)
+            mask = _seconds_to_mask(given[side], fps, T, f"{side} hand contact", source, piece_start_s)
         elif palm_W is not None and annotation.get("infer_hand_contact", True):
             mask = intervals_to_mask(infer_hand_contact(palm_W[side], fps, roof, cfg), T)
             if side in task_hands:
@@ -584,4 +637,4 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
         if mask.any():
             hands[side] = [(int(a), int(b)) for a, b in mask_to_intervals(mask)]
     return TaskSpec(task, fps, T, support, knees, work, safety, None if d_w is None else float(d_w),
-                    task_hands, safe_hands, cfg, hands)
+                    task_hands, safe_hands, cfg, hands, "annotation" if inferred is None else "inferred")

@@ -74,3 +74,90 @@ def test_an_unannotated_clip_gets_the_inferred_phases_in_its_task_spec(clips):
     assert blind.task_hands == ("right",) and blind.d_w_m is not None
     assert interval_iou(blind.work_mask, spec.work_mask) >= 0.9
     assert blind.safety_mask.sum() > blind.work_mask.sum()          # padded around the work
+
+
+def _hold_with_drift(roof, T=300, fps=30.0, drift_m=0.05, bob_mps=0.10):
+    """A crafted work phase on the platform (frames 60..240): the palm comes down to 12 cm,
+    then drifts up by drift_m while the pelvis bobs vertically (side-steps), then lifts."""
+    t = np.arange(T)
+    s = np.clip((t - 20) / 40, 0, 1)                  # stoop over frames 20..60
+    r = np.clip((t - 240) / 40, 0, 1)                 # stand up over frames 240..280
+    f_bob = 1.6
+    bob = (bob_mps / (2 * np.pi * f_bob)) * np.sin(2 * np.pi * f_bob * t / fps) * ((t >= 70) & (t < 230))
+    pelvis_z = 0.75 - 0.2 * (3 * s**2 - 2 * s**3) + 0.2 * (3 * r**2 - 2 * r**3) + bob
+    gap = 0.6 - 0.48 * (3 * s**2 - 2 * s**3) + drift_m * np.clip((t - 60) / 180, 0, 1) \
+        + 0.48 * (3 * r**2 - 2 * r**3)
+    n = roof.basis()[:, 2]
+    on_roof = roof.closest_point(np.array([1.2, 0.0, 2.0]))
+    right = on_roof + gap[:, None] * n
+    left = on_roof + np.array([0.0, 0.3, 0.0]) + 0.6 * n + np.zeros((T, 1))
+    return {"left": left, "right": right}, pelvis_z, fps
+
+
+def test_a_work_phase_holds_through_a_slow_drift_and_a_bobbing_pelvis():
+    from roofopt.geometry import Roof
+
+    roof = Roof.platform(17.0)
+    palm, pelvis_z, fps = _hold_with_drift(roof)
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    assert got.task_hands == ("right",)
+    (a, b), = mask_to_intervals(got.work_mask)        # one phase, not pieces
+    # the hold lasts frames 60..240; its ends are where the stoop is reached and left
+    assert abs(a - 60) <= 4 and abs(b - 240) <= 4
+    assert 0.12 <= got.clearance_m <= 0.17
+
+
+def test_a_hand_lifted_away_ends_the_work_phase():
+    from roofopt.geometry import Roof
+
+    roof = Roof.platform(17.0)
+    palm, pelvis_z, fps = _hold_with_drift(roof, drift_m=0.0, bob_mps=0.0)
+    # the hand lifts 15 cm away at frame 150 and comes back at 165, the body stays stooped
+    lift = np.zeros(len(pelvis_z))
+    lift[150:165] = 0.15 * np.sin(np.linspace(0, np.pi, 15))
+    palm["right"] = palm["right"] + lift[:, None] * roof.basis()[:, 2]
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    phases = mask_to_intervals(got.work_mask)
+    assert len(phases) == 2
+    assert phases[0][1] <= 152 and phases[1][0] >= 163
+
+
+def _over_roof(roof, gap_m: np.ndarray, lateral_m: float = 0.0) -> np.ndarray:
+    on_roof = roof.closest_point(np.array([1.2, lateral_m, 2.0]))
+    return on_roof + np.asarray(gap_m)[:, None] * roof.basis()[:, 2]
+
+
+def test_a_striking_hand_is_the_task_hand_not_the_hand_holding_beside_it():
+    """Crafted: stooped and still, the right palm strikes 6 times (30 cm -> 8 cm, 1.3 Hz),
+    the left palm holds still at 8 cm beside it (the nail)."""
+    from roofopt.geometry import Roof
+
+    roof, fps, T = Roof.platform(17.0), 30.0, 300
+    t = np.arange(T) / fps
+    phase = np.clip(t - 2.0, 0.0, 6 / 1.3) * 1.3               # 6 cycles from t = 2 s
+    swing = 0.5 + 0.5 * np.cos(2 * np.pi * phase)               # 1 at the top, 0 on the nail
+    strike = (0.08 + 0.22 * swing) * ((t >= 2.0) & (t < 2.0 + 6 / 1.3)) + 0.30 * ~((t >= 2.0) & (t < 2.0 + 6 / 1.3))
+    palm = {"right": _over_roof(roof, strike, -0.1), "left": _over_roof(roof, np.full(T, 0.08), 0.1)}
+    got = infer_work_phases(palm, np.full(T, 0.55), fps, roof)
+    assert got.task_hands == ("right",)
+    strikes = mask_to_intervals(got.work_mask)
+    assert len(strikes) == 6                   # one per swing, each at its bottom
+    for a, b in strikes:
+        assert (strike[a:b] <= 0.08 + 0.02 + 1e-9).all()
+    assert got.clearance_m == pytest.approx(0.08, abs=0.005)
+
+
+def test_stooping_down_again_and_again_is_not_a_bout_of_strikes():
+    """Crafted: three stoops, each bringing the palms 12 cm over the roof for 0.6 s (too short
+    for a held phase), the pelvis going down and up between them."""
+    from roofopt.geometry import Roof
+
+    roof, fps, T = Roof.platform(17.0), 30.0, 360
+    t = np.arange(T) / fps
+    down = sum(np.clip(1 - np.abs(t - c) / 1.0, 0, 1) for c in (3.0, 6.0, 9.0))   # 0..1 per stoop
+    down = np.clip(down * 1.6, 0, 1)                                               # a flat bottom
+    pelvis_z = 0.75 - 0.25 * down
+    gap = 0.60 - 0.48 * down
+    palm = {"right": _over_roof(roof, gap, -0.15), "left": _over_roof(roof, gap, 0.15)}
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    assert not got.work_mask.any() and got.task_hands == ()
