@@ -168,7 +168,7 @@ def contact_points_W(pos_W: np.ndarray, R_W: np.ndarray, roof: Roof, skeleton: S
     return np.concatenate(pts, axis=1), np.concatenate(on, axis=1)
 
 
-def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit tangents (T, 3) of planes with normals n (T, 3): e1 along the plane's uphill."""
     e1 = np.cross(np.array([0.0, 1.0, 0.0]), n)
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
@@ -176,20 +176,20 @@ def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise convex hull (K, 2) of 2-D points (monotone chain)."""
-    pts = np.unique(np.round(points, 9), axis=0)
+    """Counter-clockwise convex hull (K, 2) of a few 2-D points (monotone chain)."""
+    pts = sorted(set(map(tuple, np.round(np.asarray(points, float), 9).tolist())))
     if len(pts) < 3:
-        return pts
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+        return np.array(pts, float).reshape(-1, 2)
 
     def half(seq):
         out = []
         for p in seq:
-            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 1e-12:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 1e-12:
                 out.pop()
             out.append(p)
         return out[:-1]
-    return np.array(half(pts) + half(pts[::-1]))
+    return np.array(half(pts) + half(pts[::-1]), float)
 
 
 def signed_margin(point: np.ndarray, hull: np.ndarray) -> float:
@@ -256,6 +256,7 @@ class BalanceTrace:
     zmp_2d: np.ndarray          # (T, 2) in the support plane's (uphill, across) coordinates
     hulls_2d: list              # T convex polygons (K, 2) in the same coordinates
     contacts: np.ndarray        # (T, 16) which candidate points bear weight
+    points_2d: np.ndarray       # (T, 16, 2) every candidate point in the plane's coordinates
 
     @property
     def inside(self) -> np.ndarray:
@@ -272,7 +273,7 @@ def support_plane(roof: Roof, points_W: np.ndarray, on: np.ndarray) -> tuple[np.
 
 def to_plane_2d(points_W: np.ndarray, p0: np.ndarray, n: np.ndarray) -> np.ndarray:
     """(T, K, 2) points projected along the vertical onto each frame's plane, in its (e1, e2) coordinates."""
-    e1, e2 = _plane_basis(n)
+    e1, e2 = plane_basis(n)
     lam = np.einsum("tj,tkj->tk", n, p0[:, None] - points_W) / n[:, None, 2]
     q = points_W - p0[:, None] + lam[..., None] * np.array([0.0, 0.0, 1.0])
     return np.stack([np.einsum("tkj,tj->tk", q, e1), np.einsum("tkj,tj->tk", q, e2)], axis=-1)
@@ -293,4 +294,57 @@ def balance_trace(t_s: np.ndarray, pos_W: np.ndarray, R_W: np.ndarray, roof: Roo
     hulls = [_hull(p2[k][on[k]]) for k in range(len(t_s))]
     margin = np.array([signed_margin(z2[k], hulls[k]) if np.all(np.isfinite(z2[k])) else -np.inf
                        for k in range(len(t_s))])
-    return BalanceTrace(com, zmp, p0, n, margin, z2, hulls, on)
+    return BalanceTrace(com, zmp, p0, n, margin, z2, hulls, on, p2)
+
+
+# =========================================================================== the balance test
+
+# At a touch-down or lift-off the ZMP moves from one support to the next at once; CoM
+# accelerations by central differences straddle that instant, so a frame next to it reads a ZMP
+# part-way across. Frames within TRANSFER_WINDOW_S of a change of the weight-bearing contacts
+# are therefore judged against the support of the contacts on either side of the change (both
+# feet, for a step), within TRANSFER_TOLERANCE_M; every other frame's ZMP lies inside its own
+# support polygon.
+TRANSFER_WINDOW_S = 0.03
+TRANSFER_TOLERANCE_M = 0.01
+
+
+def transfer_frames(t_s: np.ndarray, contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frames within TRANSFER_WINDOW_S of a change of the weight-bearing contact set (T,), and for
+    each frame the contacts borne anywhere in that window (T, K)."""
+    t = np.asarray(t_s, float)
+    change = np.zeros(len(t), bool)
+    change[1:] = np.any(contacts[1:] != contacts[:-1], axis=1)
+    near = np.zeros(len(t), bool)
+    either = contacts.copy()
+    for k in np.flatnonzero(change):
+        window = (t >= t[k - 1] - TRANSFER_WINDOW_S) & (t <= t[k] + TRANSFER_WINDOW_S)
+        near |= window
+        either[window] |= contacts[k - 1] | contacts[k]
+    return near, either
+
+
+def balanced_frames(t_s: np.ndarray, trace: BalanceTrace) -> np.ndarray:
+    """(T,) frames that pass the balance test: ZMP inside the support polygon, or on a transfer
+    frame inside the support of the contacts on either side of the change, within
+    TRANSFER_TOLERANCE_M."""
+    near, either = transfer_frames(t_s, trace.contacts)
+    ok = trace.inside.copy()
+    for k in np.flatnonzero(near & ~ok):
+        z = trace.zmp_2d[k]
+        if np.all(np.isfinite(z)):
+            ok[k] = signed_margin(z, _hull(trace.points_2d[k][either[k]])) >= -TRANSFER_TOLERANCE_M
+    return ok
+
+
+def demonstration_balance(demo) -> tuple[BalanceTrace, np.ndarray]:
+    """The balance of a generated clip's ground truth: (trace, frames passing the balance test)."""
+    from roofopt.spatial import quat_to_matrix
+
+    from .skeleton import demonstrator_skeleton
+
+    tr = demo.truth
+    skel = demonstrator_skeleton(demo.annotation.get("demonstrator_height_m", 1.84))
+    trace = balance_trace(demo.t_s, tr.body_pos_W, quat_to_matrix(tr.body_quat_W), demo.roof(), skel,
+                          tr.stance, tr.knee_contact)
+    return trace, balanced_frames(demo.t_s, trace)

@@ -11,11 +11,14 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.interpolate import CubicSpline
+from scipy.linalg import solve_banded
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from roofopt.geometry import Roof
 
-from .skeleton import (BodyTargets, J, LEFT, RIGHT, Skeleton, _SIDE_NAMES, _SIDE_SIGN, _SPINE_SPLIT, _Z, _rot,
+from .balance import GRAVITY_W, _hull, balance_trace, plane_basis, project_into, second_derivative
+from .skeleton import (BodyTargets, J, _KNEE_CONTACT_GAP_M, LEFT, RIGHT, Skeleton, _SIDE_NAMES, _SIDE_SIGN, _SPINE_SPLIT, _Z, _rot,
                        _slerp_matrices, _sole_points, _unit, flat_foot_pose, forward_kinematics, pose_body)
 
 
@@ -269,21 +272,36 @@ def _pelvis_R(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
     return _rot("z", yaw) @ _rot("y", pitch)
 
 
+_CAP_SOFTNESS_M = 0.02     # the reach cap blends in over ~2 cm: a hard min() would jolt the body
+
+
+def _soft_min(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+    """Smooth minimum, never above min(a, b) and at most k ln 2 below it."""
+    m = np.minimum(a, b)
+    return m - k * np.log1p(np.exp(-np.abs(a - b) / k))
+
+
 def _cap_pelvis_height(skel: Skeleton, pelvis: np.ndarray, R_pelvis: np.ndarray,
                        ankles: np.ndarray) -> np.ndarray:
-    """Pelvis z lowered where needed so that both ankles stay within reach of the hips."""
+    """Pelvis z lowered where needed so that both ankles stay within reach of the hips.
+
+    The cap is a smooth minimum: where a leg straightens the pelvis eases down instead of
+    stopping dead on the reach limit, so its vertical acceleration stays that of a person."""
     reach = _MAX_LEG_REACH * (skel.thigh_m + skel.shank_m)
     z = pelvis[:, 2].copy()
     for s in (LEFT, RIGHT):
         off = R_pelvis @ skel.offsets_m[J[f"{_SIDE_NAMES[s]}_Hip"]]
         dxy2 = np.sum((pelvis[:, :2] + off[:, :2] - ankles[:, s, :2]) ** 2, axis=1)
         z_max = ankles[:, s, 2] + np.sqrt(np.maximum(reach ** 2 - dxy2, 0.0)) - off[:, 2]
-        z = np.minimum(z, z_max)
+        z = _soft_min(z, z_max - _CAP_SOFTNESS_M * math.log(2.0), _CAP_SOFTNESS_M)
     return z
 
 
-def _pelvis_and_trunk(plan: _Plan, base: dict, t: np.ndarray, ankles: np.ndarray):
-    """Pelvis position (N, 3), rotation, trunk flexion and twist at times t."""
+def _pelvis_and_trunk(plan: _Plan, base: dict, t: np.ndarray, ankles: np.ndarray, capped: bool = True):
+    """Pelvis position (N, 3), rotation, trunk flexion and twist at times t.
+
+    The pelvis comes down by the base's planned ``reach_drop`` where a leg would not reach
+    (``_reach_drop``), and the reach cap then catches whatever that leaves (``capped``)."""
     ch = {name: _eval_keys(plan.keys[name], plan.default(name), t) for name in _CHANNEL_DEFAULTS}
     yaw = _interp(base["t"], base["yaw"], t)
     heading = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)])
@@ -295,7 +313,14 @@ def _pelvis_and_trunk(plan: _Plan, base: dict, t: np.ndarray, ankles: np.ndarray
     pelvis[:, 2] -= ch["pelvis_drop"]
     w = ch["kneel_w"][:, None]
     pelvis = (1.0 - w) * pelvis + w * ch["kneel_pos"]
-    pelvis[:, 2] = _cap_pelvis_height(plan.skeleton, pelvis, R_pelvis, ankles)
+    # The balance channels live on their own grid; a cubic spline carries them to t with their
+    # accelerations (a linear interpolation would put them all on the grid's knots).
+    if "balance_xy" in base:
+        pelvis[:, :2] += CubicSpline(base["balance_t"], base["balance_xy"])(t)
+    if "reach_drop" in base:
+        pelvis[:, 2] -= CubicSpline(base["balance_t"], base["reach_drop"])(t)
+    if capped:
+        pelvis[:, 2] = _cap_pelvis_height(plan.skeleton, pelvis, R_pelvis, ankles)
     return pelvis, R_pelvis, (1.0 - _PELVIS_PITCH_SHARE) * flex, ch
 
 
@@ -314,9 +339,16 @@ def _hand_targets(plan: _Plan, t: np.ndarray, heading: np.ndarray):
 
 
 def evaluate_plan(plan: _Plan, t: np.ndarray, base: dict | None = None):
-    """Solve the plan's whole-body pose at times t: (pos_W, R_W, stance (N, 2), residual)."""
-    duration = float(t[-1])
-    base = _base_channels(plan, duration) if base is None else base
+    """Solve the plan's whole-body pose at times t: (pos_W, R_W, stance (N, 2), residual).
+
+    Without ``base`` the body is balanced first (``balance_pelvis``)."""
+    if base is None:
+        base = _base_channels(plan, float(t[-1]))
+        base.update(balance_pelvis(plan, base))
+    return _pose_at(plan, base, t)
+
+
+def _pose_at(plan: _Plan, base: dict, t: np.ndarray):
     tracks = [_foot_track(plan, s, t) for s in (LEFT, RIGHT)]
     ankles = np.stack([tracks[s][0] for s in (LEFT, RIGHT)], axis=1)
     pelvis, R_pelvis, spine_flex, ch = _pelvis_and_trunk(plan, base, t, ankles)
@@ -334,6 +366,123 @@ def evaluate_plan(plan: _Plan, t: np.ndarray, base: dict | None = None):
     pos, R, residual = pose_body(plan.skeleton, targets, plan.roof)
     stance = np.stack([tracks[s][3] for s in (LEFT, RIGHT)], axis=1)
     return pos, R, stance, residual
+
+
+# =========================================================================== balance
+
+_BALANCE_HZ = 100.0
+_BALANCE_ITERATIONS = 5
+# The ZMP is held this far inside the support polygon's edges (at most half the polygon's
+# inradius, so a lone foot keeps its ZMP near the sole's midline).
+_ZMP_INSET_M = 0.025
+
+
+def knee_contact_mask(roof: Roof, pos_W: np.ndarray) -> np.ndarray:
+    """(T, 2) knees resting on the surface: the knee joint at most 1 cm above its kneecap contact height."""
+    return roof.signed_gap(pos_W[:, [J["Left_Knee"], J["Right_Knee"]]]) <= _KNEE_CONTACT_GAP_M + 0.01
+
+
+def _zmp_gain(trace, t: np.ndarray) -> np.ndarray:
+    """Per frame s with dp_tan = dc_tan - s d2c_tan/dt2: the CoM height over the plane divided by the
+    normal load per unit mass (cart-table model about the current motion)."""
+    acc = second_derivative(t, trace.com_W)
+    h = np.sum((trace.com_W - trace.plane_point_W) * trace.plane_normal_W, axis=1)
+    load = -np.sum(trace.plane_normal_W * (GRAVITY_W - acc), axis=1)
+    return np.clip(h, 0.05, None) / np.clip(load, 1.0, None)
+
+
+def _cart_table_inverse(e: np.ndarray, s: np.ndarray, dt: float) -> np.ndarray:
+    """dc (T, k) with dc - s d2(dc)/dt2 = e (T, k): the CoM change that moves the ZMP by e.
+
+    The bounded solution of the cart-table equation (tridiagonal, diagonally dominant); the
+    ends are mirrored (zero slope: a clip starts and ends at rest)."""
+    T = len(e)
+    k = s / dt ** 2
+    ab = np.zeros((3, T))
+    ab[0, 1:] = -k[:-1]          # upper diagonal: row i, column i + 1
+    ab[1] = 1.0 + 2.0 * k
+    ab[2, :-1] = -k[1:]          # lower diagonal: row i, column i - 1
+    ab[0, 1] = -2.0 * k[0]
+    ab[2, -2] = -2.0 * k[-1]
+    return solve_banded((1, 1), ab, e)
+
+
+# The goal is the support that lasts this long: the weight is on the stance foot before the
+# other lifts, as a person's is.
+_SUPPORT_LOOKAHEAD_S = 0.04
+_MAX_CORRECTION_M = 0.30        # the hips move at most this far from the plan's
+_BALANCE_GAIN = 0.8             # of each pass's cart-table correction (the CoM moves ~0.8x the pelvis)
+
+
+# The pelvis lowers for a leg's reach ahead of need and eases back after it: the drop the reach
+# cap asks for is widened by _REACH_HOLD_S each side, then smoothed, so a foot lifting off (its
+# reach no longer binding) does not let the body spring up.
+_REACH_HOLD_S = 0.30
+_REACH_SMOOTH_S = 0.10
+
+
+def _reach_drop(plan: _Plan, base: dict, t: np.ndarray) -> np.ndarray:
+    """(N,) planned pelvis lowering (m) on a uniform grid t so that both legs reach their feet."""
+    ankles = np.stack([_foot_track(plan, s, t)[0] for s in (LEFT, RIGHT)], axis=1)
+    trial = {k: v for k, v in base.items() if k != "reach_drop"}
+    pelvis, R, _, _ = _pelvis_and_trunk(plan, trial, t, ankles, capped=False)
+    need = pelvis[:, 2] - _cap_pelvis_height(plan.skeleton, pelvis, R, ankles)
+    dt = float(np.mean(np.diff(t)))
+    held = maximum_filter1d(need, size=2 * int(round(_REACH_HOLD_S / dt)) + 1, mode="nearest")
+    return gaussian_filter1d(held, _REACH_SMOOTH_S / dt, mode="nearest")
+
+
+def _lasting(on: np.ndarray, n_ahead: int) -> np.ndarray:
+    """(T, K) contacts held from each frame through the next n_ahead frames."""
+    out = on.copy()
+    for k in range(1, n_ahead + 1):
+        out[:-k] &= on[k:]
+    return out
+
+
+def balance_pelvis(plan: _Plan, base: dict) -> dict:
+    """The balance channels: a horizontal pelvis shift ``balance_xy`` (B, 2) on the grid
+    ``balance_t`` (B,) that keeps the ZMP inside the support, and the pelvis lowering
+    ``reach_drop`` (B,) that the legs' reach then asks for (``_reach_drop``).
+
+    The demonstrator balances as people do, by moving the hips: each pass poses the body,
+    finds its ZMP (``roofopt.synthetic.balance``: de Leva's masses, CoM accelerations by finite
+    differences) on the support plane, takes as the ZMP's goal the nearest point of the support
+    that lasts _SUPPORT_LOOKAHEAD_S, inset by _ZMP_INSET_M, and moves the CoM by the
+    cart-table inverse of the miss. So a stoop sends the hips back over the heels, a single
+    support puts the weight over the stance foot (the CoM sways there during the double
+    support before the other foot lifts), and a kneel settles between knee and foot. Hands
+    keep their task targets, feet their plan.
+    """
+    tg = base["t"]
+    step = max(1, int(round(_GRID_HZ / _BALANCE_HZ)))
+    tb = tg[::step]
+    if tb[-1] < tg[-1]:
+        tb = np.append(tb, tg[-1])
+    dt = float(np.mean(np.diff(tb)))
+    n_ahead = int(round(_SUPPORT_LOOKAHEAD_S / dt))
+    shift = np.zeros((len(tb), 2))
+    for _ in range(_BALANCE_ITERATIONS):
+        trial = dict(base, balance_t=tb, balance_xy=shift)
+        trial["reach_drop"] = _reach_drop(plan, trial, tb)
+        pos, R, stance, _ = _pose_at(plan, trial, tb)
+        trace = balance_trace(tb, pos, R, plan.roof, plan.skeleton, stance, knee_contact_mask(plan.roof, pos))
+        lasting = _lasting(trace.contacts, n_ahead)
+        goal = trace.zmp_2d.copy()
+        for k in range(len(tb)):
+            on = lasting[k] if lasting[k].any() else trace.contacts[k]
+            if on.any() and np.all(np.isfinite(goal[k])):
+                goal[k] = project_into(goal[k], _hull(trace.points_2d[k][on]), _ZMP_INSET_M)
+        miss = np.nan_to_num(goal - trace.zmp_2d)
+        e1, e2 = plane_basis(trace.plane_normal_W)
+        # A horizontal CoM shift moves the ZMP (a vertical projection, static) by the in-plane
+        # vector with the same horizontal part.
+        miss_xy = (miss[:, :1] * e1 + miss[:, 1:] * e2)[:, :2]
+        d_com = _cart_table_inverse(miss_xy, _zmp_gain(trace, tb), dt)
+        shift = shift + _BALANCE_GAIN * d_com
+        norm = np.linalg.norm(shift, axis=1, keepdims=True)
+        shift *= np.minimum(1.0, _MAX_CORRECTION_M / np.maximum(norm, 1e-12))
+    return dict(balance_t=tb, balance_xy=shift, reach_drop=_reach_drop(plan, dict(base, balance_t=tb, balance_xy=shift), tb))
 
 
 # =========================================================================== motion primitives

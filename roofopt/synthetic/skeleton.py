@@ -172,17 +172,24 @@ def forward_kinematics(root_pos_W: np.ndarray, local_R: np.ndarray,
 
 
 def two_link_ik(root_W: np.ndarray, target_W: np.ndarray, l1: float, l2: float,
-                bend_hint_W: np.ndarray, max_reach: float = 0.999) -> tuple[np.ndarray, np.ndarray]:
+                bend_hint_W: np.ndarray, max_reach: float = 0.999,
+                soft_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Analytic two-link chain: (middle joint, end point) per row, both (N, 3).
 
     The middle joint bends toward ``bend_hint_W`` (its component perpendicular to
     root->target). A target beyond max_reach * (l1 + l2) is not reached: the end
-    point stops on the line toward it (callers keep targets reachable).
+    point stops on the line toward it (callers keep targets reachable). With soft_m > 0
+    the chain eases onto that limit over about soft_m (a smooth minimum, never longer
+    than the hard one), so a target running out of reach does not jolt the limb.
     """
     d = target_W - root_W
     dist = np.linalg.norm(d, axis=-1)
     u = d / np.maximum(dist, 1e-9)[..., None]
-    reach = np.clip(dist, abs(l1 - l2) + 1e-4, max_reach * (l1 + l2))
+    limit = max_reach * (l1 + l2)
+    if soft_m > 0.0:
+        m = np.minimum(dist, limit)
+        dist = m - soft_m * np.log1p(np.exp(-np.abs(dist - limit) / soft_m))
+    reach = np.clip(dist, abs(l1 - l2) + 1e-4, limit)
     cos_a = np.clip((l1 ** 2 + reach ** 2 - l2 ** 2) / (2.0 * l1 * reach), -1.0, 1.0)
     sin_a = np.sqrt(1.0 - cos_a ** 2)
     w = _unit(bend_hint_W - np.sum(bend_hint_W * u, axis=-1, keepdims=True) * u)
@@ -206,6 +213,9 @@ def leg_ik(hip_W, ankle_W, knee_hint_W, thigh_m: float, shank_m: float):
     return knee, ankle, R_thigh, R_shank
 
 
+_ARM_REACH_SOFTNESS_M = 0.02
+
+
 def arm_ik(shoulder_W, hand_W, hand_dir_W, elbow_hint_W, side: int, skeleton: Skeleton):
     """Upper-arm, forearm and wrist world rotations placing the palm centre at ``hand_W``.
 
@@ -217,7 +227,7 @@ def arm_ik(shoulder_W, hand_W, hand_dir_W, elbow_hint_W, side: int, skeleton: Sk
     d = _unit(hand_dir_W)
     wrist_target = hand_W - skeleton.hand_m * d
     elbow, wrist = two_link_ik(shoulder_W, wrist_target, skeleton.upper_arm_m, skeleton.forearm_m,
-                               elbow_hint_W)
+                               elbow_hint_W, soft_m=_ARM_REACH_SOFTNESS_M)
     u_sw = _unit(wrist - shoulder_W)
     out = elbow - shoulder_W
     out = out - np.sum(out * u_sw, axis=-1, keepdims=True) * u_sw
@@ -309,7 +319,8 @@ def _relaxed_hands(roof: Roof, shoulders_W: np.ndarray, heading_W: np.ndarray,
                       + 0.05 * _SIDE_SIGN[s] * left_W - _HANG_M * _Z)
     # A stooped body's hanging hands would touch the roof: hold them above it.
     floor = roof.surface_height(hand[..., :2]) + min_gap_m
-    hand[..., 2] = np.maximum(hand[..., 2], floor)
+    soft = _ARM_REACH_SOFTNESS_M        # a smooth maximum: the hand eases onto its floor
+    hand[..., 2] = np.maximum(hand[..., 2], floor) + soft * np.log1p(np.exp(-np.abs(hand[..., 2] - floor) / soft))
     direction = _unit(hand - shoulders_W)
     elbow = np.stack([_unit(-heading_W + 0.4 * _SIDE_SIGN[s] * left_W) for s in (LEFT, RIGHT)], axis=1)
     return hand, direction, elbow

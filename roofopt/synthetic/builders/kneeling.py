@@ -6,9 +6,15 @@ import math
 
 import numpy as np
 
-from ..choreography import (_LEAN_GAIN, _PELVIS_PITCH_SHARE, _foot_xy, _foot_yaw_of, _left_of, _pelvis_R,
+from ..choreography import (_LEAN_GAIN, _PELVIS_PITCH_SHARE, _cap_pelvis_height, _foot_xy, _foot_yaw_of, _left_of, _pelvis_R,
                             _roof_frame, _surface_point)
 from ..skeleton import J, LEFT, RIGHT, _KNEE_CONTACT_GAP_M, _SIDE_NAMES, _SIDE_SIGN, _unit, flat_foot_pose, leg_ik
+
+
+# The hips when getting up, before the front foot steps back: a little ahead of the back sole's
+# centre (the trunk leans forward), this far below the front leg's full reach.
+_EXIT_AHEAD_OF_BACK_M = 0.0
+_EXIT_REACH_MARGIN_M = 0.03
 
 
 def _kneel_pelvis(plan, knees_W: list[np.ndarray], hips: list[int], yaw: float, flex: float):
@@ -117,16 +123,31 @@ def kneeling(b, plan, rng, tempo, slack):
         plan.t = t_move
         plan.heel(back, heel1, move)
         plan.wait(move + 0.3 * tempo)
+    # Getting up: the knee lifts with the hips going back over the back foot (its heel coming
+    # down), low enough that the front leg still reaches its foot; the front foot then steps
+    # back beside it and the body stands. Stepping the back foot up instead would need the hips
+    # over the front foot with the back toes still planted, out of the back leg's reach on a
+    # long kneeling stance. The balance pass (choreography.balance_pelvis) fine-tunes the hips.
     rise = rng.uniform(*((1.3, 1.7) if b.short else (1.5, 2.1))) * tempo
-    plan.ramp("kneel_w", 0.0, rise)
-    plan.ramp("flex", 0.0, rise)
+    back_sole = plan.stance(back).sole_xy
+    exit_xy = back_sole + _EXIT_AHEAD_OF_BACK_M * fxy / np.linalg.norm(fxy)
+    R_exit = _pelvis_R(np.array([yaw]), np.array([_PELVIS_PITCH_SHARE * flex_kneel]))
+    ankles = np.stack([flat_foot_pose(plan.roof, plan.stance(s).sole_xy[None], np.array([plan.stance(s).yaw]),
+                                      np.zeros(1), b.skeleton)[0] for s in (LEFT, RIGHT)], axis=1)
+    exit_pelvis = np.array([[*exit_xy, 10.0]])
+    exit_pelvis[0, 2] = _cap_pelvis_height(b.skeleton, exit_pelvis, R_exit, ankles)[0] - _EXIT_REACH_MARGIN_M
+    plan.ramp("kneel_pos", exit_pelvis[0], rise)
     plan.ramp("head_pitch", g.head_pitch_walk_rad, rise)
     plan.heel(back, 0.0, 0.9 * rise)
     plan.wait(rise)
     t_end = plan.t
     plan.wait(0.3 * tempo)
-    plan.step(back, _foot_xy(mid + front_step * fxy, yaw, back, g.half_width_m),
-              _foot_yaw_of(plan, yaw, back))
+    plan.step(front, back_sole + _SIDE_SIGN[front] * 2.0 * g.half_width_m * _left_of(yaw),
+              _foot_yaw_of(plan, yaw, front))
+    stand = rng.uniform(1.0, 1.4) * tempo
+    plan.ramp("kneel_w", 0.0, stand)
+    plan.ramp("flex", 0.0, stand)
+    plan.wait(stand)
     plan.wait(0.5 * tempo + slack[2])
     plan.planned_knees = knees
     plan.safety = dict(approach=[t_down, t_hold], work=[t_hold, t_up], retraction=[t_up, t_end])
