@@ -19,7 +19,7 @@ from roofopt.geometry import Roof
 
 from .balance import GRAVITY_W, _hull, balance_trace, plane_basis, project_into, second_derivative
 from .skeleton import (BodyTargets, J, _KNEE_CONTACT_GAP_M, LEFT, RIGHT, Skeleton, _SIDE_NAMES, _SIDE_SIGN, _SPINE_SPLIT, _Z, _rot,
-                       _slerp_matrices, _sole_points, _unit, flat_foot_pose, forward_kinematics, pose_body)
+                       _slerp_matrices, _sole_points, _unit, flat_foot_pose, forward_kinematics, pose_body, soft_cap)
 
 
 # =========================================================================== plan (choreography)
@@ -275,17 +275,11 @@ def _pelvis_R(yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
 _CAP_SOFTNESS_M = 0.02     # the reach cap blends in over ~2 cm: a hard min() would jolt the body
 
 
-def _soft_min(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
-    """Smooth minimum, never above min(a, b) and at most k ln 2 below it."""
-    m = np.minimum(a, b)
-    return m - k * np.log1p(np.exp(-np.abs(a - b) / k))
-
-
 def _cap_pelvis_height(skel: Skeleton, pelvis: np.ndarray, R_pelvis: np.ndarray,
                        ankles: np.ndarray) -> np.ndarray:
     """Pelvis z lowered where needed so that both ankles stay within reach of the hips.
 
-    The cap is a smooth minimum: where a leg straightens the pelvis eases down instead of
+    The cap is soft (``soft_cap``): where a leg straightens the pelvis eases down instead of
     stopping dead on the reach limit, so its vertical acceleration stays that of a person."""
     reach = _MAX_LEG_REACH * (skel.thigh_m + skel.shank_m)
     z = pelvis[:, 2].copy()
@@ -293,7 +287,7 @@ def _cap_pelvis_height(skel: Skeleton, pelvis: np.ndarray, R_pelvis: np.ndarray,
         off = R_pelvis @ skel.offsets_m[J[f"{_SIDE_NAMES[s]}_Hip"]]
         dxy2 = np.sum((pelvis[:, :2] + off[:, :2] - ankles[:, s, :2]) ** 2, axis=1)
         z_max = ankles[:, s, 2] + np.sqrt(np.maximum(reach ** 2 - dxy2, 0.0)) - off[:, 2]
-        z = _soft_min(z, z_max - _CAP_SOFTNESS_M * math.log(2.0), _CAP_SOFTNESS_M)
+        z = soft_cap(z, z_max, _CAP_SOFTNESS_M)
     return z
 
 

@@ -171,6 +171,14 @@ def forward_kinematics(root_pos_W: np.ndarray, local_R: np.ndarray,
     return p_W, R_W
 
 
+def soft_cap(x: np.ndarray, limit, width_m: float) -> np.ndarray:
+    """x where x <= limit - width_m; above, it eases onto the limit (value, slope and curvature
+    continuous) and never exceeds it: limit - w + w tanh((x - limit + w) / w)."""
+    x = np.asarray(x, float)
+    knee = limit - width_m
+    return np.where(x <= knee, x, knee + width_m * np.tanh((x - knee) / width_m))
+
+
 def two_link_ik(root_W: np.ndarray, target_W: np.ndarray, l1: float, l2: float,
                 bend_hint_W: np.ndarray, max_reach: float = 0.999,
                 soft_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -179,16 +187,15 @@ def two_link_ik(root_W: np.ndarray, target_W: np.ndarray, l1: float, l2: float,
     The middle joint bends toward ``bend_hint_W`` (its component perpendicular to
     root->target). A target beyond max_reach * (l1 + l2) is not reached: the end
     point stops on the line toward it (callers keep targets reachable). With soft_m > 0
-    the chain eases onto that limit over about soft_m (a smooth minimum, never longer
-    than the hard one), so a target running out of reach does not jolt the limb.
+    the chain eases onto that limit over its last soft_m (``soft_cap``: targets closer
+    than that are reached exactly), so a target running out of reach does not jolt the limb.
     """
     d = target_W - root_W
     dist = np.linalg.norm(d, axis=-1)
     u = d / np.maximum(dist, 1e-9)[..., None]
     limit = max_reach * (l1 + l2)
     if soft_m > 0.0:
-        m = np.minimum(dist, limit)
-        dist = m - soft_m * np.log1p(np.exp(-np.abs(dist - limit) / soft_m))
+        dist = soft_cap(dist, limit, soft_m)
     reach = np.clip(dist, abs(l1 - l2) + 1e-4, limit)
     cos_a = np.clip((l1 ** 2 + reach ** 2 - l2 ** 2) / (2.0 * l1 * reach), -1.0, 1.0)
     sin_a = np.sqrt(1.0 - cos_a ** 2)
@@ -319,8 +326,8 @@ def _relaxed_hands(roof: Roof, shoulders_W: np.ndarray, heading_W: np.ndarray,
                       + 0.05 * _SIDE_SIGN[s] * left_W - _HANG_M * _Z)
     # A stooped body's hanging hands would touch the roof: hold them above it.
     floor = roof.surface_height(hand[..., :2]) + min_gap_m
-    soft = _ARM_REACH_SOFTNESS_M        # a smooth maximum: the hand eases onto its floor
-    hand[..., 2] = np.maximum(hand[..., 2], floor) + soft * np.log1p(np.exp(-np.abs(hand[..., 2] - floor) / soft))
+    # The hand eases onto its floor (a mirrored soft cap) rather than stopping dead on it.
+    hand[..., 2] = -soft_cap(-hand[..., 2], -floor, _ARM_REACH_SOFTNESS_M)
     direction = _unit(hand - shoulders_W)
     elbow = np.stack([_unit(-heading_W + 0.4 * _SIDE_SIGN[s] * left_W) for s in (LEFT, RIGHT)], axis=1)
     return hand, direction, elbow
