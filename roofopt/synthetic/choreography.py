@@ -276,12 +276,12 @@ _CAP_SOFTNESS_M = 0.02     # the reach cap blends in over ~2 cm: a hard min() wo
 
 
 def _cap_pelvis_height(skel: Skeleton, pelvis: np.ndarray, R_pelvis: np.ndarray,
-                       ankles: np.ndarray) -> np.ndarray:
+                       ankles: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
     """Pelvis z lowered where needed so that both ankles stay within reach of the hips.
 
     The cap is soft (``soft_cap``): where a leg straightens the pelvis eases down instead of
     stopping dead on the reach limit, so its vertical acceleration stays that of a person."""
-    reach = _MAX_LEG_REACH * (skel.thigh_m + skel.shank_m)
+    reach = _MAX_LEG_REACH * (skel.thigh_m + skel.shank_m) - margin_m
     z = pelvis[:, 2].copy()
     for s in (LEFT, RIGHT):
         off = R_pelvis @ skel.offsets_m[J[f"{_SIDE_NAMES[s]}_Hip"]]
@@ -365,15 +365,17 @@ def _pose_at(plan: _Plan, base: dict, t: np.ndarray):
 # =========================================================================== balance
 
 _BALANCE_HZ = 100.0
-_BALANCE_ITERATIONS = 5
+_BALANCE_ITERATIONS = 6
 # The ZMP is held this far inside the support polygon's edges (at most half the polygon's
 # inradius, so a lone foot keeps its ZMP near the sole's midline).
 _ZMP_INSET_M = 0.025
 
 
-def knee_contact_mask(roof: Roof, pos_W: np.ndarray) -> np.ndarray:
-    """(T, 2) knees resting on the surface: the knee joint at most 1 cm above its kneecap contact height."""
-    return roof.signed_gap(pos_W[:, [J["Left_Knee"], J["Right_Knee"]]]) <= _KNEE_CONTACT_GAP_M + 0.01
+def knee_contact_mask(roof: Roof, pos_W: np.ndarray, stance: np.ndarray) -> np.ndarray:
+    """(T, 2) knees resting on the surface: the knee joint at most 1 cm above its kneecap contact
+    height, on a leg whose foot is planted (a swinging knee passing low does not kneel)."""
+    gap = roof.signed_gap(pos_W[:, [J["Left_Knee"], J["Right_Knee"]]])
+    return (gap <= _KNEE_CONTACT_GAP_M + 0.01) & stance
 
 
 def _zmp_gain(trace, t: np.ndarray) -> np.ndarray:
@@ -404,7 +406,7 @@ def _cart_table_inverse(e: np.ndarray, s: np.ndarray, dt: float) -> np.ndarray:
 # The goal is the support that lasts this long: the weight is on the stance foot before the
 # other lifts, as a person's is.
 _SUPPORT_LOOKAHEAD_S = 0.04
-_MAX_CORRECTION_M = 0.30        # the hips move at most this far from the plan's
+_MAX_CORRECTION_M = 0.50        # the hips move at most this far from the plan's
 _BALANCE_GAIN = 0.8             # of each pass's cart-table correction (the CoM moves ~0.8x the pelvis)
 
 
@@ -420,7 +422,8 @@ def _reach_drop(plan: _Plan, base: dict, t: np.ndarray) -> np.ndarray:
     ankles = np.stack([_foot_track(plan, s, t)[0] for s in (LEFT, RIGHT)], axis=1)
     trial = {k: v for k, v in base.items() if k != "reach_drop"}
     pelvis, R, _, _ = _pelvis_and_trunk(plan, trial, t, ankles, capped=False)
-    need = pelvis[:, 2] - _cap_pelvis_height(plan.skeleton, pelvis, R, ankles)
+    # Planned clear of the cap's soft band, so the cap itself (evaluated frame by frame) stays idle.
+    need = pelvis[:, 2] - _cap_pelvis_height(plan.skeleton, pelvis, R, ankles, _CAP_SOFTNESS_M + 0.005)
     dt = float(np.mean(np.diff(t)))
     held = maximum_filter1d(need, size=2 * int(round(_REACH_HOLD_S / dt)) + 1, mode="nearest")
     return gaussian_filter1d(held, _REACH_SMOOTH_S / dt, mode="nearest")
@@ -446,7 +449,8 @@ def balance_pelvis(plan: _Plan, base: dict) -> dict:
     cart-table inverse of the miss. So a stoop sends the hips back over the heels, a single
     support puts the weight over the stance foot (the CoM sways there during the double
     support before the other foot lifts), and a kneel settles between knee and foot. Hands
-    keep their task targets, feet their plan.
+    keep their task targets, feet their plan; a knee bears weight where the plan puts it down
+    (before any shift: a body whose shift lifted it would never kneel).
     """
     tg = base["t"]
     step = max(1, int(round(_GRID_HZ / _BALANCE_HZ)))
@@ -456,11 +460,14 @@ def balance_pelvis(plan: _Plan, base: dict) -> dict:
     dt = float(np.mean(np.diff(tb)))
     n_ahead = int(round(_SUPPORT_LOOKAHEAD_S / dt))
     shift = np.zeros((len(tb), 2))
+    knees = None
     for _ in range(_BALANCE_ITERATIONS):
         trial = dict(base, balance_t=tb, balance_xy=shift)
         trial["reach_drop"] = _reach_drop(plan, trial, tb)
         pos, R, stance, _ = _pose_at(plan, trial, tb)
-        trace = balance_trace(tb, pos, R, plan.roof, plan.skeleton, stance, knee_contact_mask(plan.roof, pos))
+        if knees is None:           # where the plan puts the knees down (before any shift)
+            knees = knee_contact_mask(plan.roof, pos, stance)
+        trace = balance_trace(tb, pos, R, plan.roof, plan.skeleton, stance, knees)
         lasting = _lasting(trace.contacts, n_ahead)
         goal = trace.zmp_2d.copy()
         for k in range(len(tb)):

@@ -23,9 +23,9 @@ from .capture_errors import ERROR_MODEL, ErrorModel, _apply_capture_errors
 from .catalog import (GENERATOR, GENERATOR_VERSION, LIBRARY_PITCHES_DEG, MOTION_TYPES, PAPER_TASK_FRAMES,
                       TARGET_CLEARANCE_M, TASKS, TASK_PITCH_DEG, _LIBRARY_DURATION_S, _NATIVE_RATES_HZ,
                       _TWO_MODULE)
-from .choreography import evaluate_plan
+from .choreography import evaluate_plan, knee_contact_mask
 from .demonstration import Demonstration, GroundTruth
-from .skeleton import (DEMONSTRATOR_HEIGHT_M, J, Skeleton, _KNEE_CONTACT_GAP_M, _SIDE_NAMES, _unit,
+from .skeleton import (DEMONSTRATOR_HEIGHT_M, J, Skeleton, _SIDE_NAMES, _unit,
                        demonstrator_skeleton, sole_points_W)
 
 
@@ -143,8 +143,7 @@ def _make_clip(name: str, collection: str, kind: str, pitch_deg: float, repetiti
     devices_W = _device_poses_W(pos_W, R_W, skel)
     cap = _apply_capture_errors(np.random.default_rng(ss_err), t_s, pos_W, R_W, devices_W, model)
 
-    knee_gap = roof.signed_gap(pos_W[:, [J["Left_Knee"], J["Right_Knee"]]])
-    knee_contact = knee_gap <= _KNEE_CONTACT_GAP_M + 0.01
+    knee_contact = knee_contact_mask(roof, pos_W, stance)
     reg_true = _registration_truth(roof, pos_W[0], R_W[0], skel)
     rng_meas = np.random.default_rng(ss_meas)
     res = model.measurement_resolution_m
