@@ -95,7 +95,7 @@ def test_a_body_falling_faster_than_gravity_has_no_zmp():
 # ------------------------------------------------------------------ support polygon
 
 def test_signed_margin_of_a_square():
-    hull = B._hull(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]]))
+    hull = B.convex_hull(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]]))
     assert len(hull) == 4
     assert B.signed_margin(np.array([0.5, 0.5]), hull) == pytest.approx(0.5)
     assert B.signed_margin(np.array([0.9, 0.5]), hull) == pytest.approx(0.1)
@@ -104,7 +104,7 @@ def test_signed_margin_of_a_square():
 
 
 def test_projection_lands_on_the_inset_polygon():
-    hull = B._hull(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
+    hull = B.convex_hull(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
     q = B.project_into(np.array([1.5, 0.5]), hull, 0.1)
     np.testing.assert_allclose(q, [0.9, 0.5], atol=1e-12)
     np.testing.assert_allclose(B.project_into(np.array([0.3, 0.6]), hull, 0.1), [0.3, 0.6])

@@ -175,7 +175,7 @@ def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(n, e1)
 
 
-def _hull(points: np.ndarray) -> np.ndarray:
+def convex_hull(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise convex hull (K, 2) of a few 2-D points (monotone chain)."""
     pts = sorted(set(map(tuple, np.round(np.asarray(points, float), 9).tolist())))
     if len(pts) < 3:
@@ -291,7 +291,7 @@ def balance_trace(t_s: np.ndarray, pos_W: np.ndarray, R_W: np.ndarray, roof: Roo
     zmp = zmp_on_plane(com, acc, p0, n, f_ext_W=f_ext_W, p_ext_W=p_ext_W)
     z2 = to_plane_2d(zmp[:, None], p0, n)[:, 0]
     p2 = to_plane_2d(pts, p0, n)
-    hulls = [_hull(p2[k][on[k]]) for k in range(len(t_s))]
+    hulls = [convex_hull(p2[k][on[k]]) for k in range(len(t_s))]
     margin = np.array([signed_margin(z2[k], hulls[k]) if np.all(np.isfinite(z2[k])) else -np.inf
                        for k in range(len(t_s))])
     return BalanceTrace(com, zmp, p0, n, margin, z2, hulls, on, p2)
@@ -333,7 +333,7 @@ def balanced_frames(t_s: np.ndarray, trace: BalanceTrace) -> np.ndarray:
     for k in np.flatnonzero(near & ~ok):
         z = trace.zmp_2d[k]
         if np.all(np.isfinite(z)):
-            ok[k] = signed_margin(z, _hull(trace.points_2d[k][either[k]])) >= -TRANSFER_TOLERANCE_M
+            ok[k] = signed_margin(z, convex_hull(trace.points_2d[k][either[k]])) >= -TRANSFER_TOLERANCE_M
     return ok
 
 

@@ -17,7 +17,7 @@ from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from roofopt.geometry import Roof
 
-from .balance import GRAVITY_W, _hull, balance_trace, plane_basis, project_into, second_derivative
+from .balance import GRAVITY_W, convex_hull, balance_trace, plane_basis, project_into, second_derivative
 from .skeleton import (BodyTargets, J, _KNEE_CONTACT_GAP_M, LEFT, RIGHT, Skeleton, _SIDE_NAMES, _SIDE_SIGN, _SPINE_SPLIT, _Z, _rot,
                        _slerp_matrices, _sole_points, _unit, flat_foot_pose, forward_kinematics, pose_body, soft_cap)
 
@@ -473,7 +473,7 @@ def balance_pelvis(plan: _Plan, base: dict) -> dict:
         for k in range(len(tb)):
             on = lasting[k] if lasting[k].any() else trace.contacts[k]
             if on.any() and np.all(np.isfinite(goal[k])):
-                goal[k] = project_into(goal[k], _hull(trace.points_2d[k][on]), _ZMP_INSET_M)
+                goal[k] = project_into(goal[k], convex_hull(trace.points_2d[k][on]), _ZMP_INSET_M)
         miss = np.nan_to_num(goal - trace.zmp_2d)
         e1, e2 = plane_basis(trace.plane_normal_W)
         # A horizontal CoM shift moves the ZMP (a vertical projection, static) by the in-plane
