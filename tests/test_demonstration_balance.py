@@ -130,7 +130,7 @@ def test_a_raised_heel_bears_no_weight():
     local[0, J["Left_Ankle"]] = _rot("y", 0.4)       # left foot pitched toe down: heel up
     pos, R = _rest_pose(local)
     pos = pos - [1.0, 0.0, B.sole_outline_W(pos, R, "Left", SKEL)[0, 4:, 2].min()]
-    pts, on = B.contact_points_W(pos, R, Roof.platform(17.0), SKEL, np.array([[True, False]]),
+    _, on = B.contact_points_W(pos, R, Roof.platform(17.0), SKEL, np.array([[True, False]]),
                                  np.zeros((1, 2), bool))
     assert on[0, :2].sum() == 0 and on[0, 4:6].all()
 
@@ -156,7 +156,7 @@ LIBRARY_SAMPLE = (("lateral", 25, 1), ("pivoting", 9, 2), ("kneeling", 25, 1), (
 
 @pytest.mark.parametrize("motion,pitch,rep", LIBRARY_SAMPLE)
 def test_library_sample_passes_the_balance_test(motion, pitch, rep):
-    trace, ok = B.demonstration_balance(S.generate_clip(motion, pitch, rep))
+    _, ok = B.demonstration_balance(S.generate_clip(motion, pitch, rep))
     assert ok.all(), f"{motion}: {np.flatnonzero(~ok)[:10]} fail"
 
 
@@ -164,7 +164,7 @@ def test_library_sample_passes_the_balance_test(motion, pitch, rep):
                                        "knee and its toes, with the hips between both knees: outside that "
                                        "narrow support for about a second")
 def test_two_knee_kneel_passes_the_balance_test():
-    trace, ok = B.demonstration_balance(S.generate_clip("kneeling", 25, 2))
+    _, ok = B.demonstration_balance(S.generate_clip("kneeling", 25, 2))
     assert ok.all()
 
 
