@@ -7,7 +7,7 @@ from __future__ import annotations
 # The generator's name in every file it writes; the shipped data carry it, so a rename would
 # change every byte-identical file.
 GENERATOR = "roofopt.demonstrations"
-GENERATOR_VERSION = "2.0.0"
+GENERATOR_VERSION = "2.0.1"
 
 MOTION_TYPES: tuple[str, ...] = (
     "uphill", "downhill", "lateral", "pivoting", "stooping", "kneeling",

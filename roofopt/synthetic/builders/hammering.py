@@ -49,8 +49,9 @@ def hammering(b, plan, rng, tempo, slack):
     for k in range(n_strikes):
         t += 0.30 * cycle
         keys.append((t, c_hit))
-        hits.append([t, t + 0.15 * cycle])
-        t += 0.15 * cycle + slack[1] / (2 * n_strikes)
+        dwell = 0.15 * cycle + slack[1] / (2 * n_strikes)
+        hits.append([t, t + dwell])   # the whole time the head rests on the nail
+        t += dwell
         keys.append((t, c_hit))
         t += 0.45 * cycle
         keys.append((t, c_top))
