@@ -67,7 +67,7 @@ class EnvConfig:
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
-    only_positive_rewards: bool = True         # clip the step reward at 0 (legged_gym), see TrackingCore.step
+    rewards: reward_terms.RewardConfig | None = None   # None: the condition's terms, sum clipped at 0
     action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
                                                # "reference_residual": target = reference joints + scale a
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
@@ -93,8 +93,9 @@ class EnvConfig:
 
 
 _NESTED = {"obs": obs_terms.ObservationConfig, "dr": RandomizationConfig, "reset_noise": ResetNoise,
-           "assist": AssistConfig, "balance": BalanceConfig, "terminations": term_mod.TerminationConfig}
-_OPTIONAL = ("assist", "balance")       # None: the option is off
+           "assist": AssistConfig, "balance": BalanceConfig, "terminations": term_mod.TerminationConfig,
+           "rewards": reward_terms.RewardConfig}
+_OPTIONAL = ("assist", "balance", "rewards")       # None: the option is off (rewards: the condition's)
 
 
 def _dataclass_from_dict(kind, values: dict, where: str):
@@ -120,10 +121,21 @@ def env_config_from_dict(values: dict, condition: str | None = None) -> EnvConfi
     values = dict(values)
     if condition is not None:
         values["condition"] = condition
+    if isinstance(values.get("rewards"), dict):
+        values["rewards"] = _reward_config_from_dict(values["rewards"], values.get("condition", "C"))
     for name, kind in _NESTED.items():
         if isinstance(values.get(name), dict):
             values[name] = _dataclass_from_dict(kind, values[name], f"env {name}")
     return _dataclass_from_dict(EnvConfig, values, "env")
+
+
+def _reward_config_from_dict(values: dict, condition: str) -> reward_terms.RewardConfig:
+    """The condition's reward with the dict's changes: ``{"weights": {term: weight}, "clip_min": x | None}``."""
+    unknown = sorted(set(values) - {"weights", "clip_min"})
+    if unknown:
+        raise ValueError(f"unknown env rewards option(s) {', '.join(map(repr, unknown))}; known: weights, clip_min")
+    cfg = reward_terms.reward_config(condition, values.get("clip_min", 0.0))
+    return cfg.with_weights(**values.get("weights", {}))
 
 
 @dataclass
@@ -212,8 +224,11 @@ class TrackingCore:
         self.camera_id = scene_info.camera_id if self.obs_cfg.include_depth else None
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
-        self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
-        self.term_cfg = self.cfg.terminations
+        self.reward_manager = reward_terms.RewardManager(self.cfg.rewards or reward_terms.reward_config(self.cfg.condition))
+        self.termination_manager = term_mod.TerminationManager(self.cfg.terminations.terms)
+        S = int(np.prod(self.cfg.height_scan_shape))
+        self.observation_manager = obs_terms.observation_manager(self.obs_cfg, len(self.info.joint_qpos_adr),
+                                                                 len(TRACKED_LINKS), S)
         if self.cfg.action_mode == "reference_residual":
             self._stack_residual_base()
         if self.cfg.balance is not None:
@@ -338,7 +353,7 @@ class TrackingCore:
         for k, v in body.items():
             self.prev_body[k][env_ids] = v
         b = self._batch(body_now=None, env_ids=env_ids)
-        self.history.reset(env_ids, obs_terms.proprio(b))
+        self.history.reset(env_ids, obs_terms.proprio_frame(b))
         return b
 
     # ------------------------------------------------------------------ kinematics
@@ -389,6 +404,24 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray):
+        """One policy step of every env: the action term's targets, the physics substeps,
+        then the reward and termination managers on the new state's batch.
+        Returns (batch, reward, per-term rewards, failed, truncated, per-term terminations)."""
+        target = self._joint_targets(action)
+        self._simulate(target)
+        self.frame += 1
+        self.steps += 1
+        b = self._measure()
+        total, per_term = self.reward_manager.compute(b)
+        exhausted = (self.frame >= self.ref_len[self.clip_id] - 1) | (self.steps >= self.max_steps)
+        signals = term_mod.EpisodeSignals(ref_exhausted=exhausted, outside_terrain=self._outside_terrain(b))
+        terms, failed, truncated = self.termination_manager.compute(b, signals)
+        self._falls_since_update += int(failed.sum())
+        self._steps_since_update += self.N
+        return b, total, per_term, failed, truncated, terms
+
+    def _joint_targets(self, action: np.ndarray) -> np.ndarray:
+        """(N, J) joint position targets of this step's action (clipped and kept as ``self.action``)."""
         cfg, info = self.cfg, self.info
         self.prev_action = self.action.copy()
         self.action = np.clip(np.asarray(action, float).reshape(self.N, self.J), -cfg.action_clip, cfg.action_clip)
@@ -402,7 +435,11 @@ class TrackingCore:
             base[:, self._ankle_idx] += self._balance_offsets()
             if len(self._posture_idx):
                 base[:, self._posture_idx] += self._posture_offsets()
-        target = base + info.action_scale * self.action
+        return base + info.action_scale * self.action
+
+    def _simulate(self, target: np.ndarray) -> None:
+        """The DECIMATION physics substeps of one policy step toward ``target`` (with the
+        action delay, pushes and hoist of the config), on the cpu or warp backend."""
         control = np.empty((self.N, DECIMATION, self.model.nu))
         # An action delay of one policy step applies the previous target first.
         delayed = self.delay > 0
@@ -425,8 +462,9 @@ class TrackingCore:
             self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=DECIMATION,
                                 skip_checks=True, state=self._state_out, sensordata=self._sens_out)
             self.state = self._state_out[:, -1].copy()
-        self.frame += 1
-        self.steps += 1
+
+    def _measure(self) -> StepBatch:
+        """The batch of the state just simulated; the link poses become the next step's previous ones."""
         body = self._kinematics() if self._warp_poses is None else self._poses_from_warp(self._warp_poses)
         self._warp_poses = None
         b = self._batch(body)
@@ -434,20 +472,7 @@ class TrackingCore:
             self.com_vel = (body["com"] - self.prev_body["com"]) / POLICY_DT
         for k, v in body.items():
             self.prev_body[k] = v
-        total, per_term = reward_terms.compute_rewards(b, self.reward_terms)
-        if self.cfg.only_positive_rewards:
-            # With the initial action std of 1, the action-rate penalty alone (~0.12 per
-            # step) outweighs the whole tracking reward (<= 0.1): a negative step reward
-            # makes falling early the best policy. legged_gym clips the sum at zero for
-            # exactly this; the terms are logged unclipped.
-            total = np.maximum(total, 0.0)
-        ref_len = self.ref_len[self.clip_id]
-        exhausted = (self.frame >= ref_len - 1) | (self.steps >= self.max_steps)
-        terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), self.term_cfg)
-        failed, truncated = term_mod.any_termination(terms, self.term_cfg)
-        self._falls_since_update += int(failed.sum())
-        self._steps_since_update += self.N
-        return b, total, per_term, failed, truncated, terms
+        return b
 
     # ------------------------------------------------------------------ balance layer
     def _stack_reference_com(self):
@@ -656,9 +681,9 @@ class TrackingCore:
         if self.obs_cfg.include_depth:
             src = self.prev_body["depth"] if env_ids is None else self.prev_body["depth"][env_ids]
             depth = src
-        out = obs_terms.compute_observations(b, history, self.obs_cfg, rng, depth=depth)
+        out = self.observation_manager.compute(b, history.frames, rng, depth)
         if push:
-            self.history.push(obs_terms.proprio(b))
+            self.history.push(obs_terms.proprio_frame(b))
         return out
 
 
@@ -670,7 +695,7 @@ def _check_backend_options(cfg: EnvConfig) -> None:
 
 
 class _HistoryView:
-    """The history of a subset of envs, read-only (what compute_observations reads)."""
+    """The history of a subset of envs, read-only (what the observation manager reads)."""
 
     def __init__(self, history, env_ids):
         self.length, self.dim = history.length, history.dim
@@ -704,7 +729,7 @@ class TrackingVecEnv(VecEnv):
         self._actions = None
         # what a deployment needs to turn actor outputs into motor commands (ONNX metadata)
         si = self.core.scene_info
-        layout = obs_terms.observation_layout(self.core.obs_cfg, S=b.height_scan.shape[1])
+        layout = self.core.observation_manager.layout
         self.deploy_metadata = {
             "joint_names": list(g1_joint_names()), "action_scale": np.asarray(si.action_scale).tolist(),
             "default_joint_pos": np.asarray(si.default_joint_pos).tolist(), "kp": np.asarray(si.kp).tolist(),

@@ -2,7 +2,9 @@
 
 The flat observation is ``[actor | critic-only]``: the actor (the deployed policy) reads
 the first ``actor_dim`` columns; the critic reads the whole vector, so it sees the actor's
-(noisy) inputs plus privileged, noise-free state. Blocks in order, with the defaults
+(noisy) inputs plus privileged, noise-free state. Each block is one :class:`ObsTerm`
+(function, size, noise) of :data:`ACTOR_TERMS` or :data:`CRITIC_TERMS`, listed in the
+:class:`ObservationConfig`; :class:`ObservationManager` lays them out. Blocks in order, with the defaults
 K = 10 horizon frames, history 3, J = 29 joints, L = 14 tracked links (see
 :func:`observation_layout` for the exact slices):
 
@@ -43,8 +45,9 @@ observed. The per-step distribution is the same; the correlation across steps is
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Mapping
+import functools
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
@@ -53,35 +56,205 @@ from roofopt.spatial import projected_gravity, quat_apply_inverse, quat_conj, qu
 
 from roofopt_rl.tasks.tracking.batch import ANCHOR, StepBatch
 
-# Uniform-noise half-widths per actor term (BeyondMimic / Isaac Lab defaults). Reference
-# commands computed only from the clip (joint horizons) are exact on the robot too; the
-# anchor and body commands depend on the estimated base pose, hence their noise.
-DEFAULT_NOISE: dict[str, float] = {
-    "ref_joint_pos_horizon": 0.0,
-    "ref_joint_vel_horizon": 0.0,
-    "anchor_pos_cmd": 0.25,
-    "anchor_ori_cmd": 0.05,
-    "ref_body_ori_b": 0.05,
-    "projected_gravity": 0.05,
-    "base_ang_vel": 0.2,
-    "joint_pos_rel": 0.01,
-    "joint_vel": 0.5,
-    "last_action": 0.0,
-}
-
 PROPRIO_TERMS = ("projected_gravity", "base_ang_vel", "joint_pos_rel", "joint_vel", "last_action")
 N_TASK = 13
+
+
+@dataclass(frozen=True)
+class ObsDims:
+    """The sizes an observation term's width depends on."""
+    J: int          # joints
+    L: int          # tracked links
+    S: int          # height-scan points
+    K: int          # reference horizon frames
+    history: int    # previous proprio frames
+    depth: int      # depth-image pixels (0 without the camera)
+
+    @property
+    def P(self) -> int:
+        return proprio_dim(self.J)
+
+
+@dataclass(frozen=True)
+class ObsInputs:
+    """What a term reads besides the batch: the previous proprio frames and the depth image."""
+    cfg: "ObservationConfig"
+    history_frames: np.ndarray | None    # (N, history, P), oldest first
+    depth: np.ndarray | None             # (N, pixels), already noisy from the renderer
+
+
+ObsFn = Callable[[StepBatch, ObsInputs], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ObsTerm:
+    """One block of the flat observation: ``func(b, inputs) -> (N, size(dims))``.
+
+    ``noise`` is the half-width a of the uniform noise U(-a, a) on each of its columns
+    (actor terms only); a term that stacks frames of other terms (the proprio history)
+    names them in ``noise_of`` and carries their noise per frame instead."""
+    name: str
+    func: ObsFn
+    size: Callable[[ObsDims], int]
+    noise: float = 0.0
+    noise_of: tuple[str, ...] = ()
+
+
+# ---------------------------------------------------------------------------------------
+# Terms (pure functions of the batch; anchor = torso_link, base = pelvis)
+# ---------------------------------------------------------------------------------------
+
+def _anchor(b: StepBatch):
+    return b.body_pos_w[:, ANCHOR], b.body_quat_w[:, ANCHOR]
+
+
+def _per_link(q: np.ndarray, like: np.ndarray) -> np.ndarray:
+    return np.broadcast_to(q[:, None, :], like.shape)
+
+
+def ref_joint_pos_horizon(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return b.ref_joint_pos_horizon.reshape(b.num_envs, -1)
+
+
+def ref_joint_vel_horizon(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return b.ref_joint_vel_horizon.reshape(b.num_envs, -1)
+
+
+def anchor_pos_cmd(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    p_a, q_a = _anchor(b)
+    return quat_apply_inverse(q_a, b.ref_body_pos_w[:, ANCHOR] - p_a)
+
+
+def anchor_ori_cmd(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    _, q_a = _anchor(b)
+    return quat_to_6d(quat_mul(quat_conj(q_a), b.ref_body_quat_w[:, ANCHOR]))
+
+
+def ref_body_ori_b(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    q_root_inv_l = _per_link(quat_conj(b.root_quat_w), b.body_quat_w)
+    return quat_to_6d(quat_mul(q_root_inv_l, b.ref_body_quat_w)).reshape(b.num_envs, -1)
+
+
+def projected_gravity_b(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return projected_gravity(b.root_quat_w)
+
+
+def base_ang_vel(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return b.root_ang_vel_b
+
+
+def joint_pos_rel(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return b.joint_pos - b.default_joint_pos
+
+
+def joint_vel(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return b.joint_vel
+
+
+def last_action(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return b.action
+
+
+def proprio_history(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return inp.history_frames.reshape(b.num_envs, -1)
+
+
+def depth_image(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    if inp.depth is None:
+        raise ValueError("cfg.include_depth is on but no depth image was given")
+    return np.asarray(inp.depth, dtype=float).reshape(b.num_envs, -1)
+
+
+def link_pos_anchor(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    p_a, q_a = _anchor(b)
+    return quat_apply_inverse(_per_link(q_a, b.body_quat_w), b.body_pos_w - p_a[:, None]).reshape(b.num_envs, -1)
+
+
+def link_ori_anchor(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    _, q_a = _anchor(b)
+    q_a_inv_l = _per_link(quat_conj(q_a), b.body_quat_w)
+    return quat_to_6d(quat_mul(q_a_inv_l, b.body_quat_w)).reshape(b.num_envs, -1)
+
+
+def ref_link_pos_anchor(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    p_a, q_a = _anchor(b)
+    return quat_apply_inverse(_per_link(q_a, b.body_quat_w), b.ref_body_pos_w - p_a[:, None]).reshape(b.num_envs, -1)
+
+
+def height_scan(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    lo, hi = inp.cfg.height_scan_clip
+    return np.clip(np.nan_to_num(b.height_scan, nan=lo), lo, hi)
+
+
+def base_lin_vel(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    # the pelvis is TRACKED_LINKS[0], the floating base
+    return quat_apply_inverse(b.root_quat_w, b.body_lin_vel_w[:, 0])
+
+
+def proprio_clean(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return proprio_frame(b)
+
+
+def task_signals(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    return _task_signals(b, inp.cfg)
+
+
+# Uniform-noise half-widths are BeyondMimic / Isaac Lab's defaults. Reference commands
+# computed only from the clip (joint horizons) are exact on the robot too; the anchor and
+# body commands depend on the estimated base pose, hence their noise.
+ACTOR_TERMS: tuple[ObsTerm, ...] = (
+    ObsTerm("ref_joint_pos_horizon", ref_joint_pos_horizon, lambda d: d.K * d.J),
+    ObsTerm("ref_joint_vel_horizon", ref_joint_vel_horizon, lambda d: d.K * d.J),
+    ObsTerm("anchor_pos_cmd", anchor_pos_cmd, lambda d: 3, noise=0.25),
+    ObsTerm("anchor_ori_cmd", anchor_ori_cmd, lambda d: 6, noise=0.05),
+    ObsTerm("ref_body_ori_b", ref_body_ori_b, lambda d: d.L * 6, noise=0.05),
+    ObsTerm("projected_gravity", projected_gravity_b, lambda d: 3, noise=0.05),
+    ObsTerm("base_ang_vel", base_ang_vel, lambda d: 3, noise=0.2),
+    ObsTerm("joint_pos_rel", joint_pos_rel, lambda d: d.J, noise=0.01),
+    ObsTerm("joint_vel", joint_vel, lambda d: d.J, noise=0.5),
+    ObsTerm("last_action", last_action, lambda d: d.J),
+    ObsTerm("proprio_history", proprio_history, lambda d: d.history * d.P, noise_of=PROPRIO_TERMS),
+)
+
+# the actor's last block when the camera is on (rendered noisy, so no noise added here)
+DEPTH_TERM = ObsTerm("depth", depth_image, lambda d: d.depth)
+
+# privileged, never noisy
+CRITIC_TERMS: tuple[ObsTerm, ...] = (
+    ObsTerm("link_pos_anchor", link_pos_anchor, lambda d: d.L * 3),
+    ObsTerm("link_ori_anchor", link_ori_anchor, lambda d: d.L * 6),
+    ObsTerm("ref_link_pos_anchor", ref_link_pos_anchor, lambda d: d.L * 3),
+    ObsTerm("height_scan", height_scan, lambda d: d.S),
+    ObsTerm("base_lin_vel", base_lin_vel, lambda d: 3),
+    ObsTerm("proprio", proprio_clean, lambda d: d.P),
+    ObsTerm("task", task_signals, lambda d: N_TASK),
+)
 
 
 @dataclass(frozen=True)
 class ObservationConfig:
     horizon: int = contract.HORIZON_FRAMES     # K reference frames ahead (0.1 s apart); must match the batch
     history: int = contract.HISTORY_FRAMES     # previous proprio frames in the actor
-    noise: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE))
     include_depth: bool = False       # actor gets a depth image (the env renders it)
     depth_shape: tuple[int, int] = (24, 32)   # (rows, cols) of that image, flattened
     gap_clip: tuple[float, float] = (-0.5, 1.0)     # m; hand/knee gaps far from the roof saturate
     height_scan_clip: tuple[float, float] = (-1.0, 1.0)  # m; NaN (no terrain) reads as the low end
+    actor_terms: tuple[ObsTerm, ...] = ACTOR_TERMS     # the deployed policy's input, in order
+    critic_terms: tuple[ObsTerm, ...] = CRITIC_TERMS   # appended after the actor's
+
+    def terms(self) -> tuple[tuple[ObsTerm, ...], tuple[ObsTerm, ...]]:
+        """(actor, critic-only) terms; the depth image ends the actor part when it is on."""
+        actor = self.actor_terms + ((DEPTH_TERM,) if self.include_depth else ())
+        return actor, self.critic_terms
+
+    def with_noise(self, **half_widths: float) -> "ObservationConfig":
+        """The same config with other noise half-widths for the named actor terms."""
+        names = {t.name for t in self.actor_terms}
+        unknown = sorted(set(half_widths) - names)
+        if unknown:
+            raise ValueError(f"noise given for unknown actor terms: {unknown}")
+        return replace(self, actor_terms=tuple(replace(t, noise=float(half_widths.get(t.name, t.noise)))
+                                               for t in self.actor_terms))
 
 
 def proprio_dim(J: int = 29) -> int:
@@ -97,9 +270,6 @@ def proprio_frame(b: StepBatch) -> np.ndarray:
         b.joint_vel,
         b.action,
     ], axis=-1)
-
-
-proprio = proprio_frame  # short name, used by roofopt_rl.tasks.tracking.env
 
 
 class History:
@@ -155,50 +325,84 @@ class ObservationLayout:
         return "\n".join(lines)
 
 
-def _blocks(cfg: ObservationConfig, J: int, L: int, S: int) -> tuple[list, list]:
-    K, P = cfg.horizon, proprio_dim(J)
-    actor = [
-        ("ref_joint_pos_horizon", K * J), ("ref_joint_vel_horizon", K * J),
-        ("anchor_pos_cmd", 3), ("anchor_ori_cmd", 6), ("ref_body_ori_b", L * 6),
-        ("projected_gravity", 3), ("base_ang_vel", 3),
-        ("joint_pos_rel", J), ("joint_vel", J), ("last_action", J),
-        ("proprio_history", cfg.history * P),
-    ]
-    if cfg.include_depth:
-        actor.append(("depth", int(np.prod(cfg.depth_shape))))
-    critic = [
-        ("link_pos_anchor", L * 3), ("link_ori_anchor", L * 6), ("ref_link_pos_anchor", L * 3),
-        ("height_scan", S), ("base_lin_vel", 3), ("proprio", P), ("task", N_TASK),
-    ]
-    return actor, critic
+def _dims(cfg: ObservationConfig, J: int, L: int, S: int) -> ObsDims:
+    return ObsDims(J=J, L=L, S=S, K=cfg.horizon, history=cfg.history,
+                   depth=int(np.prod(cfg.depth_shape)) if cfg.include_depth else 0)
+
+
+class ObservationManager:
+    """The flat observation of one :class:`ObservationConfig` for J joints, L links and S
+    height-scan points: each term's columns in order, actor terms first, and the actor
+    part's noise drawn in one block."""
+
+    def __init__(self, cfg: ObservationConfig, J: int = 29, L: int = 14, S: int = contract.HEIGHT_SCAN_POINTS):
+        self.cfg = cfg
+        self.dims = _dims(cfg, J, L, S)
+        actor, critic = cfg.terms()
+        names = [t.name for t in actor + critic]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate observation terms in {names}")
+        by_name = {t.name: t for t in actor}
+        slices, start = {}, 0
+        for t in actor + critic:
+            width = int(t.size(self.dims))
+            slices[t.name] = slice(start, start + width)
+            start += width
+        self.terms = actor + critic
+        actor_dim = sum(slices[t.name].stop - slices[t.name].start for t in actor)
+        self.layout = ObservationLayout(slices, actor_dim, start, {t.name: t.noise for t in actor if not t.noise_of},
+                                        tuple(t.name for t in actor))
+        half = np.zeros(actor_dim)
+        for t in actor:
+            s = slices[t.name]
+            if t.noise_of:
+                missing = [n for n in t.noise_of if n not in by_name]
+                if missing:
+                    raise ValueError(f"observation term {t.name} takes its noise from unknown terms {missing}")
+                frame = np.concatenate([np.full(int(by_name[n].size(self.dims)), by_name[n].noise) for n in t.noise_of])
+                width = s.stop - s.start
+                if frame.size == 0 or width % frame.size:
+                    raise ValueError(f"observation term {t.name}: {width} columns are not whole frames of {t.noise_of}")
+                half[s] = np.tile(frame, width // frame.size)
+            else:
+                half[s] = t.noise
+        self.noise_halfwidth = half
+        self._noise32 = half.astype(np.float32)
+
+    def compute(self, b: StepBatch, history_frames: np.ndarray | None, rng: np.random.Generator | None = None,
+                depth: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """(obs (N, D_actor + D_critic) float32, actor_dim); noise on the actor part iff ``rng``."""
+        N = b.num_envs
+        if b.ref_joint_pos_horizon.shape[1] != self.dims.K:
+            raise ValueError(f"batch horizon {b.ref_joint_pos_horizon.shape[1]} != cfg.horizon {self.dims.K}")
+        if depth is not None and not self.cfg.include_depth:
+            raise ValueError("a depth image was given but cfg.include_depth is off")
+        inp = ObsInputs(self.cfg, history_frames, depth)
+        lay = self.layout
+        obs = np.empty((N, lay.total_dim), np.float32)
+        for t in self.terms:
+            s = lay.slices[t.name]
+            value = t.func(b, inp)
+            if value.shape != (N, s.stop - s.start):
+                raise ValueError(f"observation block {t.name}: shape {value.shape}, layout wants {(N, s.stop - s.start)}")
+            obs[:, s] = value
+        if rng is not None:
+            u = rng.random((N, lay.actor_dim), dtype=np.float32)   # U(-1, 1) = 2 U(0, 1) - 1
+            obs[:, :lay.actor_dim] += (2.0 * u - 1.0) * self._noise32
+        return obs, lay.actor_dim
+
+
+@functools.lru_cache(maxsize=64)
+def observation_manager(cfg: ObservationConfig, J: int = 29, L: int = 14, S: int = contract.HEIGHT_SCAN_POINTS
+                        ) -> ObservationManager:
+    """The (cached) manager of a config: configs are frozen, so one per config and sizes."""
+    return ObservationManager(cfg, J, L, S)
 
 
 def observation_layout(cfg: ObservationConfig = ObservationConfig(), J: int = 29, L: int = 14, *,
                        S: int) -> ObservationLayout:
     """Slices of every block (S: height-scan points). For debugging and the ONNX export's notes."""
-    unknown = set(cfg.noise) - set(DEFAULT_NOISE)
-    if unknown:
-        raise ValueError(f"noise given for unknown actor terms: {sorted(unknown)}")
-    actor, critic = _blocks(cfg, J, L, S)
-    slices, start = {}, 0
-    for name, dim in actor + critic:
-        slices[name] = slice(start, start + dim)
-        start += dim
-    actor_dim = sum(d for _, d in actor)
-    noise = {k: float(cfg.noise.get(k, 0.0)) for k in DEFAULT_NOISE}
-    return ObservationLayout(slices, actor_dim, start, noise, tuple(n for n, _ in actor))
-
-
-def actor_noise_halfwidth(layout: ObservationLayout, J: int = 29) -> np.ndarray:
-    """Per-column noise half-width of the actor part, (actor_dim,); the history block reuses its terms'."""
-    a = np.zeros(layout.actor_dim)
-    for name, width in layout.noise.items():
-        a[layout[name]] = width
-    frame = np.concatenate([np.full(d, layout.noise[n]) for n, d in
-                            zip(PROPRIO_TERMS, (3, 3, J, J, J))])
-    hist = layout["proprio_history"]
-    a[hist] = np.tile(frame, (hist.stop - hist.start) // frame.size)
-    return a
+    return observation_manager(cfg, J, L, S).layout
 
 
 def _task_signals(b: StepBatch, cfg: ObservationConfig) -> np.ndarray:
@@ -227,59 +431,7 @@ def compute_observations(b: StepBatch, history: History, cfg: ObservationConfig 
     ``cfg.include_depth``; it goes at the end of the actor part, so the actor stays one
     contiguous prefix.
     """
-    N = b.num_envs
-    J = b.joint_pos.shape[1]
-    L = b.body_pos_w.shape[1]
-    S = b.height_scan.shape[1]
-    if b.ref_joint_pos_horizon.shape[1] != cfg.horizon:
-        raise ValueError(f"batch horizon {b.ref_joint_pos_horizon.shape[1]} != cfg.horizon {cfg.horizon}")
     if history.length != cfg.history:
         raise ValueError(f"History of length {history.length} != cfg.history {cfg.history}")
-    layout = observation_layout(cfg, J, L, S=S)
-
-    p_a, q_a = b.body_pos_w[:, ANCHOR], b.body_quat_w[:, ANCHOR]
-    q_a_inv = quat_conj(q_a)
-    q_a_l = np.broadcast_to(q_a[:, None, :], b.body_quat_w.shape)
-    q_a_inv_l = np.broadcast_to(q_a_inv[:, None, :], b.body_quat_w.shape)
-    q_root_inv_l = np.broadcast_to(quat_conj(b.root_quat_w)[:, None, :], b.body_quat_w.shape)
-    proprio = proprio_frame(b)
-
-    blocks = {
-        "ref_joint_pos_horizon": b.ref_joint_pos_horizon.reshape(N, -1),
-        "ref_joint_vel_horizon": b.ref_joint_vel_horizon.reshape(N, -1),
-        "anchor_pos_cmd": quat_apply_inverse(q_a, b.ref_body_pos_w[:, ANCHOR] - p_a),
-        "anchor_ori_cmd": quat_to_6d(quat_mul(q_a_inv, b.ref_body_quat_w[:, ANCHOR])),
-        "ref_body_ori_b": quat_to_6d(quat_mul(q_root_inv_l, b.ref_body_quat_w)).reshape(N, -1),
-        "projected_gravity": proprio[:, 0:3],
-        "base_ang_vel": proprio[:, 3:6],
-        "joint_pos_rel": proprio[:, 6:6 + J],
-        "joint_vel": proprio[:, 6 + J:6 + 2 * J],
-        "last_action": proprio[:, 6 + 2 * J:],
-        "proprio_history": history.frames.reshape(N, -1),
-        "link_pos_anchor": quat_apply_inverse(q_a_l, b.body_pos_w - p_a[:, None]).reshape(N, -1),
-        "link_ori_anchor": quat_to_6d(quat_mul(q_a_inv_l, b.body_quat_w)).reshape(N, -1),
-        "ref_link_pos_anchor": quat_apply_inverse(q_a_l, b.ref_body_pos_w - p_a[:, None]).reshape(N, -1),
-        "height_scan": np.clip(np.nan_to_num(b.height_scan, nan=cfg.height_scan_clip[0]), *cfg.height_scan_clip),
-        # the pelvis is TRACKED_LINKS[0], the floating base
-        "base_lin_vel": quat_apply_inverse(b.root_quat_w, b.body_lin_vel_w[:, 0]),
-        "proprio": proprio,
-        "task": _task_signals(b, cfg),
-    }
-    if cfg.include_depth:
-        if depth is None:
-            raise ValueError("cfg.include_depth is on but no depth image was given")
-        blocks["depth"] = np.asarray(depth, dtype=float).reshape(N, -1)
-    elif depth is not None:
-        raise ValueError("a depth image was given but cfg.include_depth is off")
-
-    obs = np.empty((N, layout.total_dim), np.float32)
-    for name, s in layout.slices.items():
-        value = blocks[name]
-        if value.shape != (N, s.stop - s.start):
-            raise ValueError(f"observation block {name}: shape {value.shape}, layout wants {(N, s.stop - s.start)}")
-        obs[:, s] = value
-    if rng is not None:
-        a = actor_noise_halfwidth(layout, J).astype(np.float32)
-        u = rng.random((N, layout.actor_dim), dtype=np.float32)   # U(-1, 1) = 2 U(0, 1) - 1
-        obs[:, :layout.actor_dim] += (2.0 * u - 1.0) * a
-    return obs, layout.actor_dim
+    manager = observation_manager(cfg, b.joint_pos.shape[1], b.body_pos_w.shape[1], b.height_scan.shape[1])
+    return manager.compute(b, history.frames, rng, depth)

@@ -29,7 +29,7 @@ here are ours (see each table's comment).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Mapping
 
 import numpy as np
@@ -301,7 +301,7 @@ def terms_for_condition(cond: str) -> tuple[RewardTerm, ...]:
 
 def compute_rewards(b: StepBatch, terms: tuple[RewardTerm, ...] = DEFAULT_TERMS
                     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Total reward (N,) and each term's weighted contribution ``weight * dt * value`` (N,)."""
+    """Total reward (N,), unclipped, and each term's weighted contribution ``weight * dt * value`` (N,)."""
     per_term: dict[str, np.ndarray] = {}
     for t in terms:
         if t.name in per_term:
@@ -311,3 +311,55 @@ def compute_rewards(b: StepBatch, terms: tuple[RewardTerm, ...] = DEFAULT_TERMS
     for v in per_term.values():
         total = total + v
     return total, per_term
+
+
+# ---------------------------------------------------------------------------------------
+# The reward of one env: its terms and the clip of their sum
+# ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The reward equation of one env: its terms in order, and a floor under their sum.
+
+    ``clip_min`` = 0 is legged_gym's ``only_positive_rewards``: with the initial action
+    std of 1 the action-rate penalty alone (~0.12 per step) outweighs the whole tracking
+    reward (<= 0.1), and a negative step reward makes falling early the best policy.
+    The terms are logged unclipped. None: no clip."""
+    terms: tuple[RewardTerm, ...] = DEFAULT_TERMS
+    clip_min: float | None = 0.0
+
+    def __post_init__(self):
+        names = [t.name for t in self.terms]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"duplicate reward term(s) {dup}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.terms)
+
+    def with_weights(self, **weights: float) -> "RewardConfig":
+        """The same equation with other weights for the named terms (BeyondMimic's variants)."""
+        unknown = sorted(set(weights) - set(self.names))
+        if unknown:
+            raise ValueError(f"no reward term(s) {unknown} in {list(self.names)}")
+        return replace(self, terms=tuple(replace(t, weight=float(weights.get(t.name, t.weight)))
+                                         for t in self.terms))
+
+
+def reward_config(condition: str, clip_min: float | None = 0.0) -> RewardConfig:
+    """The reward of one of the paper's conditions (:func:`terms_for_condition`)."""
+    return RewardConfig(terms_for_condition(condition), clip_min)
+
+
+class RewardManager:
+    """Evaluates a :class:`RewardConfig` on a batch: the clipped total and every term."""
+
+    def __init__(self, cfg: RewardConfig):
+        self.cfg = cfg
+
+    def compute(self, b: StepBatch) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        total, per_term = compute_rewards(b, self.cfg.terms)
+        if self.cfg.clip_min is not None:
+            total = np.maximum(total, self.cfg.clip_min)
+        return total, per_term
