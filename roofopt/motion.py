@@ -1,4 +1,4 @@
-"""Artifacts that cross pipeline stages: a human motion and a robot motion.
+"""Artifacts that cross pipeline stages: a human motion, a robot motion and its 50 Hz tracking reference.
 
 Conventions used everywhere in roofopt:
 - World frame W is Z-up, metres, right-handed. Roofs rise along +x (uphill).
@@ -11,6 +11,7 @@ Conventions used everywhere in roofopt:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import zipfile
 from dataclasses import dataclass, field
@@ -182,13 +183,21 @@ class RobotMotion:
 @dataclass
 class TrackingReference:
     """A robot motion in the layout of the field's trackers (BeyondMimic / Isaac Lab),
-    at the policy rate (50 Hz), with every body's world pose and velocity.
+    at the policy rate (50 Hz), with its bodies' world poses and velocities, and, for a
+    policy to track, the task semantics carried to that rate.
 
     joint_pos, joint_vel:     (T, 29) rad, rad/s, ``joint_names`` order.
     body_pos_w, body_quat_w:  (T, B, 3) m and (T, B, 4) wxyz, ``body_names`` order
-                              (MuJoCo's depth-first order; names are stored so a
-                              consumer with another order can map, never guess).
+                              (every body in MuJoCo's depth-first order for the
+                              BeyondMimic file; the tracked links for a policy: names are
+                              stored so a consumer with another order can map, never guess).
     body_lin_vel_w, body_ang_vel_w: (T, B, 3) m/s and rad/s in W.
+    root_*:                   the pelvis (the floating base) columns of the body arrays.
+
+    Task semantics (None until attached, :func:`roofopt_rl.tasks.tracking.reference.build_reference`):
+    work, safety (T,) bool; knee, support, support_on_roof (T, 2) bool (left, right);
+    d_w the target clearance in m (NaN where the task has none); task_hand (2,) bool;
+    roof_spec the roof's spec (``Roof.from_spec``).
     """
 
     fps: float
@@ -201,22 +210,109 @@ class TrackingReference:
     body_lin_vel_w: np.ndarray
     body_ang_vel_w: np.ndarray
     meta: dict = field(default_factory=dict)
+    name: str = ""
+    work: np.ndarray | None = None
+    safety: np.ndarray | None = None
+    knee: np.ndarray | None = None
+    support: np.ndarray | None = None
+    support_on_roof: np.ndarray | None = None
+    d_w: float = float("nan")
+    task_hand: np.ndarray | None = None
+    roof_spec: dict | None = None
 
     _ARRAYS = ("joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w")
+    _TASK_ARRAYS = ("work", "safety", "knee", "support", "support_on_roof", "task_hand")
+    _ROOT_BODY = "pelvis"
+
+    def __post_init__(self):
+        self.joint_names = tuple(self.joint_names)
+        self.body_names = tuple(self.body_names)
+        T, B = self.joint_pos.shape[0], len(self.body_names)
+        for k in ("body_pos_w", "body_lin_vel_w", "body_ang_vel_w"):
+            if getattr(self, k).shape != (T, B, 3):
+                raise ValueError(f"TrackingReference.{k} has shape {getattr(self, k).shape}, expected {(T, B, 3)}")
+        if self.body_quat_w.shape != (T, B, 4):
+            raise ValueError(f"TrackingReference.body_quat_w has shape {self.body_quat_w.shape}, expected {(T, B, 4)}")
+        present = [k for k in self._TASK_ARRAYS if getattr(self, k) is not None]
+        if present and len(present) != len(self._TASK_ARRAYS):
+            missing = sorted(set(self._TASK_ARRAYS) - set(present))
+            raise ValueError(f"TrackingReference: task semantics given without {', '.join(missing)}")
 
     @property
     def num_frames(self) -> int:
         return self.joint_pos.shape[0]
 
+    @property
+    def duration_s(self) -> float:
+        return (self.num_frames - 1) / self.fps
+
+    @property
+    def has_task(self) -> bool:
+        """Whether the task semantics (masks, clearance, task hands) are attached."""
+        return self.work is not None
+
+    def _root(self) -> int:
+        return self.body_names.index(self._ROOT_BODY)
+
+    @property
+    def root_pos(self) -> np.ndarray:
+        return self.body_pos_w[:, self._root()]
+
+    @property
+    def root_quat(self) -> np.ndarray:
+        return self.body_quat_w[:, self._root()]
+
+    @property
+    def root_lin_vel(self) -> np.ndarray:
+        return self.body_lin_vel_w[:, self._root()]
+
+    @property
+    def root_ang_vel(self) -> np.ndarray:
+        return self.body_ang_vel_w[:, self._root()]
+
+    def roof(self):
+        """The roof the reference was registered on (a :class:`roofopt.geometry.Roof`)."""
+        if self.roof_spec is None:
+            raise ValueError(f"reference {self.name or '(unnamed)'} names no roof")
+        from .geometry import Roof
+
+        return Roof.from_spec(self.roof_spec)
+
+    def select_bodies(self, names) -> "TrackingReference":
+        """The same reference with only the named bodies, in that order."""
+        missing = [n for n in names if n not in self.body_names]
+        if missing:
+            raise KeyError(f"the reference has no bod{'y' if len(missing) == 1 else 'ies'} {missing}")
+        idx = [self.body_names.index(n) for n in names]
+        return dataclasses.replace(
+            self, body_names=tuple(names), body_pos_w=self.body_pos_w[:, idx], body_quat_w=self.body_quat_w[:, idx],
+            body_lin_vel_w=self.body_lin_vel_w[:, idx], body_ang_vel_w=self.body_ang_vel_w[:, idx])
+
     def save(self, path) -> Path:
+        task = {}
+        if self.has_task:
+            task = {k: np.asarray(getattr(self, k), bool) for k in self._TASK_ARRAYS}
+            task["d_w"] = np.array(float(self.d_w))
+        if self.roof_spec is not None:
+            task["roof_spec"] = _meta_to_array(self.roof_spec)
         return atomic_savez(
             path, kind=np.array("TrackingReference"), fps=np.array(self.fps),
             joint_names=np.array(self.joint_names), body_names=np.array(self.body_names),
-            meta=_meta_to_array(self.meta), **{k: getattr(self, k) for k in self._ARRAYS})
+            name=np.array(self.name), meta=_meta_to_array(self.meta),
+            **{k: getattr(self, k) for k in self._ARRAYS}, **task)
 
     @classmethod
     def load(cls, path) -> "TrackingReference":
         with _open_npz(path, "TrackingReference") as z:
-            return cls(float(z["fps"]), tuple(str(s) for s in z["joint_names"]),
-                       tuple(str(s) for s in z["body_names"]),
-                       *(z[k] for k in cls._ARRAYS), meta=_meta_from_npz(z))
+            task = {k: z[k] for k in cls._TASK_ARRAYS if k in z.files}
+            if "d_w" in z.files:
+                task["d_w"] = float(z["d_w"])
+            if "roof_spec" in z.files:
+                task["roof_spec"] = json.loads(str(z["roof_spec"]))
+            try:
+                return cls(float(z["fps"]), tuple(str(s) for s in z["joint_names"]),
+                           tuple(str(s) for s in z["body_names"]),
+                           *(z[k] for k in cls._ARRAYS), meta=_meta_from_npz(z),
+                           name=str(z["name"]) if "name" in z.files else "", **task)
+            except (KeyError, ValueError) as e:
+                raise ValueError(f"{path}: not a valid TrackingReference ({e})") from None

@@ -22,12 +22,12 @@ from roofopt.spatial import quat_conj, quat_mul, yaw_quat
 
 from roofopt_rl.tasks.tracking import observations as obs_terms
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch
-from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt.motion import TrackingReference
 
 class DeployObservation:
     """Stateful builder of the actor observation at 50 Hz (history, yaw alignment)."""
 
-    def __init__(self, ref: PolicyReference, default_joint_pos: np.ndarray, obs_cfg=None,
+    def __init__(self, ref: TrackingReference, default_joint_pos: np.ndarray, obs_cfg=None,
                  scan_points: int = contract.HEIGHT_SCAN_POINTS):
         self.ref = ref
         self.cfg = obs_cfg or obs_terms.ObservationConfig()

@@ -38,7 +38,7 @@ import numpy as np
 
 from . import unitree_msgs as um
 from roofopt.robot import constants, contract
-from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt.motion import TrackingReference
 
 from .observation import DeployObservation
 from .runlog import FAULT_SHIFT, FLAG_CLAMPED, FLAG_FAULT, FLAG_REF_DONE, LogRecord, RunLogWriter
@@ -146,7 +146,7 @@ class TickReport:
 
 
 class PolicyRunner:
-    def __init__(self, actor, reference: PolicyReference, deploy: DeployConfig, io, log: RunLogWriter | None = None,
+    def __init__(self, actor, reference: TrackingReference, deploy: DeployConfig, io, log: RunLogWriter | None = None,
                  safety: SafetyConfig | None = None, obs_cfg=None, clock=time.monotonic, sleep=time.sleep):
         self.actor = actor
         self.ref = reference

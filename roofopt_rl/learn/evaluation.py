@@ -19,19 +19,18 @@ import numpy as np
 
 from roofopt import g1
 from roofopt.metrics import mpjpe, task_metrics
-from roofopt.motion import RobotMotion
+from roofopt.motion import RobotMotion, TrackingReference
 from roofopt.semantics import SupportSegment, TaskSpec, mask_to_intervals
 
 from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
-from roofopt_rl.tasks.tracking.reference import PolicyReference
 
 
-def reference_motion(ref: PolicyReference) -> RobotMotion:
+def reference_motion(ref: TrackingReference) -> RobotMotion:
     return RobotMotion(ref.fps, ref.root_pos, ref.root_quat, ref.joint_pos, g1.robot_points().joint_names,
                        {"roof": ref.roof_spec, "synthetic": ref.meta.get("synthetic", False)})
 
 
-def reference_task_spec(ref: PolicyReference) -> TaskSpec:
+def reference_task_spec(ref: TrackingReference) -> TaskSpec:
     """The clip's task spec at the policy rate (masks carried over from the reference)."""
     segs = []
     for k, foot in enumerate(("left", "right")):
@@ -45,7 +44,7 @@ def reference_task_spec(ref: PolicyReference) -> TaskSpec:
                     ref.safety.copy(), d_w, hands if d_w is not None else (), hands or ("left", "right"))
 
 
-def rollout_policy(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvConfig | None = None,
+def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None,
                    seed: int = 0, max_steps: int | None = None):
     """Run ``episodes`` deterministic episodes from frame 0; returns per episode the executed
     RobotMotion and whether it completed the clip."""
@@ -78,11 +77,11 @@ def rollout_policy(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvC
     return motions, completed
 
 
-def evaluate(policy_fn, ref: PolicyReference, episodes: int = 1, cfg: EnvConfig | None = None, seed: int = 0) -> dict:
+def evaluate(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None, seed: int = 0) -> dict:
     return score_rollouts(ref, *rollout_policy(policy_fn, ref, episodes, cfg, seed))
 
 
-def score_rollouts(ref: PolicyReference, motions: list[RobotMotion], completed: np.ndarray) -> dict:
+def score_rollouts(ref: TrackingReference, motions: list[RobotMotion], completed: np.ndarray) -> dict:
     """The metrics of :func:`evaluate` for rollouts already run (:func:`rollout_policy`'s output)."""
     episodes = len(motions)
     spec = reference_task_spec(ref)

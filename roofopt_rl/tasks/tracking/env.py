@@ -24,6 +24,7 @@ from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from roofopt.geometry import Roof
+from roofopt.motion import TrackingReference
 from roofopt.robot import contract
 from roofopt.spatial import angular_velocity_between, quat_apply, quat_apply_inverse, quat_mul, rpy_to_quat
 
@@ -34,7 +35,6 @@ from roofopt_rl.tasks.tracking import terminations as term_mod
 from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_scale
 from roofopt_rl.tasks.tracking.balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
-from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.sim.randomization import RandomizationConfig, randomized_models
 
 POLICY_DT = contract.CONTROL_DT_S
@@ -204,10 +204,11 @@ class EnvIndex:
 class TrackingCore:
     """The batched simulation and its bookkeeping, independent of any RL API."""
 
-    def __init__(self, references: list[PolicyReference], num_envs: int, cfg: EnvConfig | None = None,
+    def __init__(self, references: list[TrackingReference], num_envs: int, cfg: EnvConfig | None = None,
                  seed: int = 0):
         if not references:
             raise ValueError("at least one reference clip is needed")
+        references = [_tracked(r) for r in references]
         specs = {repr(r.roof_spec) for r in references}
         if len(specs) > 1:
             raise ValueError("all clips of one environment must share a roof (one scene per env)")
@@ -687,6 +688,14 @@ class TrackingCore:
         return out
 
 
+def _tracked(ref: TrackingReference) -> TrackingReference:
+    """``ref`` with the tracked links only (a full-body reference is cut down by name)."""
+    if not ref.has_task or ref.roof_spec is None:
+        raise ValueError(f"reference {ref.name or '(unnamed)'} has no task masks or roof: the env tracks a "
+                         "reference built with roofopt_rl.tasks.tracking.reference.build_reference")
+    return ref if ref.body_names == TRACKED_LINKS else ref.select_bodies(TRACKED_LINKS)
+
+
 def _check_backend_options(cfg: EnvConfig) -> None:
     if cfg.backend == "warp" and cfg.obs.include_depth:
         raise ValueError("the warp backend does not render depth images; use backend='cpu'")
@@ -715,7 +724,7 @@ def g1_joint_names():
 class TrackingVecEnv(VecEnv):
     """SB3 VecEnv over :class:`TrackingCore`. Observation = [actor | critic-only]."""
 
-    def __init__(self, references: list[PolicyReference], num_envs: int, cfg: EnvConfig | None = None,
+    def __init__(self, references: list[TrackingReference], num_envs: int, cfg: EnvConfig | None = None,
                  seed: int = 0):
         self.core = TrackingCore(references, num_envs, cfg, seed)
         b = self.core._batch(body_now=None)
@@ -823,7 +832,7 @@ class TrackingEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, reference: PolicyReference, cfg: EnvConfig | None = None, seed: int = 0):
+    def __init__(self, reference: TrackingReference, cfg: EnvConfig | None = None, seed: int = 0):
         cfg = replace(cfg or EnvConfig(), nthread=0)
         self.core = TrackingCore([reference], 1, cfg, seed)
         b = self.core._batch(body_now=None)
@@ -937,7 +946,7 @@ def make_vec_env(config: dict, num_envs: int, seed: int):
 
     refs = [reference_from_entry(m) for m in config["motions"]]
     cfg = env_config_from_dict(config.get("env", {}), config.get("condition", "C"))
-    by_roof: dict[str, list[PolicyReference]] = {}
+    by_roof: dict[str, list[TrackingReference]] = {}
     for r in refs:
         by_roof.setdefault(repr(r.roof_spec), []).append(r)
     if len(by_roof) == 1:

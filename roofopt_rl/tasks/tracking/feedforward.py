@@ -69,7 +69,7 @@ def feedforward_offsets(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarra
 
 def reference_offsets(model: mujoco.MjModel, ref, info, kp: np.ndarray, kd: np.ndarray,
                       effort_limit: np.ndarray) -> np.ndarray:
-    """:func:`feedforward_offsets` of a :class:`~roofopt_rl.tasks.tracking.reference.PolicyReference`, with the
+    """:func:`feedforward_offsets` of a :class:`~roofopt.motion.TrackingReference`, with the
     env's address table ``info`` (:class:`~roofopt_rl.tasks.tracking.env.EnvIndex`)."""
     T = ref.num_frames
     qpos = np.zeros((T, model.nq))
