@@ -195,7 +195,8 @@ class TrackingReference:
     root_*:                   the pelvis (the floating base) columns of the body arrays.
 
     Task semantics (None until attached, :func:`roofopt_rl.tasks.tracking.reference.build_reference`):
-    work, safety (T,) bool; knee, support, support_on_roof (T, 2) bool (left, right);
+    work, safety (T,) bool; knee, hand_contact, support, support_on_roof (T, 2) bool (left,
+    right): planned knee and hand contact, planned foot support and whether on the roof;
     d_w the target clearance in m (NaN where the task has none); task_hand (2,) bool;
     roof_spec the roof's spec (``Roof.from_spec``).
     """
@@ -214,6 +215,7 @@ class TrackingReference:
     work: np.ndarray | None = None
     safety: np.ndarray | None = None
     knee: np.ndarray | None = None
+    hand_contact: np.ndarray | None = None
     support: np.ndarray | None = None
     support_on_roof: np.ndarray | None = None
     d_w: float = float("nan")
@@ -221,7 +223,7 @@ class TrackingReference:
     roof_spec: dict | None = None
 
     _ARRAYS = ("joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w")
-    _TASK_ARRAYS = ("work", "safety", "knee", "support", "support_on_roof", "task_hand")
+    _TASK_ARRAYS = ("work", "safety", "knee", "hand_contact", "support", "support_on_roof", "task_hand")
     _ROOT_BODY = "pelvis"
 
     def __post_init__(self):

@@ -65,7 +65,7 @@ def standing_batch(n=3) -> StepBatch:
         d_w=np.full(n, 0.25), task_hand=np.tile([True, False], (n, 1)),
         hand_gap=np.tile([0.25, 0.40], (n, 1)), hand_mesh_min_gap=np.tile([0.20, 0.35], (n, 1)),
         knee_contact_active=np.zeros((n, 2), bool), knee_gap=np.full((n, 2), 0.30),
-        undesired_contact_force=np.zeros(n), sole_gap=np.zeros((n, 2, 5)),
+        undesired_contact_force=np.zeros((n, 4)), sole_gap=np.zeros((n, 2, 5)),
         height_scan=np.zeros((n, S)), dt=DT,
     )
 
@@ -225,11 +225,13 @@ def test_joint_limit_counts_radians_beyond_90_percent_of_the_range():
     np.testing.assert_allclose(r["joint_limit"], [-10 * DT * 0.15, -10 * DT * 0.10, 0.0], atol=1e-12)
 
 
-def test_undesired_contact_indicator_above_1_newton():
+def test_undesired_contacts_count_the_bodies_pressing_above_1_newton():
     b = standing_batch()
-    b.undesired_contact_force[:] = [0.9, 1.1, 250.0]
+    b.undesired_contact_force[0, 0] = 0.9                  # below the threshold
+    b.undesired_contact_force[1, 2] = 1.1                  # one body
+    b.undesired_contact_force[2, [0, 1, 3]] = 250.0        # three bodies
     r = rewards(b)
-    np.testing.assert_allclose(r["undesired_contacts"], [0.0, -0.1 * DT, -0.1 * DT])
+    np.testing.assert_allclose(r["undesired_contacts"], [0.0, -0.1 * DT, -0.3 * DT])
 
 
 def test_weights_scale_with_dt():

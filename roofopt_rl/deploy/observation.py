@@ -80,7 +80,7 @@ class DeployObservation:
             d_w=one(0.0 if np.isnan(ref.d_w) else ref.d_w), task_hand=ref.task_hand[None],
             hand_gap=np.zeros((1, 2)), hand_mesh_min_gap=np.zeros((1, 2)),
             knee_contact_active=ref.knee[k][None], knee_gap=np.zeros((1, 2)),
-            undesired_contact_force=np.zeros(1), sole_gap=np.zeros((1, 2, 5)),
+            undesired_contact_force=np.zeros((1, 0)), sole_gap=np.zeros((1, 2, 5)),
             height_scan=np.zeros((1, self.S)), dt=contract.CONTROL_DT_S)
 
     def __call__(self, k: int, q, dq, imu_quat_wxyz, gyro_b) -> np.ndarray:

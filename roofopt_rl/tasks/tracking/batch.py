@@ -66,7 +66,9 @@ class StepBatch:
     knee_gap: np.ndarray          # (N, 2) knee-patch signed gap to the roof, m
 
     # --- contacts and terrain
-    undesired_contact_force: np.ndarray  # (N,) total contact normal force (N) on bodies other than ankles/wrists
+    undesired_contact_force: np.ndarray  # (N, R) normal force (N) of each robot body's unplanned terrain
+                                         # contacts (MuJoCo's, mj_contactForce): every body but the feet,
+                                         # the knees and hands outside their planned-contact phases
     sole_gap: np.ndarray          # (N, 2, 5) signed gap of the five sole points of each foot, m
     height_scan: np.ndarray       # (N, S) terrain height below a grid around the base, relative to the base, m
     dt: float = 0.02              # policy step, s

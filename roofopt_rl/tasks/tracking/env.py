@@ -4,9 +4,13 @@
 environments by the 4 physics substeps of a policy step (200 Hz physics, 50 Hz
 policy) without a Python loop per substep; rewards, observations and terminations
 are the vectorized numpy terms of :mod:`roofopt_rl.tasks.tracking.rewards`,
-:mod:`roofopt_rl.tasks.tracking.observations` and :mod:`roofopt_rl.tasks.tracking.terminations`, read from one
-:class:`~roofopt_rl.tasks.tracking.batch.StepBatch` per step. ``TrackingEnv`` is the same thing
-as a single Gymnasium env for users.
+:mod:`roofopt_rl.tasks.tracking.observations` and :mod:`roofopt_rl.tasks.tracking.terminations`,
+listed in the :class:`EnvConfig` (``rewards`` or the condition's, ``obs``, ``terminations``)
+and evaluated by one manager each on one
+:class:`~roofopt_rl.tasks.tracking.batch.StepBatch` per step. Contact forces come from one
+collision pass per env after the step; only an env touching the terrain with a body whose
+contact the reference does not plan pays for the constraint solve that gives them.
+``TrackingEnv`` is the same thing as a single Gymnasium env for users.
 
 Actions are joint-position offsets: target = default pose + action_scale * a,
 tracked by the G1's position actuators (kp, kd, effort limits, armature from the
@@ -15,6 +19,7 @@ motor table). Resets start near the reference state at a sampled phase.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields, replace
 
 import gymnasium as gym
@@ -156,8 +161,9 @@ class EnvIndex:
     action_scale: np.ndarray
     joint_lo: np.ndarray
     joint_hi: np.ndarray
-    undesired_link_index: np.ndarray  # into TRACKED_LINKS: links that should not touch the terrain
-    undesired_link_radius: np.ndarray
+    foot_body_ids: np.ndarray      # (2,) bodies whose terrain contact is always planned
+    knee_body_ids: np.ndarray      # (2,) planned in the knee-contact phases
+    body_column: np.ndarray        # (nbody,) column of each robot body in the contact-force rows (-1: world)
     terrain_xy_min: np.ndarray
     terrain_xy_max: np.ndarray
 
@@ -176,8 +182,6 @@ class EnvIndex:
         joints = [oid(J, n) for n in pts.joint_names]
         free = next(j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE)
         sides = ("left", "right")
-        undesired = [TRACKED_LINKS.index(n) for n in TRACKED_LINKS
-                     if not n.endswith(("ankle_roll_link", "wrist_yaw_link", "knee_link"))]
         hull = np.stack([g1.support_vertices(pts.hand_hull_vertices[s], 100)[:90] for s in sides])
         fp = roof.footprint_polygon()
         return cls(
@@ -192,10 +196,9 @@ class EnvIndex:
             default_joint_pos=np.asarray(scene_info.default_joint_pos, float),
             action_scale=np.asarray(scene_info.action_scale, float),
             joint_lo=model.jnt_range[joints, 0].copy(), joint_hi=model.jnt_range[joints, 1].copy(),
-            undesired_link_index=np.array(undesired),
-            # a link origin this close to the terrain means its collision primitive touches it
-            undesired_link_radius=np.array([0.12 if n == "pelvis" else 0.08 for n in
-                                            (TRACKED_LINKS[i] for i in undesired)]),
+            foot_body_ids=np.array([oid(B, pts.foot_bodies[s]) for s in sides]),
+            knee_body_ids=np.array([oid(B, f"{s}_knee_link") for s in sides]),
+            body_column=np.arange(model.nbody) - 1,     # the robot's bodies are all but the world (0)
             terrain_xy_min=np.minimum(fp[:, :2].min(axis=0), -1.0) - 1.0,
             terrain_xy_max=np.maximum(fp[:, :2].max(axis=0), 1.0) + 1.0,
         )
@@ -244,6 +247,16 @@ class TrackingCore:
         self.runner = rollout.Rollout(nthread=self.cfg.nthread)
         self.scratch = [mujoco.MjData(self.model) for _ in range(max(1, self.cfg.nthread))]
         self.kin_data = mujoco.MjData(self.model)
+        self._force_data = mujoco.MjData(self.model)
+        # the collision pass that looks for unplanned contacts skips the feet, whose contact
+        # is always planned: standing envs then find no contact at all and cost no solve
+        self._contact_model = copy.copy(self.model)
+        feet = np.isin(self.model.geom_bodyid, self.info.foot_body_ids)
+        self._contact_model.geom_contype[feet] = 0
+        self._contact_model.geom_conaffinity[feet] = 0
+        self._geom_body = self.model.geom_bodyid.copy()
+        self._last_ctrl = np.zeros((self.N, self.model.nu))
+        self._last_xfrc = None
         self.spec_state = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.nstate = mujoco.mj_stateSize(self.model, self.spec_state)
         self.state = np.zeros((self.N, self.nstate))
@@ -358,10 +371,14 @@ class TrackingCore:
         return b
 
     # ------------------------------------------------------------------ kinematics
-    def _kinematics(self, env_ids=None):
-        """Link poses, sites and hand poses of the given envs from their qpos (mj_kinematics)."""
+    def _kinematics(self, env_ids=None, contacts: bool = False):
+        """Link poses, sites and hand poses of the given envs from their qpos (mj_kinematics);
+        with ``contacts``, also the normal force of each robot body's unplanned terrain
+        contacts ("contact_force", (n, nbody - 1); zero without)."""
         ids = np.arange(self.N) if env_ids is None else np.asarray(env_ids)
         info, d, m = self.info, self.kin_data, self.model
+        force = np.zeros((len(ids), m.nbody - 1))
+        allowed = self._planned_contact_bodies(ids) if contacts else None
         depth = self.camera_id is not None
         if depth:
             rows, cols = self.obs_cfg.depth_shape
@@ -379,6 +396,10 @@ class TrackingCore:
             d.qpos[:] = self.state[i, self._qpos]
             mujoco.mj_kinematics(m, d)
             xpos[k], xquat[k], xmat[k], site[k] = d.xpos, d.xquat, d.xmat, d.site_xpos
+            if contacts:
+                mujoco.mj_collision(self._contact_model, d)   # geometry as in every randomized copy
+                if d.ncon:
+                    self._unplanned_contact_forces(i, d, allowed[k], force[k])
             if com is not None:
                 mujoco.mj_comPos(m, d)
                 com[k] = d.subtree_com[pelvis]
@@ -388,12 +409,44 @@ class TrackingCore:
                "sole": site[:, info.sole_site_ids], "palm": site[:, info.palm_site_ids],
                "knee": site[:, info.knee_site_ids],
                "hand_R": xmat[:, info.hand_body_ids].reshape(len(ids), 2, 3, 3),
-               "hand_p": xpos[:, info.hand_body_ids]}
+               "hand_p": xpos[:, info.hand_body_ids], "contact_force": force}
         if depth:
             out["depth"] = out_depth
         if com is not None:
             out["com"] = com
         return out
+
+    def _planned_contact_bodies(self, ids) -> np.ndarray:
+        """(n, nbody) bool: the bodies whose terrain contact the reference plans now: the feet
+        always, a knee or a hand in its planned-contact phase (and the world itself)."""
+        info = self.info
+        allowed = np.zeros((len(ids), self.model.nbody), bool)
+        allowed[:, 0] = True
+        allowed[:, info.foot_body_ids] = True
+        allowed[:, info.knee_body_ids] = self._gather(ids, "knee")
+        allowed[:, info.hand_body_ids] = self._gather(ids, "hand_contact")
+        return allowed
+
+    def _unplanned_contact_forces(self, i: int, d: mujoco.MjData, allowed: np.ndarray, out: np.ndarray) -> None:
+        """Adds to ``out`` (nbody - 1,) the normal force (N) of env ``i``'s terrain contacts on
+        bodies ``allowed`` does not plan. ``d`` holds env i's collisions (mj_collision); only
+        an env with such a contact pays for the constraint solve that gives the forces."""
+        bodies = self._geom_body[d.contact.geom[:d.ncon]]
+        unplanned = (bodies.min(axis=1) == 0) & ~allowed[bodies.max(axis=1)]
+        if not unplanned.any():
+            return
+        # the env's own (randomized) model, state, last control and hoist, solved as MuJoCo would
+        m, f = self.models[i], self._force_data
+        mujoco.mj_setState(m, f, self.state[i], self.spec_state)
+        f.ctrl[:] = self._last_ctrl[i]
+        f.xfrc_applied[:] = 0.0 if self._last_xfrc is None else self._last_xfrc[i].reshape(-1, 6)
+        mujoco.mj_forward(m, f)
+        bodies = self._geom_body[f.contact.geom[:f.ncon]]
+        robot = bodies.max(axis=1)
+        wrench = np.zeros(6)
+        for j in np.flatnonzero((bodies.min(axis=1) == 0) & ~allowed[robot]):
+            mujoco.mj_contactForce(m, f, int(j), wrench)
+            out[self.info.body_column[robot[j]]] += wrench[0]    # the contact frame's x is the normal
 
     def _poses_from_warp(self, p: dict) -> dict:
         """The :meth:`_kinematics` dict from the warp backend's device kinematics (all envs)."""
@@ -447,11 +500,15 @@ class TrackingCore:
         control[:] = target[:, None, :]
         control[delayed] = self.applied_target[delayed][:, None, :]
         self.applied_target = target
+        self._last_ctrl = control[:, -1].copy()
+        self._last_xfrc = None
         self._apply_pushes()
         spec = mujoco.mjtState.mjSTATE_CTRL
         if self.assist_active:
             spec = spec | mujoco.mjtState.mjSTATE_XFRC_APPLIED
-            control = np.concatenate([control, self._hoist_xfrc()[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
+            xfrc = self._hoist_xfrc()
+            self._last_xfrc = xfrc
+            control = np.concatenate([control, xfrc[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
         if self.physics is not None:
             nu = self.model.nu
             qpos, qvel = self.physics.step(self.state[:, self._qpos], self.state[:, self._qvel], control[:, 0, :nu],
@@ -466,7 +523,11 @@ class TrackingCore:
 
     def _measure(self) -> StepBatch:
         """The batch of the state just simulated; the link poses become the next step's previous ones."""
-        body = self._kinematics() if self._warp_poses is None else self._poses_from_warp(self._warp_poses)
+        if self._warp_poses is None:
+            body = self._kinematics(contacts=True)
+        else:   # device poses; the contacts from the host's collision pass on the same states
+            body = {**self._poses_from_warp(self._warp_poses),
+                    "contact_force": self._kinematics(contacts=True)["contact_force"]}
         self._warp_poses = None
         b = self._batch(body)
         if "com" in body:
@@ -560,7 +621,7 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ batch
     _REF_ARRAYS = ("body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w", "joint_pos", "joint_vel",
-                   "work", "safety", "knee", "support")
+                   "work", "safety", "knee", "hand_contact", "support")
 
     def _stack_references(self):
         """Every clip's arrays padded to the longest clip: (C, T_max, ...), gathered by fancy indexing."""
@@ -639,21 +700,12 @@ class TrackingCore:
             hand_gap=roof.signed_gap(body["palm"]),
             hand_mesh_min_gap=roof.signed_gap(hull_W).min(axis=-1),
             knee_contact_active=self._gather(ids, "knee"), knee_gap=roof.signed_gap(body["knee"]),
-            undesired_contact_force=self._undesired_contact(body, ids),
+            undesired_contact_force=body["contact_force"],
             sole_gap=roof.signed_gap(sole),
             height_scan=self._height_scan(qpos[:, info.free_qpos_adr:info.free_qpos_adr + 3],
                                           qpos[:, info.free_qpos_adr + 3:info.free_qpos_adr + 7]),
             dt=POLICY_DT,
         )
-
-    def _undesired_contact(self, body, ids) -> np.ndarray:
-        """Proxy of the contact force on links other than feet, hands and knees: a link origin
-        closer to the terrain than its collision radius counts 2 N (above the reward's 1 N
-        threshold) per link.
-        (The batched rollout returns states, not contacts; reading contacts would cost
-        a Python pass over every env's contact list each step.)"""
-        gaps = self.roof.signed_gap(body["pos"][:, self.info.undesired_link_index])
-        return (gaps < self.info.undesired_link_radius).sum(axis=1).astype(float) * 2.0
 
     def _height_scan(self, p_W, q_W):
         nx, ny = self.cfg.height_scan_shape

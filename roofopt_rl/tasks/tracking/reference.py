@@ -46,6 +46,8 @@ def build_reference(motion: RobotMotion, spec: TaskSpec, name: str = "clip", fps
         work=_nearest(spec.work_mask, motion.fps, T, fps),
         safety=_nearest(spec.safety_mask, motion.fps, T, fps),
         knee=np.stack([_nearest(spec.knee_mask(s), motion.fps, T, fps) for s in ("left", "right")], axis=1),
+        hand_contact=np.stack([_nearest(spec.hand_contact_mask(s), motion.fps, T, fps) for s in ("left", "right")],
+                              axis=1),
         support=sup,
         support_on_roof=np.stack([_nearest(on_roof[:, k], motion.fps, T, fps) for k in range(2)], axis=1),
         d_w=np.nan if spec.d_w_m is None else float(spec.d_w_m),
@@ -67,7 +69,7 @@ def standing_reference(ref: TrackingReference, duration_s: float = 12.0, frame: 
                        name: str | None = None) -> TrackingReference:
     """Frame ``frame`` of ``ref`` held still for ``duration_s``: the "stand 10 s without a fall"
     reference of the sample-efficiency benchmark. Velocities are zero, both feet support,
-    no work, safety or knee phases."""
+    no work, safety, knee or hand-contact phases."""
     if not 0 <= frame < ref.num_frames:
         raise ValueError(f"frame {frame} is outside the clip's {ref.num_frames} frames")
     T = int(round(duration_s * ref.fps)) + 1
@@ -82,7 +84,8 @@ def standing_reference(ref: TrackingReference, duration_s: float = 12.0, frame: 
         body_pos_w=hold(ref.body_pos_w), body_quat_w=hold(ref.body_quat_w),
         body_lin_vel_w=z((T,) + ref.body_lin_vel_w.shape[1:]),
         body_ang_vel_w=z((T,) + ref.body_ang_vel_w.shape[1:]),
-        work=z(T, bool), safety=z(T, bool), knee=z((T, 2), bool), support=np.ones((T, 2), bool),
+        work=z(T, bool), safety=z(T, bool), knee=z((T, 2), bool), hand_contact=z((T, 2), bool),
+        support=np.ones((T, 2), bool),
         support_on_roof=hold(ref.support_on_roof), d_w=np.nan, task_hand=np.zeros(2, bool),
         meta={**ref.meta, "task": "standing"})
 

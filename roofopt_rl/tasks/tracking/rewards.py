@@ -195,12 +195,10 @@ def joint_limit_violation(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
 
 
 def undesired_contacts(b: StepBatch, p: Mapping[str, float]) -> np.ndarray:
-    """1 where bodies other than the ankles and wrists press on anything with more than ``threshold`` N.
-
-    BeyondMimic counts the offending bodies; the batch carries their total force, so this
-    is an indicator (0/1) per env.
-    """
-    return (np.asarray(b.undesired_contact_force) > p["threshold"]).astype(float)
+    """How many robot bodies press on the terrain with more than ``threshold`` N where the
+    reference plans no contact (BeyondMimic's count): MuJoCo's contact forces, the feet
+    always planned, a knee or hand only in its planned-contact phase."""
+    return (np.asarray(b.undesired_contact_force) > p["threshold"]).sum(axis=-1).astype(float)
 
 
 # ---------------------------------------------------------------------------------------
