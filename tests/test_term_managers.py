@@ -65,7 +65,7 @@ def test_observation_entries_give_the_layout_sizes_and_noise():
     m = obs_terms.ObservationManager(cfg, J, L, S)
     for t in cfg.actor_terms + cfg.critic_terms:
         s = m.layout[t.name]
-        assert s.stop - s.start == t.size(m.dims)
+        assert s.stop - s.start == t.width(m.dims)
     np.testing.assert_array_equal(m.noise_halfwidth[m.layout["joint_vel"]], 0.5)
     # the history block repeats each proprio frame's noise: gravity, gyro, q, qdot, a
     frame = np.concatenate([[0.05] * 3, [0.2] * 3, [0.01] * J, [0.5] * J, [0.0] * J])
@@ -75,6 +75,9 @@ def test_observation_entries_give_the_layout_sizes_and_noise():
     assert louder.noise_halfwidth[louder.layout["proprio_history"]].max() == 1.5
     with pytest.raises(ValueError, match="unknown actor terms"):
         cfg.with_noise(nope=1.0)
+    # the config is plain data: it pickles (to worker processes) and compares by value
+    import pickle
+    assert pickle.loads(pickle.dumps(cfg)) == cfg
 
 
 def test_an_observation_term_is_its_function_of_the_batch():
@@ -126,3 +129,5 @@ def test_env_config_carries_the_reward_config(nailgun_clip):
     with pytest.raises(ValueError, match="unknown env rewards option"):
         env_config_from_dict({"rewards": {"clip": 0}})
     assert TrackingCore([ref], 1, EnvConfig(condition="C"), seed=0).reward_manager.cfg == reward_config("C")
+    import pickle
+    assert pickle.loads(pickle.dumps(cfg)).rewards == cfg.rewards

@@ -86,18 +86,30 @@ class ObsInputs:
 ObsFn = Callable[[StepBatch, ObsInputs], np.ndarray]
 
 
+Size = int | str | tuple[int | str, ...]
+
+
 @dataclass(frozen=True)
 class ObsTerm:
-    """One block of the flat observation: ``func(b, inputs) -> (N, size(dims))``.
+    """One block of the flat observation: ``func(b, inputs) -> (N, width(dims))``.
 
-    ``noise`` is the half-width a of the uniform noise U(-a, a) on each of its columns
-    (actor terms only); a term that stacks frames of other terms (the proprio history)
-    names them in ``noise_of`` and carries their noise per frame instead."""
+    ``size`` is its width as a product of numbers and :class:`ObsDims` names
+    (``("K", "J")``: K*J columns). ``noise`` is the half-width a of the uniform noise
+    U(-a, a) on each of its columns (actor terms only); a term that stacks frames of other
+    terms (the proprio history) names them in ``noise_of`` and carries their noise per
+    frame instead."""
     name: str
     func: ObsFn
-    size: Callable[[ObsDims], int]
+    size: Size
     noise: float = 0.0
     noise_of: tuple[str, ...] = ()
+
+    def width(self, dims: ObsDims) -> int:
+        factors = self.size if isinstance(self.size, tuple) else (self.size,)
+        out = 1
+        for f in factors:
+            out *= getattr(dims, f) if isinstance(f, str) else int(f)
+        return int(out)
 
 
 # ---------------------------------------------------------------------------------------
@@ -203,31 +215,31 @@ def task_signals(b: StepBatch, inp: ObsInputs) -> np.ndarray:
 # computed only from the clip (joint horizons) are exact on the robot too; the anchor and
 # body commands depend on the estimated base pose, hence their noise.
 ACTOR_TERMS: tuple[ObsTerm, ...] = (
-    ObsTerm("ref_joint_pos_horizon", ref_joint_pos_horizon, lambda d: d.K * d.J),
-    ObsTerm("ref_joint_vel_horizon", ref_joint_vel_horizon, lambda d: d.K * d.J),
-    ObsTerm("anchor_pos_cmd", anchor_pos_cmd, lambda d: 3, noise=0.25),
-    ObsTerm("anchor_ori_cmd", anchor_ori_cmd, lambda d: 6, noise=0.05),
-    ObsTerm("ref_body_ori_b", ref_body_ori_b, lambda d: d.L * 6, noise=0.05),
-    ObsTerm("projected_gravity", projected_gravity_b, lambda d: 3, noise=0.05),
-    ObsTerm("base_ang_vel", base_ang_vel, lambda d: 3, noise=0.2),
-    ObsTerm("joint_pos_rel", joint_pos_rel, lambda d: d.J, noise=0.01),
-    ObsTerm("joint_vel", joint_vel, lambda d: d.J, noise=0.5),
-    ObsTerm("last_action", last_action, lambda d: d.J),
-    ObsTerm("proprio_history", proprio_history, lambda d: d.history * d.P, noise_of=PROPRIO_TERMS),
+    ObsTerm("ref_joint_pos_horizon", ref_joint_pos_horizon, ("K", "J")),
+    ObsTerm("ref_joint_vel_horizon", ref_joint_vel_horizon, ("K", "J")),
+    ObsTerm("anchor_pos_cmd", anchor_pos_cmd, 3, noise=0.25),
+    ObsTerm("anchor_ori_cmd", anchor_ori_cmd, 6, noise=0.05),
+    ObsTerm("ref_body_ori_b", ref_body_ori_b, ("L", 6), noise=0.05),
+    ObsTerm("projected_gravity", projected_gravity_b, 3, noise=0.05),
+    ObsTerm("base_ang_vel", base_ang_vel, 3, noise=0.2),
+    ObsTerm("joint_pos_rel", joint_pos_rel, "J", noise=0.01),
+    ObsTerm("joint_vel", joint_vel, "J", noise=0.5),
+    ObsTerm("last_action", last_action, "J"),
+    ObsTerm("proprio_history", proprio_history, ("history", "P"), noise_of=PROPRIO_TERMS),
 )
 
 # the actor's last block when the camera is on (rendered noisy, so no noise added here)
-DEPTH_TERM = ObsTerm("depth", depth_image, lambda d: d.depth)
+DEPTH_TERM = ObsTerm("depth", depth_image, "depth")
 
 # privileged, never noisy
 CRITIC_TERMS: tuple[ObsTerm, ...] = (
-    ObsTerm("link_pos_anchor", link_pos_anchor, lambda d: d.L * 3),
-    ObsTerm("link_ori_anchor", link_ori_anchor, lambda d: d.L * 6),
-    ObsTerm("ref_link_pos_anchor", ref_link_pos_anchor, lambda d: d.L * 3),
-    ObsTerm("height_scan", height_scan, lambda d: d.S),
-    ObsTerm("base_lin_vel", base_lin_vel, lambda d: 3),
-    ObsTerm("proprio", proprio_clean, lambda d: d.P),
-    ObsTerm("task", task_signals, lambda d: N_TASK),
+    ObsTerm("link_pos_anchor", link_pos_anchor, ("L", 3)),
+    ObsTerm("link_ori_anchor", link_ori_anchor, ("L", 6)),
+    ObsTerm("ref_link_pos_anchor", ref_link_pos_anchor, ("L", 3)),
+    ObsTerm("height_scan", height_scan, "S"),
+    ObsTerm("base_lin_vel", base_lin_vel, 3),
+    ObsTerm("proprio", proprio_clean, "P"),
+    ObsTerm("task", task_signals, N_TASK),
 )
 
 
@@ -345,7 +357,7 @@ class ObservationManager:
         by_name = {t.name: t for t in actor}
         slices, start = {}, 0
         for t in actor + critic:
-            width = int(t.size(self.dims))
+            width = t.width(self.dims)
             slices[t.name] = slice(start, start + width)
             start += width
         self.terms = actor + critic
@@ -359,7 +371,7 @@ class ObservationManager:
                 missing = [n for n in t.noise_of if n not in by_name]
                 if missing:
                     raise ValueError(f"observation term {t.name} takes its noise from unknown terms {missing}")
-                frame = np.concatenate([np.full(int(by_name[n].size(self.dims)), by_name[n].noise) for n in t.noise_of])
+                frame = np.concatenate([np.full(by_name[n].width(self.dims), by_name[n].noise) for n in t.noise_of])
                 width = s.stop - s.start
                 if frame.size == 0 or width % frame.size:
                     raise ValueError(f"observation term {t.name}: {width} columns are not whole frames of {t.noise_of}")
