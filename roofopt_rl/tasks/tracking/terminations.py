@@ -87,7 +87,7 @@ class TerminationConfig:
     time_out_terms: tuple[str, ...] = ("time_out",)
 
     def __post_init__(self):
-        known = {"anchor_height", "anchor_gravity", "end_effector_height", "outside_terrain", "time_out"}
+        known = {t.name for t in self.terms}
         unknown = sorted(set(self.time_out_terms) - known)
         if unknown:
             raise ValueError(f"time_out_terms names unknown termination(s) {unknown}; known: {sorted(known)}")
