@@ -22,12 +22,12 @@ from roofopt.spatial import quat_conj, quat_mul, yaw_quat
 
 from roofopt_rl.tasks.tracking import observations as obs_terms
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch
-from roofopt_rl.tasks.tracking.reference import PolicyReference
+from roofopt.motion import TrackingReference
 
 class DeployObservation:
     """Stateful builder of the actor observation at 50 Hz (history, yaw alignment)."""
 
-    def __init__(self, ref: PolicyReference, default_joint_pos: np.ndarray, obs_cfg=None,
+    def __init__(self, ref: TrackingReference, default_joint_pos: np.ndarray, obs_cfg=None,
                  scan_points: int = contract.HEIGHT_SCAN_POINTS):
         self.ref = ref
         self.cfg = obs_cfg or obs_terms.ObservationConfig()
@@ -80,7 +80,7 @@ class DeployObservation:
             d_w=one(0.0 if np.isnan(ref.d_w) else ref.d_w), task_hand=ref.task_hand[None],
             hand_gap=np.zeros((1, 2)), hand_mesh_min_gap=np.zeros((1, 2)),
             knee_contact_active=ref.knee[k][None], knee_gap=np.zeros((1, 2)),
-            undesired_contact_force=np.zeros(1), sole_gap=np.zeros((1, 2, 5)),
+            undesired_contact_force=np.zeros((1, 0)), sole_gap=np.zeros((1, 2, 5)),
             height_scan=np.zeros((1, self.S)), dt=contract.CONTROL_DT_S)
 
     def __call__(self, k: int, q, dq, imu_quat_wxyz, gyro_b) -> np.ndarray:

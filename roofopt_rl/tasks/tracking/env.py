@@ -4,9 +4,13 @@
 environments by the 4 physics substeps of a policy step (200 Hz physics, 50 Hz
 policy) without a Python loop per substep; rewards, observations and terminations
 are the vectorized numpy terms of :mod:`roofopt_rl.tasks.tracking.rewards`,
-:mod:`roofopt_rl.tasks.tracking.observations` and :mod:`roofopt_rl.tasks.tracking.terminations`, read from one
-:class:`~roofopt_rl.tasks.tracking.batch.StepBatch` per step. ``TrackingEnv`` is the same thing
-as a single Gymnasium env for users.
+:mod:`roofopt_rl.tasks.tracking.observations` and :mod:`roofopt_rl.tasks.tracking.terminations`,
+listed in the :class:`EnvConfig` (``rewards`` or the condition's, ``obs``, ``terminations``)
+and evaluated by one manager each on one
+:class:`~roofopt_rl.tasks.tracking.batch.StepBatch` per step. Contact forces come from one
+collision pass per env after the step; only an env touching the terrain with a body whose
+contact the reference does not plan pays for the constraint solve that gives them.
+``TrackingEnv`` is the same thing as a single Gymnasium env for users.
 
 Actions are joint-position offsets: target = default pose + action_scale * a,
 tracked by the G1's position actuators (kp, kd, effort limits, armature from the
@@ -15,6 +19,7 @@ motor table). Resets start near the reference state at a sampled phase.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields, replace
 
 import gymnasium as gym
@@ -24,6 +29,7 @@ from mujoco import rollout
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from roofopt.geometry import Roof
+from roofopt.motion import TrackingReference
 from roofopt.robot import contract
 from roofopt.spatial import angular_velocity_between, quat_apply, quat_apply_inverse, quat_mul, rpy_to_quat
 
@@ -34,7 +40,6 @@ from roofopt_rl.tasks.tracking import terminations as term_mod
 from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_scale
 from roofopt_rl.tasks.tracking.balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch, replace_rows, take_rows
-from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.sim.randomization import RandomizationConfig, randomized_models
 
 POLICY_DT = contract.CONTROL_DT_S
@@ -67,7 +72,7 @@ class EnvConfig:
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
-    only_positive_rewards: bool = True         # clip the step reward at 0 (legged_gym), see TrackingCore.step
+    rewards: reward_terms.RewardConfig | None = None   # None: the condition's terms, sum clipped at 0
     action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
                                                # "reference_residual": target = reference joints + scale a
     feedforward: bool = True                   # reference_residual: add the model's gravity/dynamics
@@ -94,8 +99,9 @@ class EnvConfig:
 
 
 _NESTED = {"obs": obs_terms.ObservationConfig, "dr": RandomizationConfig, "reset_noise": ResetNoise,
-           "assist": AssistConfig, "balance": BalanceConfig, "terminations": term_mod.TerminationConfig}
-_OPTIONAL = ("assist", "balance")       # None: the option is off
+           "assist": AssistConfig, "balance": BalanceConfig, "terminations": term_mod.TerminationConfig,
+           "rewards": reward_terms.RewardConfig}
+_OPTIONAL = ("assist", "balance", "rewards")       # None: the option is off (rewards: the condition's)
 
 
 def _dataclass_from_dict(kind, values: dict, where: str):
@@ -121,10 +127,21 @@ def env_config_from_dict(values: dict, condition: str | None = None) -> EnvConfi
     values = dict(values)
     if condition is not None:
         values["condition"] = condition
+    if isinstance(values.get("rewards"), dict):
+        values["rewards"] = _reward_config_from_dict(values["rewards"], values.get("condition", "C"))
     for name, kind in _NESTED.items():
         if isinstance(values.get(name), dict):
             values[name] = _dataclass_from_dict(kind, values[name], f"env {name}")
     return _dataclass_from_dict(EnvConfig, values, "env")
+
+
+def _reward_config_from_dict(values: dict, condition: str) -> reward_terms.RewardConfig:
+    """The condition's reward with the dict's changes: ``{"weights": {term: weight}, "clip_min": x | None}``."""
+    unknown = sorted(set(values) - {"weights", "clip_min"})
+    if unknown:
+        raise ValueError(f"unknown env rewards option(s) {', '.join(map(repr, unknown))}; known: weights, clip_min")
+    cfg = reward_terms.reward_config(condition, values.get("clip_min", 0.0))
+    return cfg.with_weights(**values.get("weights", {}))
 
 
 @dataclass
@@ -145,8 +162,9 @@ class EnvIndex:
     action_scale: np.ndarray
     joint_lo: np.ndarray
     joint_hi: np.ndarray
-    undesired_link_index: np.ndarray  # into TRACKED_LINKS: links that should not touch the terrain
-    undesired_link_radius: np.ndarray
+    foot_body_ids: np.ndarray      # (2,) bodies whose terrain contact is always planned
+    knee_body_ids: np.ndarray      # (2,) planned in the knee-contact phases
+    body_column: np.ndarray        # (nbody,) column of each robot body in the contact-force rows (-1: world)
     terrain_xy_min: np.ndarray
     terrain_xy_max: np.ndarray
 
@@ -165,8 +183,6 @@ class EnvIndex:
         joints = [oid(J, n) for n in pts.joint_names]
         free = next(j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE)
         sides = ("left", "right")
-        undesired = [TRACKED_LINKS.index(n) for n in TRACKED_LINKS
-                     if not n.endswith(("ankle_roll_link", "wrist_yaw_link", "knee_link"))]
         hull = np.stack([g1.support_vertices(pts.hand_hull_vertices[s], 100)[:90] for s in sides])
         fp = roof.footprint_polygon()
         return cls(
@@ -181,10 +197,9 @@ class EnvIndex:
             default_joint_pos=np.asarray(scene_info.default_joint_pos, float),
             action_scale=np.asarray(scene_info.action_scale, float),
             joint_lo=model.jnt_range[joints, 0].copy(), joint_hi=model.jnt_range[joints, 1].copy(),
-            undesired_link_index=np.array(undesired),
-            # a link origin this close to the terrain means its collision primitive touches it
-            undesired_link_radius=np.array([0.12 if n == "pelvis" else 0.08 for n in
-                                            (TRACKED_LINKS[i] for i in undesired)]),
+            foot_body_ids=np.array([oid(B, pts.foot_bodies[s]) for s in sides]),
+            knee_body_ids=np.array([oid(B, f"{s}_knee_link") for s in sides]),
+            body_column=np.arange(model.nbody) - 1,     # the robot's bodies are all but the world (0)
             terrain_xy_min=np.minimum(fp[:, :2].min(axis=0), -1.0) - 1.0,
             terrain_xy_max=np.maximum(fp[:, :2].max(axis=0), 1.0) + 1.0,
         )
@@ -193,10 +208,11 @@ class EnvIndex:
 class TrackingCore:
     """The batched simulation and its bookkeeping, independent of any RL API."""
 
-    def __init__(self, references: list[PolicyReference], num_envs: int, cfg: EnvConfig | None = None,
+    def __init__(self, references: list[TrackingReference], num_envs: int, cfg: EnvConfig | None = None,
                  seed: int = 0):
         if not references:
             raise ValueError("at least one reference clip is needed")
+        references = [_tracked(r) for r in references]
         specs = {repr(r.roof_spec) for r in references}
         if len(specs) > 1:
             raise ValueError("all clips of one environment must share a roof (one scene per env)")
@@ -214,8 +230,11 @@ class TrackingCore:
         self.camera_id = scene_info.camera_id if self.obs_cfg.include_depth else None
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
-        self.reward_terms = reward_terms.terms_for_condition(self.cfg.condition)
-        self.term_cfg = self.cfg.terminations
+        self.reward_manager = reward_terms.RewardManager(self.cfg.rewards or reward_terms.reward_config(self.cfg.condition))
+        self.termination_manager = term_mod.TerminationManager(self.cfg.terminations.terms)
+        S = int(np.prod(self.cfg.height_scan_shape))
+        self.observation_manager = obs_terms.observation_manager(self.obs_cfg, len(self.info.joint_qpos_adr),
+                                                                 len(TRACKED_LINKS), S)
         if self.cfg.action_mode == "reference_residual":
             self._stack_residual_base()
         if self.cfg.balance is not None:
@@ -230,6 +249,16 @@ class TrackingCore:
         self.runner = rollout.Rollout(nthread=self.cfg.nthread)
         self.scratch = [mujoco.MjData(self.model) for _ in range(max(1, self.cfg.nthread))]
         self.kin_data = mujoco.MjData(self.model)
+        self._force_data = mujoco.MjData(self.model)
+        # the collision pass that looks for unplanned contacts skips the feet, whose contact
+        # is always planned: standing envs then find no contact at all and cost no solve
+        self._contact_model = copy.copy(self.model)
+        feet = np.isin(self.model.geom_bodyid, self.info.foot_body_ids)
+        self._contact_model.geom_contype[feet] = 0
+        self._contact_model.geom_conaffinity[feet] = 0
+        self._geom_body = self.model.geom_bodyid.copy()
+        self._last_ctrl = np.zeros((self.N, self.model.nu))
+        self._last_xfrc = None
         self.spec_state = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.nstate = mujoco.mj_stateSize(self.model, self.spec_state)
         self.state = np.zeros((self.N, self.nstate))
@@ -340,14 +369,18 @@ class TrackingCore:
         for k, v in body.items():
             self.prev_body[k][env_ids] = v
         b = self._batch(body_now=None, env_ids=env_ids)
-        self.history.reset(env_ids, obs_terms.proprio(b))
+        self.history.reset(env_ids, obs_terms.proprio_frame(b))
         return b
 
     # ------------------------------------------------------------------ kinematics
-    def _kinematics(self, env_ids=None):
-        """Link poses, sites and hand poses of the given envs from their qpos (mj_kinematics)."""
+    def _kinematics(self, env_ids=None, contacts: bool = False):
+        """Link poses, sites and hand poses of the given envs from their qpos (mj_kinematics);
+        with ``contacts``, also the normal force of each robot body's unplanned terrain
+        contacts ("contact_force", (n, nbody - 1); zero without)."""
         ids = np.arange(self.N) if env_ids is None else np.asarray(env_ids)
         info, d, m = self.info, self.kin_data, self.model
+        force = np.zeros((len(ids), m.nbody - 1))
+        allowed = self._planned_contact_bodies(ids) if contacts else None
         depth = self.camera_id is not None
         if depth:
             rows, cols = self.obs_cfg.depth_shape
@@ -365,6 +398,10 @@ class TrackingCore:
             d.qpos[:] = self.state[i, self._qpos]
             mujoco.mj_kinematics(m, d)
             xpos[k], xquat[k], xmat[k], site[k] = d.xpos, d.xquat, d.xmat, d.site_xpos
+            if contacts:
+                mujoco.mj_collision(self._contact_model, d)   # geometry as in every randomized copy
+                if d.ncon:
+                    self._unplanned_contact_forces(i, d, allowed[k], force[k])
             if com is not None:
                 mujoco.mj_comPos(m, d)
                 com[k] = d.subtree_com[pelvis]
@@ -374,12 +411,44 @@ class TrackingCore:
                "sole": site[:, info.sole_site_ids], "palm": site[:, info.palm_site_ids],
                "knee": site[:, info.knee_site_ids],
                "hand_R": xmat[:, info.hand_body_ids].reshape(len(ids), 2, 3, 3),
-               "hand_p": xpos[:, info.hand_body_ids]}
+               "hand_p": xpos[:, info.hand_body_ids], "contact_force": force}
         if depth:
             out["depth"] = out_depth
         if com is not None:
             out["com"] = com
         return out
+
+    def _planned_contact_bodies(self, ids) -> np.ndarray:
+        """(n, nbody) bool: the bodies whose terrain contact the reference plans now: the feet
+        always, a knee or a hand in its planned-contact phase (and the world itself)."""
+        info = self.info
+        allowed = np.zeros((len(ids), self.model.nbody), bool)
+        allowed[:, 0] = True
+        allowed[:, info.foot_body_ids] = True
+        allowed[:, info.knee_body_ids] = self._gather(ids, "knee")
+        allowed[:, info.hand_body_ids] = self._gather(ids, "hand_contact")
+        return allowed
+
+    def _unplanned_contact_forces(self, i: int, d: mujoco.MjData, allowed: np.ndarray, out: np.ndarray) -> None:
+        """Adds to ``out`` (nbody - 1,) the normal force (N) of env ``i``'s terrain contacts on
+        bodies ``allowed`` does not plan. ``d`` holds env i's collisions (mj_collision); only
+        an env with such a contact pays for the constraint solve that gives the forces."""
+        bodies = self._geom_body[d.contact.geom[:d.ncon]]
+        unplanned = (bodies.min(axis=1) == 0) & ~allowed[bodies.max(axis=1)]
+        if not unplanned.any():
+            return
+        # the env's own (randomized) model, state, last control and hoist, solved as MuJoCo would
+        m, f = self.models[i], self._force_data
+        mujoco.mj_setState(m, f, self.state[i], self.spec_state)
+        f.ctrl[:] = self._last_ctrl[i]
+        f.xfrc_applied[:] = 0.0 if self._last_xfrc is None else self._last_xfrc[i].reshape(-1, 6)
+        mujoco.mj_forward(m, f)
+        bodies = self._geom_body[f.contact.geom[:f.ncon]]
+        robot = bodies.max(axis=1)
+        wrench = np.zeros(6)
+        for j in np.flatnonzero((bodies.min(axis=1) == 0) & ~allowed[robot]):
+            mujoco.mj_contactForce(m, f, int(j), wrench)
+            out[self.info.body_column[robot[j]]] += wrench[0]    # the contact frame's x is the normal
 
     def _poses_from_warp(self, p: dict) -> dict:
         """The :meth:`_kinematics` dict from the warp backend's device kinematics (all envs)."""
@@ -391,6 +460,24 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray):
+        """One policy step of every env: the action term's targets, the physics substeps,
+        then the reward and termination managers on the new state's batch.
+        Returns (batch, reward, per-term rewards, failed, truncated, per-term terminations)."""
+        target = self._joint_targets(action)
+        self._simulate(target)
+        self.frame += 1
+        self.steps += 1
+        b = self._measure()
+        total, per_term = self.reward_manager.compute(b)
+        exhausted = (self.frame >= self.ref_len[self.clip_id] - 1) | (self.steps >= self.max_steps)
+        signals = term_mod.EpisodeSignals(ref_exhausted=exhausted, outside_terrain=self._outside_terrain(b))
+        terms, failed, truncated = self.termination_manager.compute(b, signals)
+        self._falls_since_update += int(failed.sum())
+        self._steps_since_update += self.N
+        return b, total, per_term, failed, truncated, terms
+
+    def _joint_targets(self, action: np.ndarray) -> np.ndarray:
+        """(N, J) joint position targets of this step's action (clipped and kept as ``self.action``)."""
         cfg, info = self.cfg, self.info
         self.prev_action = self.action.copy()
         self.action = np.clip(np.asarray(action, float).reshape(self.N, self.J), -cfg.action_clip, cfg.action_clip)
@@ -404,18 +491,26 @@ class TrackingCore:
             base[:, self._ankle_idx] += self._balance_offsets()
             if len(self._posture_idx):
                 base[:, self._posture_idx] += self._posture_offsets()
-        target = base + info.action_scale * self.action
+        return base + info.action_scale * self.action
+
+    def _simulate(self, target: np.ndarray) -> None:
+        """The DECIMATION physics substeps of one policy step toward ``target`` (with the
+        action delay, pushes and hoist of the config), on the cpu or warp backend."""
         control = np.empty((self.N, DECIMATION, self.model.nu))
         # An action delay of one policy step applies the previous target first.
         delayed = self.delay > 0
         control[:] = target[:, None, :]
         control[delayed] = self.applied_target[delayed][:, None, :]
         self.applied_target = target
+        self._last_ctrl = control[:, -1].copy()
+        self._last_xfrc = None
         self._apply_pushes()
         spec = mujoco.mjtState.mjSTATE_CTRL
         if self.assist_active:
             spec = spec | mujoco.mjtState.mjSTATE_XFRC_APPLIED
-            control = np.concatenate([control, self._hoist_xfrc()[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
+            xfrc = self._hoist_xfrc()
+            self._last_xfrc = xfrc
+            control = np.concatenate([control, xfrc[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
         if self.physics is not None:
             nu = self.model.nu
             qpos, qvel = self.physics.step(self.state[:, self._qpos], self.state[:, self._qvel], control[:, 0, :nu],
@@ -427,29 +522,21 @@ class TrackingCore:
             self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=DECIMATION,
                                 skip_checks=True, state=self._state_out, sensordata=self._sens_out)
             self.state = self._state_out[:, -1].copy()
-        self.frame += 1
-        self.steps += 1
-        body = self._kinematics() if self._warp_poses is None else self._poses_from_warp(self._warp_poses)
+
+    def _measure(self) -> StepBatch:
+        """The batch of the state just simulated; the link poses become the next step's previous ones."""
+        if self._warp_poses is None:
+            body = self._kinematics(contacts=True)
+        else:   # device poses; the contacts from the host's collision pass on the same states
+            body = {**self._poses_from_warp(self._warp_poses),
+                    "contact_force": self._kinematics(contacts=True)["contact_force"]}
         self._warp_poses = None
         b = self._batch(body)
         if "com" in body:
             self.com_vel = (body["com"] - self.prev_body["com"]) / POLICY_DT
         for k, v in body.items():
             self.prev_body[k] = v
-        total, per_term = reward_terms.compute_rewards(b, self.reward_terms)
-        if self.cfg.only_positive_rewards:
-            # With the initial action std of 1, the action-rate penalty alone (~0.12 per
-            # step) outweighs the whole tracking reward (<= 0.1): a negative step reward
-            # makes falling early the best policy. legged_gym clips the sum at zero for
-            # exactly this; the terms are logged unclipped.
-            total = np.maximum(total, 0.0)
-        ref_len = self.ref_len[self.clip_id]
-        exhausted = (self.frame >= ref_len - 1) | (self.steps >= self.max_steps)
-        terms = term_mod.terminations(b, exhausted, self._outside_terrain(b), self.term_cfg)
-        failed, truncated = term_mod.any_termination(terms, self.term_cfg)
-        self._falls_since_update += int(failed.sum())
-        self._steps_since_update += self.N
-        return b, total, per_term, failed, truncated, terms
+        return b
 
     # ------------------------------------------------------------------ balance layer
     def _stack_reference_com(self):
@@ -536,7 +623,7 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ batch
     _REF_ARRAYS = ("body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w", "joint_pos", "joint_vel",
-                   "work", "safety", "knee", "support")
+                   "work", "safety", "knee", "hand_contact", "support")
 
     def _stack_references(self):
         """Every clip's arrays padded to the longest clip: (C, T_max, ...), gathered by fancy indexing."""
@@ -615,21 +702,12 @@ class TrackingCore:
             hand_gap=roof.signed_gap(body["palm"]),
             hand_mesh_min_gap=roof.signed_gap(hull_W).min(axis=-1),
             knee_contact_active=self._gather(ids, "knee"), knee_gap=roof.signed_gap(body["knee"]),
-            undesired_contact_force=self._undesired_contact(body, ids),
+            undesired_contact_force=body["contact_force"],
             sole_gap=roof.signed_gap(sole),
             height_scan=self._height_scan(qpos[:, info.free_qpos_adr:info.free_qpos_adr + 3],
                                           qpos[:, info.free_qpos_adr + 3:info.free_qpos_adr + 7]),
             dt=POLICY_DT,
         )
-
-    def _undesired_contact(self, body, ids) -> np.ndarray:
-        """Proxy of the contact force on links other than feet, hands and knees: a link origin
-        closer to the terrain than its collision radius counts 2 N (above the reward's 1 N
-        threshold) per link.
-        (The batched rollout returns states, not contacts; reading contacts would cost
-        a Python pass over every env's contact list each step.)"""
-        gaps = self.roof.signed_gap(body["pos"][:, self.info.undesired_link_index])
-        return (gaps < self.info.undesired_link_radius).sum(axis=1).astype(float) * 2.0
 
     def _height_scan(self, p_W, q_W):
         nx, ny = self.cfg.height_scan_shape
@@ -658,10 +736,18 @@ class TrackingCore:
         if self.obs_cfg.include_depth:
             src = self.prev_body["depth"] if env_ids is None else self.prev_body["depth"][env_ids]
             depth = src
-        out = obs_terms.compute_observations(b, history, self.obs_cfg, rng, depth=depth)
+        out = self.observation_manager.compute(b, history.frames, rng, depth)
         if push:
-            self.history.push(obs_terms.proprio(b))
+            self.history.push(obs_terms.proprio_frame(b))
         return out
+
+
+def _tracked(ref: TrackingReference) -> TrackingReference:
+    """``ref`` with the tracked links only (a full-body reference is cut down by name)."""
+    if not ref.has_task or ref.roof_spec is None:
+        raise ValueError(f"reference {ref.name or '(unnamed)'} has no task masks or roof: the env tracks a "
+                         "reference built with roofopt_rl.tasks.tracking.reference.build_reference")
+    return ref if ref.body_names == TRACKED_LINKS else ref.select_bodies(TRACKED_LINKS)
 
 
 def _check_backend_options(cfg: EnvConfig) -> None:
@@ -675,7 +761,7 @@ def _check_backend_options(cfg: EnvConfig) -> None:
 
 
 class _HistoryView:
-    """The history of a subset of envs, read-only (what compute_observations reads)."""
+    """The history of a subset of envs, read-only (what the observation manager reads)."""
 
     def __init__(self, history, env_ids):
         self.length, self.dim = history.length, history.dim
@@ -695,7 +781,7 @@ def g1_joint_names():
 class TrackingVecEnv(VecEnv):
     """SB3 VecEnv over :class:`TrackingCore`. Observation = [actor | critic-only]."""
 
-    def __init__(self, references: list[PolicyReference], num_envs: int, cfg: EnvConfig | None = None,
+    def __init__(self, references: list[TrackingReference], num_envs: int, cfg: EnvConfig | None = None,
                  seed: int = 0):
         self.core = TrackingCore(references, num_envs, cfg, seed)
         b = self.core._batch(body_now=None)
@@ -709,7 +795,7 @@ class TrackingVecEnv(VecEnv):
         self._actions = None
         # what a deployment needs to turn actor outputs into motor commands (ONNX metadata)
         si = self.core.scene_info
-        layout = obs_terms.observation_layout(self.core.obs_cfg, S=b.height_scan.shape[1])
+        layout = self.core.observation_manager.layout
         self.deploy_metadata = {
             "joint_names": list(g1_joint_names()), "action_scale": np.asarray(si.action_scale).tolist(),
             "default_joint_pos": np.asarray(si.default_joint_pos).tolist(), "kp": np.asarray(si.kp).tolist(),
@@ -803,7 +889,7 @@ class TrackingEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, reference: PolicyReference, cfg: EnvConfig | None = None, seed: int = 0):
+    def __init__(self, reference: TrackingReference, cfg: EnvConfig | None = None, seed: int = 0):
         cfg = replace(cfg or EnvConfig(), nthread=0)
         self.core = TrackingCore([reference], 1, cfg, seed)
         b = self.core._batch(body_now=None)
@@ -917,7 +1003,7 @@ def make_vec_env(config: dict, num_envs: int, seed: int):
 
     refs = [reference_from_entry(m) for m in config["motions"]]
     cfg = env_config_from_dict(config.get("env", {}), config.get("condition", "C"))
-    by_roof: dict[str, list[PolicyReference]] = {}
+    by_roof: dict[str, list[TrackingReference]] = {}
     for r in refs:
         by_roof.setdefault(repr(r.roof_spec), []).append(r)
     if len(by_roof) == 1:
