@@ -184,48 +184,30 @@ def evaluate_student(model, vecnorm, refs, env_cfg) -> list[dict]:
     rows = []
     for ref in refs:
         res = evaluate(policy_fn(model, vecnorm), ref, 1, cfg=env_cfg)
-        row = res["per_episode"][0]
-        rows.append({"clip": ref.name, "completed": bool(row["completed"]), "success": bool(row["success"]),
-                     "frames": int(row["frames"]), "of_frames": int(ref.num_frames),
-                     **{k: row.get(k) for k in ("e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm")}})
+        rows.append(_row(ref, res["per_episode"][0]))
     vecnorm.training = True
     return rows
 
 
 def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig()) -> list[dict]:
     """The teacher itself through the env's action space, deterministic, per clip."""
-    from dataclasses import replace
+    from roofopt_rl.learn.evaluation import rollout_policy, score_rollouts
 
-    from roofopt_rl.learn.evaluation import score_rollouts
-    from roofopt_rl.tasks.tracking.env import TrackingVecEnv
+    def teacher_for(env):
+        teacher = ExecutorTeacher(env.core, executor_cfg)
+        return lambda obs: teacher.actions()
 
     rows = []
     for ref in refs:
-        cfg = replace(env_cfg, evaluation=True, episode_s=ref.duration_s + 1.0)
-        env = TrackingVecEnv([ref], 1, cfg, 0)
-        env.reset()
-        teacher = ExecutorTeacher(env.core, executor_cfg)
-        core = env.core
-        traj, completed = [core.state[0, core._qpos].copy()], False
-        for _ in range(ref.num_frames):
-            _, _, done, infos = env.step(teacher.actions())
-            if done[0]:
-                completed = bool(infos[0].get("completed"))
-                break
-            traj.append(core.state[0, core._qpos].copy())
-        from roofopt import g1
-        from roofopt.motion import RobotMotion
-
-        q = np.array(traj)
-        fa, qa = core.info.free_qpos_adr, core.info.joint_qpos_adr
-        motion = RobotMotion(ref.fps, q[:, fa:fa + 3], q[:, fa + 3:fa + 7], q[:, qa], g1.robot_points().joint_names,
-                             {"roof": ref.roof_spec, "synthetic": ref.meta.get("synthetic", False)})
-        completed = completed or len(q) >= ref.num_frames
-        row = score_rollouts(ref, [motion], np.array([completed]))["per_episode"][0]
-        rows.append({"clip": ref.name, "completed": bool(row["completed"]), "success": bool(row["success"]),
-                     "frames": int(row["frames"]), "of_frames": int(ref.num_frames),
-                     **{k: row.get(k) for k in ("e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm")}})
+        res = score_rollouts(ref, *rollout_policy(None, ref, 1, env_cfg, policy_for_env=teacher_for))
+        rows.append(_row(ref, res["per_episode"][0]))
     return rows
+
+
+def _row(ref, row: dict) -> dict:
+    return {"clip": ref.name, "completed": bool(row["completed"]), "success": bool(row["success"]),
+            "frames": int(row["frames"]), "of_frames": int(ref.num_frames),
+            **{k: row.get(k) for k in ("e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm")}}
 
 
 def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,

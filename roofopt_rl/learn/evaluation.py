@@ -45,12 +45,15 @@ def reference_task_spec(ref: TrackingReference) -> TaskSpec:
 
 
 def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None,
-                   seed: int = 0, max_steps: int | None = None):
+                   seed: int = 0, max_steps: int | None = None, policy_for_env=None):
     """Run ``episodes`` deterministic episodes from frame 0; returns per episode the executed
-    RobotMotion and whether it completed the clip."""
+    RobotMotion and whether it completed the clip. ``policy_for_env(env) -> policy_fn``
+    instead of ``policy_fn``: a controller that reads the env's state, not its observation."""
     cfg = replace(cfg or EnvConfig(), evaluation=True, episode_s=ref.duration_s + 1.0)
     env = TrackingVecEnv([ref], episodes, cfg, seed)
     obs = env.reset()
+    if policy_for_env is not None:
+        policy_fn = policy_for_env(env)
     core = env.core
     fa, qa = core.info.free_qpos_adr, core.info.joint_qpos_adr
     T = max_steps or ref.num_frames
