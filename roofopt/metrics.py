@@ -163,6 +163,88 @@ def force_line_margins(motion: RobotMotion, spec: TaskSpec, smooth_s: float = 0.
     return out
 
 
+def centroidal_wrench(motion: RobotMotion, smooth_s: float = 0.3) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The net contact wrench the motion needs, from full rigid-body dynamics: CoM c (T, 3),
+    force f = m (a_c - g) (T, 3) and moment about the CoM tau = dL/dt (T, 3), and the mass.
+
+    This is the floating base's row of inverse dynamics (Newton-Euler for the whole body):
+    L is MuJoCo's centroidal angular momentum (``subtree_angmom`` of the pelvis' subtree)
+    with the joint and base velocities as central differences of the configurations. CoM
+    position, acceleration and dL/dt are Savitzky-Golay fits (cubic, ``smooth_s``) as in
+    :func:`force_line_margins`: differences of a 30 Hz capture are mostly its jitter."""
+    import mujoco
+    from scipy.signal import savgol_filter
+
+    kin = shared_kinematics()
+    model, data = kin.model, kin.data
+    q = motion.qpos()
+    T, dt = motion.num_frames, 1.0 / motion.fps
+    win = int(round(smooth_s * motion.fps)) | 1
+    if win < 5 or T < win:
+        raise ValueError(f"a smoothing window of {win} frames needs at least 5 frames and at most the "
+                         f"motion's {T}")
+    com, L = np.empty((T, 3)), np.empty((T, 3))
+    v = np.zeros(model.nv)
+    for t in range(T):
+        a, b = max(t - 1, 0), min(t + 1, T - 1)
+        mujoco.mj_differentiatePos(model, v, (b - a) * dt, q[a], q[b])
+        data.qpos[:], data.qvel[:] = q[t], v
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_comVel(model, data)
+        mujoco.mj_subtreeVel(model, data)
+        com[t], L[t] = data.subtree_com[1], data.subtree_angmom[1]
+    mass = float(model.body_subtreemass[1])
+    c = savgol_filter(com, win, 3, axis=0)
+    acc = savgol_filter(com, win, 3, deriv=2, delta=dt, axis=0)
+    tau = savgol_filter(L, win, 3, deriv=1, delta=dt, axis=0)
+    return c, mass * (acc - GRAVITY_W), tau, mass
+
+
+def support_contacts(motion: RobotMotion, roof, spec: TaskSpec) -> list[np.ndarray | None]:
+    """Per frame, the contact points (K, 3) of the support plan (None: nothing supports): the
+    sole points of the supporting feet, the knee patches while kneeling, and the palm centre
+    of a planned hand contact projected onto the surface under it."""
+    kin, pts = shared_kinematics(), g1.robot_points()
+    q = motion.qpos()
+    T = min(motion.num_frames, spec.num_frames)
+    by_body = {pts.foot_bodies[s]: pts.sole_points[pts.foot_bodies[s]] for s in ("left", "right")}
+    by_body |= {pts.knee_bodies[s]: pts.knee_patch_vertices[s] for s in ("left", "right")}
+    by_body |= {pts.hand_bodies[s]: pts.palm_centers[s][None] for s in ("left", "right")}
+    p_W = kin.points_W(q[:T], by_body)
+    contacts = []
+    for s in ("left", "right"):
+        contacts.append((p_W[pts.foot_bodies[s]], spec.support_mask(s)))
+        contacts.append((p_W[pts.knee_bodies[s]], spec.knee_mask(s)))
+        palm = p_W[pts.hand_bodies[s]]
+        contacts.append((roof.closest_point(palm.reshape(-1, 3)).reshape(palm.shape), spec.hand_contact_mask(s)))
+    out = []
+    for t in range(T):
+        on = [p[t] for p, mask in contacts if mask[t]]
+        out.append(np.concatenate(on) if on else None)
+    return out
+
+
+def cop_margins(motion: RobotMotion, roof, spec: TaskSpec, smooth_s: float = 0.3) -> np.ndarray:
+    """(T,) signed distance (m; positive inside) of the full-dynamics centre of pressure from the
+    edge of the support polygon, on the support's own plane (roofopt.balance): the net wrench
+    of :func:`centroidal_wrench`, angular momentum included, against the contacts of
+    :func:`support_contacts`. NaN where nothing supports, -inf where the motion needs a pull.
+    It ignores how the load splits between contacts, friction, torque limits and the
+    contact switches' impacts."""
+    from .balance import centre_of_pressure, support_plane
+
+    c, f, tau, _ = centroidal_wrench(motion, smooth_s)
+    out = np.full(motion.num_frames, np.nan)
+    for t, p in enumerate(support_contacts(motion, roof, spec)):
+        if p is None:
+            continue
+        plane = support_plane(p, roof.surface_normal(p[:, :2]))
+        s = centre_of_pressure(c[t], f[t], tau[t], plane)
+        out[t] = -np.inf if np.isnan(s).any() else -plane.signed_distance(s)
+    return out
+
+
 def tracked_link_positions(motion: RobotMotion, links=None) -> np.ndarray:
     """(T, L, 3) world positions of the tracked links."""
     kin = shared_kinematics()

@@ -80,12 +80,16 @@ class ClipKinematics:
     copy, two indexed adds and ``SetPositions`` (this runs ~10^4 times per solve).
     """
 
-    def __init__(self, motion: RobotMotion, n_W: np.ndarray, joints: tuple[str, ...]):
+    def __init__(self, motion: RobotMotion, root_axes_W: np.ndarray, joints: tuple[str, ...]):
         from pydrake.multibody.tree import JacobianWrtVariable
 
         self._wrt = JacobianWrtVariable.kV
         self.motion = motion
-        self.n_W = np.asarray(n_W, float)
+        # the root translates along these unit axes (R, 3): the roof normal alone (B, C), or
+        # the normal and the roof's two tangents (E: the pelvis may move over the stance foot)
+        self.root_axes_W = np.atleast_2d(np.asarray(root_axes_W, float))
+        self.nr = len(self.root_axes_W)
+        self.n_W = self.root_axes_W[0]
         self.drake = g1.DrakeG1()
         self.plant, self.context = self.drake.plant, self.drake.context
         self.world = self.plant.world_frame()
@@ -93,7 +97,7 @@ class ClipKinematics:
         self.joint_index = np.array([names.index(j) for j in joints])   # into the 29
         self.v_index = np.array([self.plant.GetJointByName(j).velocity_start() for j in joints])
         self.q_index = np.array([self.plant.GetJointByName(j).position_start() for j in joints])
-        self.nx = 1 + len(joints)
+        self.nx = self.nr + len(joints)
         self.q_raw = np.empty((motion.num_frames, self.plant.num_positions()))
         for t in range(motion.num_frames):
             self.drake.set_configuration(motion.root_pos[t], motion.root_quat[t], motion.joint_pos[t])
@@ -108,8 +112,8 @@ class ClipKinematics:
 
     def at(self, t: int, delta_t: np.ndarray):
         q = self.q_raw[t].copy()
-        q[4:7] += delta_t[0] * self.n_W          # Drake's floating base: [quat, xyz, joints]
-        q[self.q_index] += delta_t[1:]
+        q[4:7] += delta_t[:self.nr] @ self.root_axes_W   # Drake's floating base: [quat, xyz, joints]
+        q[self.q_index] += delta_t[self.nr:]
         self.plant.SetPositions(self.context, q)
 
     def points(self, body: str, p_B: np.ndarray, jacobian: bool = True):
@@ -121,9 +125,21 @@ class ClipKinematics:
         Jv = self.plant.CalcJacobianTranslationalVelocity(self.context, self._wrt, f, P, self.world, self.world)
         K = P.shape[1]
         J = np.empty((K, 3, self.nx))
-        J[:, :, 0] = self.n_W
-        J[:, :, 1:] = Jv[:, self.v_index].reshape(K, 3, -1)
+        J[:, :, :self.nr] = self.root_axes_W.T
+        J[:, :, self.nr:] = Jv[:, self.v_index].reshape(K, 3, -1)
         return p_W, J
+
+    def com(self, jacobian: bool = True):
+        """Whole-body CoM p_WC (3,) and d p_WC / d delta_t (3, nx) at the frame set by :meth:`at`."""
+        c = self.plant.CalcCenterOfMassPositionInWorld(self.context)
+        if not jacobian:
+            return c, None
+        Jv = self.plant.CalcJacobianCenterOfMassTranslationalVelocity(self.context, self._wrt, self.world,
+                                                                       self.world)
+        J = np.empty((3, self.nx))
+        J[:, :self.nr] = self.root_axes_W.T
+        J[:, self.nr:] = Jv[:, self.v_index]
+        return c, J
 
 
 # ----------------------------------------------------------------------------- frame terms
@@ -243,6 +259,111 @@ class MeshClearanceTerm(FrameTerm):
         return np.array([w * viol]), -w * (n @ J[0])[None]
 
 
+class DynamicsTerm:
+    """L_dyn: the CoM trajectory's centroidal moment pivot inside the support polygon on the
+    support's own plane, and its net contact force inside the friction cone (roofopt.balance).
+
+    A stencil term: frame t's residuals depend on the CoM at t-k, t and t+k through the
+    central-difference acceleration a_t = (c_{t+k} - 2 c_t + c_{t-k}) / (k dt)^2 (k: the
+    ``stride``), so its Gauss-Newton blocks couple frames up to 2k apart and the normal
+    matrix stays banded (half-bandwidth (2k + 1) nx - 1).
+    The contact force is f = m (a_t - g); its pivot s on the plane (p0, n) is
+
+        s = T'(c_t - p0) - T'f h / (n . f),   h = n . (c_t - p0),   T = (t_u, t_v)
+
+    and the residuals are two hinges (zero when met, squared by the least-squares form):
+    the polygon's most violated edge line plus ``margin_m`` (m), and |f_t| - mu f_n over
+    m g (dimensionless). Angular momentum is left out: the pose's rotational inertia is
+    what the refinement may change without moving the pivot. Frames with no support (flight)
+    and the clip's first and last k frames (no central difference) are off.
+
+    The CoM differenced is the refined one with the capture's jitter taken out: the raw
+    motion's CoM low-passed (``com_offset_W``: Savitzky-Golay, as the metrics smooth it)
+    plus what the refinement changes. A 30 Hz capture's jitter, differenced twice, moves
+    the pivot by ~30 cm (p90 on the synthetic nailgun clip); the executor low-passes its
+    reference before differencing too, so that jitter is not the refinement's to remove.
+    For the same reason k is more than one frame: at k = 1 a 1 mm frame-to-frame zig-zag of
+    the CoM moves the pivot by ~25 cm, a way to meet the term that the executor's low-pass
+    removes again. A change of least norm that meets a second-difference request oscillates,
+    so the term also prices the CoM change's frame-to-frame second difference
+    (``weight_com_acc``, per m^2): a sustained shift of the pivot costs a fifth of a 5 Hz
+    oscillation that shifts it as far.
+    """
+
+    name = "dyn"
+
+    def __init__(self, weight_cop: float, weight_friction: float, planes: list, mass_kg: float, dt_s: float,
+                 mu: float, margin_m: float, com_offset_W: np.ndarray | None = None, stride: int = 1,
+                 weight_com_acc: float = 0.0, com_raw_W: np.ndarray | None = None):
+        self.w_cop, self.w_fric, self.w_acc = np.sqrt(weight_cop), np.sqrt(weight_friction), np.sqrt(weight_com_acc)
+        self.planes, self.mass, self.mu, self.margin = planes, mass_kg, mu, margin_m
+        self.stride = int(stride)
+        self.dt = dt_s * self.stride             # the difference's step
+        T = len(planes)
+        # added to the CoM before differencing (T, 3): the raw motion's low-pass minus the raw motion
+        self.com_offset_W = np.zeros((T, 3)) if com_offset_W is None else np.asarray(com_offset_W, float)
+        self.active = np.array([p is not None for p in planes], bool)
+        k = self.stride
+        self.active[:k] = False
+        self.active[T - k:] = False
+        self.com_frames = np.zeros(T, bool)      # frames whose CoM a residual reads
+        for j in range(-k, k + 1):
+            self.com_frames[np.clip(np.flatnonzero(self.active) + j, 0, T - 1)] = True
+        # the CoM change's frame-to-frame acceleration is priced where all three frames are read
+        self.smooth_frames = np.flatnonzero(self.com_frames[:-2] & self.com_frames[1:-1] & self.com_frames[2:]) + 1
+        self.com0_W = (np.zeros((T, 3)) if com_raw_W is None else np.asarray(com_raw_W, float)) + self.com_offset_W
+
+    def smooth_residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
+        """Weighted second difference (3,) of the CoM change at t-1, t, t+1 (c_W, Jc as in
+        :meth:`residual`, at stride one), and its blocks (3, 3, nx)."""
+        dc = c_W - self.com0_W[t - 1:t + 2]
+        r = self.w_acc * (dc[2] - 2 * dc[1] + dc[0])
+        if Jc is None:
+            return r, None
+        return r, self.w_acc * np.array([1.0, -2.0, 1.0])[:, None, None] * Jc
+
+    def residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
+        """Weighted residuals (2,) from the CoM at t-k, t, t+k (3, 3), and with their Jacobians
+        (3, 3, nx) the blocks d r / d delta at those frames (3, 2, nx)."""
+        from .balance import GRAVITY_W
+
+        plane = self.planes[t]
+        n, T = plane.n_W, plane.R_WP[:, :2]
+        k = self.mass / self.dt ** 2
+        f = k * (c_W[2] - 2 * c_W[1] + c_W[0]) - self.mass * GRAVITY_W
+        fn = float(f @ n)
+        mg = self.mass * 9.81
+        r = np.zeros(2)
+        dr_dc = np.zeros((3, 2, 3))              # d r / d c_{t-k}, c_t, c_{t+k}
+        # pivot: only where the contacts push (a pull is the friction hinge's to report)
+        if fn > 0.1 * mg:
+            u = c_W[1] - plane.p0_W
+            h = float(n @ u)
+            Tf = T.T @ f
+            s = T.T @ u - Tf * h / fn
+            viol = plane.A @ s + plane.b + self.margin
+            i = int(np.argmax(viol))
+            if viol[i] > 0:
+                r[0] = self.w_cop * viol[i]
+                a = self.w_cop * plane.A[i]
+                ds_du = T.T - np.outer(Tf, n) / fn
+                ds_df = -h / fn * T.T + h * np.outer(Tf, n) / fn ** 2
+                g_f = a @ ds_df
+                dr_dc[0, 0] = k * g_f
+                dr_dc[1, 0] = a @ ds_du - 2 * k * g_f
+                dr_dc[2, 0] = k * g_f
+        f_t = f - fn * n
+        ft = float(np.linalg.norm(f_t))
+        excess = (ft - self.mu * fn) / mg
+        if excess > 0:
+            r[1] = self.w_fric * excess
+            g_f = self.w_fric / mg * ((f_t / ft if ft > 0 else np.zeros(3)) - self.mu * n)
+            dr_dc[0, 1], dr_dc[1, 1], dr_dc[2, 1] = k * g_f, -2 * k * g_f, k * g_f
+        if Jc is None:
+            return r, None
+        return r, np.einsum("kmi,kin->kmn", dr_dc, Jc)
+
+
 # ----------------------------------------------------------------------------- trajectory terms
 
 class TrajectoryTerm:
@@ -298,6 +419,9 @@ class RefineWeights:
     knee: float = 1e4
     work: float = 1e4
     mesh: float = 1e5
+    dyn_cop: float = 1e3           # per m^2 of the pivot outside the support polygon (variant E)
+    dyn_friction: float = 1e2      # per unit^2 of (|f_t| - mu f_n) / m g (variant E)
+    dyn_com_acc: float = 1e5       # per m^2 of the CoM change's frame-to-frame second difference (E)
     prior_root: float = 1.0        # per m^2 of dr_n
     prior_leg: float = 0.1         # per rad^2
     prior_waist: float = 10.0      # the waist moves the whole upper body: keep it
@@ -309,13 +433,20 @@ class RefineWeights:
 
 @dataclass
 class RefineConfig:
-    variant: str = "C"                      # "B" (support only) or "C" (support + work + mesh + knee)
+    variant: str = "C"                      # "B" (support only), "C" (support + work + mesh + knee), "E" (C + dyn)
     weights: RefineWeights = field(default_factory=RefineWeights)
     solver: str = "banded"                  # banded | osqp | clarabel | snopt | ipopt
     max_iterations: int = 30
     tolerance: float = 1e-3                 # relative cost decrease that ends the solve
     infeasible_tol_m: float = 0.01          # work / support gap error that counts as unmet
     mesh_candidates: int = 8
+    # variant E: the friction coefficient the executor plans its contact forces with (the
+    # simulated roof's is 1.0; roofopt_rl.control.executor.ExecutorConfig.mu) and the pivot's
+    # margin inside the support polygon
+    friction_mu: float = 0.6
+    cop_margin_m: float = 0.01
+    com_smooth_s: float = 0.3               # the raw CoM's low-pass window (roofopt.metrics uses the same)
+    dyn_stride: int = 3                     # frames between the CoM samples of an acceleration
 
 
 @dataclass
@@ -327,6 +458,20 @@ class RefineResult:
     seconds: float
     iterations: int
     solver: str
+
+
+@dataclass
+class FrameHessian:
+    """The frame terms' Gauss-Newton matrix: diagonal blocks (T, nx, nx), and where a stencil
+    term couples frames, ``off[d]``: the blocks H[t+d, t] (T-d, nx, nx)."""
+
+    diag: np.ndarray
+    off: dict = field(default_factory=dict)
+
+    @property
+    def reach(self) -> int:
+        """How many frames apart the frame terms couple variables (0: none)."""
+        return max(self.off, default=0)
 
 
 class RefinementProblem:
@@ -341,19 +486,23 @@ class RefinementProblem:
         # requests found unmeetable while building the program (recorded, not raised, with "record")
         self.unmet_setup: dict[str, np.ndarray] = {}
         w = cfg.weights
-        arms = tuple(j for h in (spec.task_hands if cfg.variant == "C" else ()) for j in arm_joints(h))
+        full = cfg.variant in ("C", "E")
+        arms = tuple(j for h in (spec.task_hands if full else ()) for j in arm_joints(h))
         self.joints = LEGS + WAIST + arms
-        self.n_W = roof.basis()[:, 2]
-        self.kin = ClipKinematics(motion, self.n_W, self.joints)
+        basis = roof.basis()
+        self.n_W = basis[:, 2]
+        root_axes = np.stack([basis[:, 2], basis[:, 0], basis[:, 1]]) if cfg.variant == "E" else self.n_W[None]
+        self.kin = ClipKinematics(motion, root_axes, self.joints)
+        self.nr = self.kin.nr
         self.T, self.nx = motion.num_frames, self.kin.nx
         pts = g1.robot_points()
 
         self.frame_terms: list[FrameTerm] = [self._foot_term(w.foot)]
-        if cfg.variant in ("B", "C"):
+        if cfg.variant in ("B", "C", "E"):
             for side in ("left", "right"):
                 if spec.knee_mask(side).any():
                     self.frame_terms.append(self._knee_term(side, w.knee))
-        if cfg.variant == "C":
+        if full:
             for h in spec.task_hands:
                 if spec.work_mask.any():
                     self.frame_terms.append(self._work_term(h, w.work))
@@ -371,8 +520,11 @@ class RefinementProblem:
                     f"mesh_{side}_knee", w.mesh, pts.knee_bodies[side], pts.knee_hull_vertices[side], roof,
                     spec.config.mesh_margin_m, outside_contact, cfg.mesh_candidates))
         self.frame_terms = [ft for ft in self.frame_terms if ft.active.any()]
+        self.dyn_term = self._dynamics_term() if cfg.variant == "E" else None
+        if self.dyn_term is not None and not self.dyn_term.active.any():
+            self.dyn_term = None
 
-        prior = np.array([w.prior_root] + [w.prior_leg if j in LEGS else w.prior_waist if j in WAIST else w.prior_arm
+        prior = np.array([w.prior_root] * self.nr + [w.prior_leg if j in LEGS else w.prior_waist if j in WAIST else w.prior_arm
                                            for j in self.joints])
         self.traj_terms: list[TrajectoryTerm] = [PriorTerm(prior, w.first_frame), SmoothnessTerm(w.vel, w.acc)]
         self.traj_A = {tt.name: tt.matrix(self.T, self.nx).tocsr() for tt in self.traj_terms}
@@ -381,8 +533,8 @@ class RefinementProblem:
 
         lo, hi = g1.joint_limits()
         q = motion.joint_pos[:, self.kin.joint_index]
-        self.x_lo = np.concatenate([np.full((self.T, 1), -np.inf), lo[self.kin.joint_index] - q], axis=1)
-        self.x_hi = np.concatenate([np.full((self.T, 1), np.inf), hi[self.kin.joint_index] - q], axis=1)
+        self.x_lo = np.concatenate([np.full((self.T, self.nr), -np.inf), lo[self.kin.joint_index] - q], axis=1)
+        self.x_hi = np.concatenate([np.full((self.T, self.nr), np.inf), hi[self.kin.joint_index] - q], axis=1)
         # a raw motion slightly outside a limit: allow its own value, never further out
         self.x_lo = np.minimum(self.x_lo, 0.0)
         self.x_hi = np.maximum(self.x_hi, 0.0)
@@ -470,15 +622,52 @@ class RefinementProblem:
         targets[frames] = q + self.spec.config.knee_contact_margin_m * self.roof.surface_normal(q[:, :2])
         return PointTargetTerm(f"knee_{side}", weight, body, c, targets, mask)
 
+    def _dynamics_term(self) -> DynamicsTerm:
+        """The support of every frame as the refinement plans it: the anchored sole points of
+        the supporting feet, the knee and hand contact targets, on their surfaces' plane."""
+        from .balance import support_plane
+
+        contacts = [(ft.anchors[f], ft.active_by_foot[f]) for ft in self.frame_terms
+                    if isinstance(ft, FootAnchorTerm) for f in ft.active_by_foot]
+        contacts += [(ft.targets_W[:, None], ft.active) for ft in self.frame_terms
+                     if isinstance(ft, PointTargetTerm) and ft.name.startswith(("knee_", "hand_contact_"))]
+        planes = []
+        for t in range(self.T):
+            p = [pts[t] for pts, on in contacts if on[t]]
+            if not p:
+                planes.append(None)
+                continue
+            p = np.concatenate(p)
+            planes.append(support_plane(p, self.roof.surface_normal(p[:, :2])))
+        from scipy.signal import savgol_filter
+
+        mass = float(self.kin.plant.CalcTotalMass(self.kin.context))
+        c_raw = np.empty((self.T, 3))
+        for t in range(self.T):
+            self.kin.at(t, np.zeros(self.nx))
+            c_raw[t] = self.kin.com(jacobian=False)[0]
+        win = int(round(self.cfg.com_smooth_s * self.motion.fps)) | 1
+        offset = savgol_filter(c_raw, win, 3, axis=0) - c_raw if self.T >= win > 3 else None
+        w = self.cfg.weights
+        return DynamicsTerm(w.dyn_cop, w.dyn_friction, planes, mass, 1.0 / self.motion.fps,
+                            self.cfg.friction_mu, self.cfg.cop_margin_m, offset, self.cfg.dyn_stride,
+                            w.dyn_com_acc, c_raw)
+
     # -- evaluation
     def frame_residuals(self, x: np.ndarray, jacobian: bool = True):
         """Per frame: list of (term name, r, J).
 
         One pass over the frames evaluates the kinematic terms and records the poses
-        of the mesh terms' bodies; the mesh terms then find their lowest vertices in a
-        batch, and a second pass visits only the frames where a mesh term bites.
+        of the mesh terms' bodies (and the CoM where the dynamics term reads it); the mesh
+        terms then find their lowest vertices in a batch, and a second pass visits only the
+        frames where a mesh term bites. The dynamics term's residuals, which span three
+        frames, are in :attr:`stencil` after the call: (name, frames (3,), r, J (3, m, nx) or None).
         """
         out = [[] for _ in range(self.T)]
+        dyn = self.dyn_term
+        com_on = dyn.com_frames if dyn is not None else np.zeros(self.T, bool)
+        c_W = np.zeros((self.T, 3))
+        Jc = np.zeros((self.T, 3, self.nx)) if jacobian and dyn is not None else None
         mesh = [ft for ft in self.frame_terms if isinstance(ft, MeshClearanceTerm)]
         other = [ft for ft in self.frame_terms if not isinstance(ft, MeshClearanceTerm)]
         other_on = np.stack([ft.active for ft in other]) if other else np.zeros((0, self.T), bool)
@@ -490,16 +679,33 @@ class RefinementProblem:
         slot[pose_frames] = np.arange(len(pose_frames))
         R = {b: np.empty((len(pose_frames), 3, 3)) for b in bodies}
         p = {b: np.empty((len(pose_frames), 3)) for b in bodies}
-        for t in np.flatnonzero(other_on.any(axis=0) | mesh_on.any(axis=0)):
+        for t in np.flatnonzero(other_on.any(axis=0) | mesh_on.any(axis=0) | com_on):
             self.kin.at(t, x[t])
             for k, ft in enumerate(other):
                 if other_on[k, t]:
                     r, J = ft.residual(t, self.kin, jacobian)
                     out[t].append((ft.name, r, J))
+            if com_on[t]:
+                c, J = self.kin.com(jacobian)
+                c_W[t] = c + dyn.com_offset_W[t]
+                if jacobian:
+                    Jc[t] = J
             if slot[t] >= 0:
                 for b in bodies:
                     X = self.kin.plant.EvalBodyPoseInWorld(self.kin.context, handles[b])
                     R[b][slot[t]], p[b][slot[t]] = X.rotation().matrix(), X.translation()
+        self.stencil = []
+        if dyn is not None:
+            for t in np.flatnonzero(dyn.active):
+                st = [t - dyn.stride, t, t + dyn.stride]
+                r, J = dyn.residual(t, c_W[st], Jc[st] if jacobian else None)
+                if r.any():
+                    self.stencil.append(("dyn", st, r, J))
+            if dyn.w_acc > 0:
+                for t in dyn.smooth_frames:
+                    st = [t - 1, t, t + 1]
+                    r, J = dyn.smooth_residual(t, c_W[st], Jc[st] if jacobian else None)
+                    self.stencil.append(("dyn_com_acc", st, r, J))
         if not mesh:
             return out
         for ft in mesh:
@@ -520,6 +726,10 @@ class RefinementProblem:
         for items in fr:
             for name, r, _ in items:
                 terms[name] = terms.get(name, 0.0) + float(r @ r)
+        if self.dyn_term is not None:
+            terms["dyn_cop"] = sum(float(r[0] ** 2) for n, _, r, _ in self.stencil if n == "dyn")
+            terms["dyn_friction"] = sum(float(r[1] ** 2) for n, _, r, _ in self.stencil if n == "dyn")
+            terms["dyn_com_acc"] = sum(float(r @ r) for n, _, r, _ in self.stencil if n == "dyn_com_acc")
         xf = x.ravel()
         for name, A in self.traj_A.items():
             r = A @ xf
@@ -527,10 +737,16 @@ class RefinementProblem:
         total = sum(terms.values())
         return (total, terms) if per_term else total
 
-    def hessian_vector(self, blocks: np.ndarray, d: np.ndarray) -> np.ndarray:
-        """H d for the Gauss-Newton H = blockdiag(blocks) + H_traj."""
+    def hessian_vector(self, H: "FrameHessian", d: np.ndarray) -> np.ndarray:
+        """H d for the Gauss-Newton H = frame blocks + H_traj."""
         T, nx = self.T, self.nx
-        return np.einsum("tij,tj->ti", blocks, d.reshape(T, nx)).ravel() + self.H_traj @ d
+        D = d.reshape(T, nx)
+        y = np.einsum("tij,tj->ti", H.diag, D)
+        for k, B in H.off.items():     # H[t+k, t] and its transpose
+            if len(B):
+                y[k:] += np.einsum("tij,tj->ti", B, D[:-k])
+                y[:-k] += np.einsum("tji,tj->ti", B, D[k:])
+        return y.ravel() + self.H_traj @ d
 
     def normal_equations(self, x: np.ndarray):
         """Gauss-Newton H (as per-frame blocks + constant trajectory part), gradient g, cost."""
@@ -547,19 +763,33 @@ class RefinementProblem:
             blocks[t] = J.T @ J
             g[t * nx:(t + 1) * nx] = J.T @ r
             cost += float(r @ r)
+        off = {}
+        if self.dyn_term is not None:
+            gv = g.reshape(T, nx)
+            for _, frames, r, J in self.stencil:          # J: (3, m, nx) for the three frames
+                cost += float(r @ r)
+                for a, ta in enumerate(frames):
+                    gv[ta] += J[a].T @ r
+                    blocks[ta] += J[a].T @ J[a]
+                    for b in range(a):                 # frames ascend: ta > tb
+                        tb = frames[b]
+                        B = off.get(ta - tb)
+                        if B is None:
+                            B = off[ta - tb] = np.zeros((T - (ta - tb), nx, nx))
+                        B[tb] += J[a].T @ J[b]
         xf = x.ravel()
         Hx = self.H_traj @ xf
         g += Hx
         cost += float(xf @ Hx)
-        return blocks, g, cost
+        return FrameHessian(blocks, off), g, cost
 
     def apply(self, x: np.ndarray) -> RobotMotion:
         m = self.motion
         joint_pos = m.joint_pos.copy()
-        joint_pos[:, self.kin.joint_index] += x[:, 1:]
+        joint_pos[:, self.kin.joint_index] += x[:, self.nr:]
         lo, hi = g1.joint_limits()
         joint_pos = np.clip(joint_pos, np.minimum(lo, m.joint_pos), np.maximum(hi, m.joint_pos))
-        return m.replace(root_pos=m.root_pos + x[:, :1] * self.n_W, joint_pos=joint_pos)
+        return m.replace(root_pos=m.root_pos + x[:, :self.nr] @ self.kin.root_axes_W, joint_pos=joint_pos)
 
 
 # ----------------------------------------------------------------------------- banded step
@@ -567,11 +797,12 @@ class RefinementProblem:
 class BandedSystem:
     """Symmetric banded normal matrix (LAPACK lower storage) of the stacked program."""
 
-    def __init__(self, H_traj: sp.csr_matrix, T: int, nx: int):
+    def __init__(self, H_traj: sp.csr_matrix, T: int, nx: int, reach: int = 0):
         self.T, self.nx, self.n = T, nx, T * nx
         # Frame terms fill nx x nx diagonal blocks; trajectory terms couple a variable
-        # with itself one and two frames away. So the half-bandwidth is 2 nx, not 3 nx - 1.
-        self.bw = 2 * nx
+        # with itself one and two frames away. So the half-bandwidth is 2 nx, not 3 nx - 1,
+        # unless a stencil term (dynamics) fills whole blocks up to ``reach`` frames apart.
+        self.bw = max(2 * nx, (reach + 1) * nx - 1)
         coo = sp.tril(H_traj).tocoo()
         if len(coo.row) and (coo.row - coo.col).max() > self.bw:
             raise ValueError("trajectory terms couple variables further than two frames apart")
@@ -581,11 +812,24 @@ class BandedSystem:
         self._blk = (ii, jj)
         self._rows = (ii - jj)[None, :]
         self._cols = (np.arange(T)[:, None] * nx + jj[None, :])
+        a, b = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")   # full off-diagonal blocks
+        self._off = (a.ravel(), b.ravel())
 
-    def assemble(self, blocks: np.ndarray, mu: float) -> np.ndarray:
+    def assemble(self, H, mu: float) -> np.ndarray:
+        """Lower band storage of H_traj + H (a FrameHessian, or its diagonal blocks) + mu I."""
+        blocks = H.diag if isinstance(H, FrameHessian) else H
         ab = self.base.copy()
         ii, jj = self._blk
         ab[self._rows.repeat(self.T, 0), self._cols] += blocks[:, ii, jj]
+        if isinstance(H, FrameHessian) and H.off:
+            if self.bw < (H.reach + 1) * self.nx - 1:
+                raise ValueError(f"the frame terms couple frames {H.reach} apart: build the system with that reach")
+            a, b = self._off
+            nx = self.nx
+            for k, off in H.off.items():
+                if len(off):
+                    cols = np.arange(len(off))[:, None] * nx + b[None, :]
+                    ab[np.broadcast_to(k * nx + a - b, cols.shape), cols] += off[:, a, b]
         ab[0] += mu
         return ab
 
@@ -657,7 +901,7 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
     x = np.zeros((T, nx))
     blocks, g, cost = problem.normal_equations(x)
     history = [cost]
-    diag_max = max(float(np.einsum("tii->", blocks) / max(1, T * nx)), 1.0)
+    diag_max = max(float(np.einsum("tii->", blocks.diag) / max(1, T * nx)), 1.0)
     mu, nu = 1e-4 * diag_max, 2.0
     it = 0
     for it in range(1, cfg.max_iterations + 1):
@@ -685,7 +929,8 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
 
 
 def _solve_banded(problem: RefinementProblem, cfg: RefineConfig):
-    system = BandedSystem(problem.H_traj, problem.T, problem.nx)
+    reach = 2 * problem.dyn_term.stride if problem.dyn_term is not None else 0
+    system = BandedSystem(problem.H_traj, problem.T, problem.nx, reach=reach)
     active = {"set": None}
 
     def step(blocks, g, mu, lo, hi):
@@ -727,9 +972,9 @@ def _solve_qp_steps(problem: RefinementProblem, cfg: RefineConfig):
         for k, v in (("eps_abs", 1e-7), ("eps_rel", 1e-7), ("max_iter", 100000)):
             opts.SetOption(solver.solver_id(), k, v)
 
-    def step(blocks, g, mu, lo, hi):
+    def step(H, g, mu, lo, hi):
         for t in range(T):
-            frame_costs[t].evaluator().UpdateCoefficients(blocks[t] + mu * np.eye(nx), g[t * nx:(t + 1) * nx])
+            frame_costs[t].evaluator().UpdateCoefficients(H.diag[t] + mu * np.eye(nx), g[t * nx:(t + 1) * nx])
         bbox.evaluator().UpdateLowerBound(np.maximum(lo, -1e20))
         bbox.evaluator().UpdateUpperBound(np.minimum(hi, 1e20))
         res = solver.Solve(prog, None, opts)
@@ -830,7 +1075,8 @@ def feasibility_violations(problem: RefinementProblem, refined: RobotMotion) -> 
 
 def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | None = None,
            check: bool = True, on_infeasible: str = "raise") -> RefineResult:
-    """Refine a registered motion (variant B or C of the paper).
+    """Refine a registered motion: variant B or C of the paper, or E (ours: C with the
+    dynamics term and the root free to move in the roof plane).
 
     A request the G1 cannot meet (reach, joint limits: e.g. a human's double support
     across a height step too tall for the robot's legs) raises RefinementInfeasible
@@ -843,10 +1089,13 @@ def refine(motion: RobotMotion, roof: Roof, spec: TaskSpec, cfg: RefineConfig | 
     if on_infeasible not in ("raise", "record"):
         raise ValueError(f"on_infeasible must be 'raise' or 'record', got {on_infeasible!r}")
     cfg = cfg or RefineConfig()
-    if cfg.variant not in ("B", "C"):
-        raise ValueError(f"refine() builds variants B and C; got {cfg.variant!r} (A and M: see variants())")
+    if cfg.variant not in ("B", "C", "E"):
+        raise ValueError(f"refine() builds variants B, C and E; got {cfg.variant!r} (A and M: see variants())")
     if cfg.solver not in SOLVERS:
         raise ValueError(f"unknown solver {cfg.solver!r}; one of {sorted(SOLVERS)}")
+    if cfg.variant == "E" and cfg.solver in ("osqp", "clarabel"):
+        raise ValueError(f"variant E's dynamics term couples neighbouring frames, which the {cfg.solver} step "
+                         "programs (per-frame blocks) do not pose; use banded, snopt or ipopt")
     t0 = time.perf_counter()
     problem = RefinementProblem(motion, roof, spec, cfg, on_infeasible=on_infeasible)
     x, history, iters = SOLVERS[cfg.solver](problem, cfg)
@@ -903,11 +1152,15 @@ def uniform_offset(motion: RobotMotion, roof: Roof, spec: TaskSpec) -> RobotMoti
 
 
 def variants(motion: RobotMotion, roof: Roof, spec: TaskSpec, solver: str = "banded",
-             check: bool = True, on_infeasible: str = "raise") -> dict[str, RobotMotion]:
-    """The reference-level ablation: A (registered raw), M, B, C."""
+             check: bool = True, on_infeasible: str = "raise", dynamic: bool = False) -> dict[str, RobotMotion]:
+    """The reference-level ablation: A (registered raw), M, B, C (the paper's), and with
+    ``dynamic`` E (ours, not the paper's: C plus the dynamic-consistency term)."""
     a = motion.replace()
     a.meta["stage"] = "refined_A"
     kw = dict(check=check, on_infeasible=on_infeasible)
-    return {"A": a, "M": uniform_offset(motion, roof, spec),
-            "B": refine(motion, roof, spec, RefineConfig(variant="B", solver=solver), **kw).motion,
-            "C": refine(motion, roof, spec, RefineConfig(variant="C", solver=solver), **kw).motion}
+    out = {"A": a, "M": uniform_offset(motion, roof, spec),
+           "B": refine(motion, roof, spec, RefineConfig(variant="B", solver=solver), **kw).motion,
+           "C": refine(motion, roof, spec, RefineConfig(variant="C", solver=solver), **kw).motion}
+    if dynamic:
+        out["E"] = refine(motion, roof, spec, RefineConfig(variant="E", solver=solver), **kw).motion
+    return out

@@ -1,0 +1,120 @@
+"""The centre of pressure (roofopt.balance), the refinement's dynamics term against
+finite differences, and its banded normal matrix against a dense one."""
+
+import numpy as np
+import pytest
+
+from roofopt.balance import centre_of_pressure, friction_ratio, net_contact_force, support_plane
+from roofopt.refinement import BandedSystem, DynamicsTerm, FrameHessian, PriorTerm
+
+SQUARE = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]])
+UP = np.tile([0.0, 0.0, 1.0], (4, 1))
+
+
+def test_point_mass_accelerating_horizontally_has_its_zmp_behind_by_height_over_g():
+    plane = support_plane(SQUARE, UP)
+    c, a, z = np.array([0.02, -0.01, 0.8]), np.array([1.5, -0.5, 0.0]), 0.8
+    s = centre_of_pressure(c, net_contact_force(30.0, a), np.zeros(3), plane)
+    p_W = plane.p0_W + plane.R_WP[:, :2] @ s
+    np.testing.assert_allclose(p_W[:2], c[:2] - z / 9.81 * a[:2], atol=1e-12)
+    # inside the square the signed distance is minus the nearest edge's distance
+    static = centre_of_pressure(c, net_contact_force(30.0, np.zeros(3)), np.zeros(3), plane)
+    assert plane.signed_distance(static) == pytest.approx(-(0.1 - 0.02))
+
+
+def test_pivot_on_a_pitched_plane_and_the_angular_momentum_rate():
+    pitch = np.deg2rad(17.0)
+    n = np.array([-np.sin(pitch), 0.0, np.cos(pitch)])
+    on_roof = SQUARE + SQUARE[:, :1] * [0.0, 0.0, np.tan(pitch)]      # z = x tan(pitch): normal n
+    plane = support_plane(on_roof, np.tile(n, (4, 1)))
+    np.testing.assert_allclose(plane.n_W, n)
+    # static CoM: the pivot is where the vertical line through the CoM meets the pitched plane
+    c = plane.p0_W + 0.7 * n
+    s = centre_of_pressure(c, net_contact_force(30.0, np.zeros(3)), np.zeros(3), plane)
+    p = plane.p0_W + plane.R_WP[:, :2] @ s
+    assert np.linalg.norm(np.cross(p - c, [0, 0, 1])) < 1e-12
+    assert abs((p - plane.p0_W) @ n) < 1e-12
+    # a moment about the CoM moves the pivot by tau x n / f_n along the plane
+    f = net_contact_force(30.0, np.zeros(3))
+    tau = np.array([0.0, 3.0, 0.0])
+    s2 = centre_of_pressure(c, f, tau, plane)
+    np.testing.assert_allclose(plane.R_WP[:, :2] @ (s2 - s), np.cross(n, tau) / (f @ n), atol=1e-12)
+    assert friction_ratio(f, n) == pytest.approx(np.tan(pitch))
+
+
+def planes_for(T):
+    return [support_plane(SQUARE, UP) for _ in range(T)]
+
+
+def test_dynamics_term_hinges_and_its_jacobian_matches_finite_differences():
+    term = DynamicsTerm(1e3, 1e2, planes_for(7), 30.0, 1 / 30, 0.6, 0.01, stride=2)
+    assert term.active.tolist() == [False, False, True, True, True, False, False]
+    rng = np.random.default_rng(1)
+    nx = 4
+    Jc = rng.normal(size=(3, 3, nx))
+    # a CoM 0.85 m up, 5 cm beyond the +x edge, accelerating sideways hard enough to slide
+    c0 = np.array([[0.15, 0.0, 0.85]] * 3) + np.array([[0, -0.02, 0], [0, 0, 0], [0, -0.02, 0]])
+    r, J = term.residual(3, c0, Jc)
+    a = (c0[2] - 2 * c0[1] + c0[0]) / (2 / 30) ** 2          # (0, -9, 0) m/s^2
+    zmp = c0[1, :2] - 0.85 / 9.81 * a[:2]
+    assert r[0] == pytest.approx(np.sqrt(1e3) * (np.abs(zmp).max() - 0.1 + 0.01))
+    f = 30.0 * (a + [0, 0, 9.81])
+    assert r[1] == pytest.approx(np.sqrt(1e2) * (np.linalg.norm(f[:2]) - 0.6 * f[2]) / (30 * 9.81))
+    assert r[1] > 0
+    eps = 1e-6
+    for k in range(3):
+        for i in range(nx):
+            dx = np.zeros(nx)
+            dx[i] = eps
+            cp, cm = c0.copy(), c0.copy()
+            cp[k] += Jc[k] @ dx
+            cm[k] -= Jc[k] @ dx
+            fd = (term.residual(3, cp)[0] - term.residual(3, cm)[0]) / (2 * eps)
+            np.testing.assert_allclose(fd, J[k][:, i], rtol=1e-5, atol=1e-6)
+    # inside the polygon with margin to spare and no sliding: nothing to report
+    r_in, J_in = term.residual(3, np.array([[0.0, 0.0, 0.85]] * 3), Jc)
+    assert not r_in.any() and not J_in.any()
+
+
+def test_term_is_off_where_nothing_supports():
+    planes = planes_for(9)
+    planes[4] = None
+    term = DynamicsTerm(1.0, 1.0, planes, 30.0, 1 / 30, 0.6, 0.01, stride=1)
+    assert term.active.tolist() == [False, True, True, True, False, True, True, True, False]
+
+
+def test_banded_assembly_with_stencil_blocks_matches_the_dense_matrix():
+    T, nx, reach = 9, 3, 4
+    rng = np.random.default_rng(2)
+    H_traj = (lambda A: (A.T @ A).tocsr())(PriorTerm(np.ones(nx)).matrix(T, nx))
+    system = BandedSystem(H_traj, T, nx, reach=reach)
+    diag = np.stack([(lambda M: M.T @ M)(rng.normal(size=(3, nx))) for _ in range(T)])
+    off = {d: rng.normal(size=(T - d, nx, nx)) for d in (2, 4)}
+    H = FrameHessian(diag, off)
+    dense = H_traj.toarray()
+    for t in range(T):
+        dense[t * nx:(t + 1) * nx, t * nx:(t + 1) * nx] += diag[t]
+    for d, B in off.items():
+        for t in range(T - d):
+            dense[(t + d) * nx:(t + d + 1) * nx, t * nx:(t + 1) * nx] += B[t]
+            dense[t * nx:(t + 1) * nx, (t + d) * nx:(t + d + 1) * nx] += B[t].T
+    v = rng.normal(size=T * nx)
+    np.testing.assert_allclose(system.matvec(system.assemble(H, 0.0), v), dense @ v, atol=1e-12)
+    with pytest.raises(ValueError, match="couple frames 4 apart"):
+        BandedSystem(H_traj, T, nx, reach=2).assemble(H, 0.0)
+
+
+def test_full_dynamics_wrench_of_a_gliding_pose_is_its_weight():
+    """A fixed pose translating at constant velocity: no acceleration, no angular momentum."""
+    from test_refinement_terms import default_pose_motion
+
+    from roofopt.kinematics import shared_kinematics
+    from roofopt.metrics import centroidal_wrench
+
+    m = default_pose_motion(T=15)
+    m = m.replace(root_pos=m.root_pos + np.arange(15)[:, None] * [0.01, 0.005, 0.0])
+    c, f, tau, mass = centroidal_wrench(m)
+    assert mass == pytest.approx(float(shared_kinematics().model.body_mass.sum()))
+    np.testing.assert_allclose(f, np.tile([0.0, 0.0, 9.81 * mass], (15, 1)), atol=1e-8)
+    np.testing.assert_allclose(tau, 0.0, atol=1e-9)
+    np.testing.assert_allclose(c, shared_kinematics().com_W(m.qpos()), atol=1e-9)
