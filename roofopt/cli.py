@@ -61,21 +61,22 @@ def ablation_markdown(table: dict, header: str) -> str:
 
 
 def _write_grounding(outs_dir: Path, stem: str, motion, annotation: dict, solver: str, html: bool, prog,
-                     on_infeasible: str = "raise") -> dict:
-    """Variants A/M/B/C, their 50 Hz BeyondMimic files, task spec, metrics table, plots and
-    (optionally) the HTML view."""
+                     on_infeasible: str = "raise", dynamic: bool = False) -> dict:
+    """Variants A/M/B/C (and with ``dynamic`` E), their 50 Hz BeyondMimic files, task spec,
+    metrics table, plots and (optionally) the HTML view."""
     from . import inspection
     from .kinematics import to_tracking_reference
     from .pipeline import ground_clip, roof_of
 
     prog("refine", 0, 1)
-    refs, spec, table = ground_clip(motion, annotation, solver=solver, on_infeasible=on_infeasible)
+    refs, spec, table = ground_clip(motion, annotation, solver=solver, on_infeasible=on_infeasible,
+                                    dynamic=dynamic)
     prog("refine", 1, 1)
     roof = roof_of(motion)
     paths = {"task_spec": str(spec.save(artifact_path(outs_dir, stem, "taskspec")))}
     for name, m in refs.items():
         paths[f"reference_{name}"] = str(m.save(reference_path(outs_dir, stem, name)))
-    for name in BEYONDMIMIC_VARIANTS:
+    for name in BEYONDMIMIC_VARIANTS + (("E",) if "E" in refs else ()):
         ref50 = to_tracking_reference(refs[name], fps=50.0)
         ref50.meta["variant"] = name
         paths[f"beyondmimic50_{name}"] = str(ref50.save(beyondmimic_path(outs_dir, stem, name)))
@@ -156,7 +157,7 @@ def _cmd_refine(args) -> int:
     stem = stem_of(path)
     prog = _Progress(not args.json)
     res = _write_grounding(Path(args.out), stem, motion, ann, args.solver, args.html, prog,
-                           "record" if args.allow_infeasible else "raise")
+                           "record" if args.allow_infeasible else "raise", dynamic=args.dynamic)
     prog.close()
     if args.json:
         print(json.dumps(res))
@@ -333,6 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--html", action="store_true", help="also write the Meshcat HTML view of C against A")
     rf.add_argument("--allow-infeasible", action="store_true",
                     help="keep best-effort B/C where the G1 cannot meet a request; the table lists the unmet ones")
+    rf.add_argument("--dynamic", action="store_true",
+                    help="also variant E (ours, not the paper's): C plus the dynamic-consistency term")
     rf.add_argument("--json", action="store_true")
     rf.set_defaults(func=_cmd_refine)
 

@@ -235,8 +235,9 @@ def roof_of(motion: RobotMotion) -> Roof:
 
 
 def ground_clip(motion: RobotMotion, annotation: dict, solver: str = "banded", source: str = "annotation",
-                on_infeasible: str = "raise"):
-    """Variants A/M/B/C of a registered motion, its task spec, and each variant's metrics.
+                on_infeasible: str = "raise", dynamic: bool = False):
+    """Variants A/M/B/C (with ``dynamic`` also E, ours) of a registered motion, its task spec,
+    and each variant's metrics.
 
     ``on_infeasible="record"``: keep best-effort B/C where the robot cannot meet a request
     (their metrics row lists the unmet requests under "infeasible") instead of raising."""
@@ -245,7 +246,7 @@ def ground_clip(motion: RobotMotion, annotation: dict, solver: str = "banded", s
 
     roof = roof_of(motion)
     spec = task_spec_for(motion, roof, annotation, source=source)
-    refs = make_variants(motion, roof, spec, solver=solver, on_infeasible=on_infeasible)
+    refs = make_variants(motion, roof, spec, solver=solver, on_infeasible=on_infeasible, dynamic=dynamic)
     table = {}
     for name, m in refs.items():
         row = task_metrics(m, roof, spec)

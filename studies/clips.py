@@ -35,6 +35,17 @@ def _refined(log: Path, out: Path, variant: str) -> Clip:
         for v, p in paths.items():
             refs[v].save(p)
         task_spec.save(spec)
+    if variant == "E":
+        # ours, not the paper's: refined on its own so that the A/M/B/C cache stays as it was
+        paths["E"] = reference_path(out, name, "E")
+        if not paths["E"].exists():
+            from roofopt.pipeline import roof_of
+            from roofopt.refinement import RefineConfig, refine
+            from roofopt.semantics import TaskSpec
+
+            registered = RobotMotion.load(run_clip(log, out / name)[0].registered)
+            refine(registered, roof_of(registered), TaskSpec.load(spec), RefineConfig(variant="E"),
+                   on_infeasible="record").motion.save(paths["E"])
     return Clip(name=f"{name}" if variant == "C" else f"{name}_{variant}", motion=str(paths[variant]), spec=str(spec))
 
 

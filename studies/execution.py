@@ -3,7 +3,7 @@
 Two tables, both on SYNTHETIC demonstrations (numbers are ours, not the paper's):
 
 - ``tasks``: the five tasks of the task collection (nailgun, hammering, pushing, bending,
-  kneeling) x variants A/M/B/C -> ``paper_tables/execution_tasks.{md,csv}``: completed,
+  kneeling) x variants A/M/B/C and E (ours: C plus the dynamic-consistency term) -> ``paper_tables/execution_tasks.{md,csv}``: completed,
   time survived, E_foot, E_work, d_handmesh, success, MPJPE_b, where it failed and why, and
   the kinematic force-line check of the same reference beside it.
 - ``library``: the 81-clip multi-slope library's C references, one row per clip ->
@@ -16,7 +16,7 @@ result.
 - ``robustness``: the five tasks' C references under the env's pushes, friction 0.6-1.0,
   mass +-10 % and 20 ms command latency -> ``paper_tables/execution_robustness.{md,csv}``.
 
-Usage: python studies/execution.py tasks|library|robustness [--variants A M B C] [--limit N] [--force] [--json]
+Usage: python studies/execution.py tasks|library|robustness [--variants A M B C E] [--limit N] [--force] [--json]
 """
 
 from __future__ import annotations
@@ -177,7 +177,8 @@ def run_library(runs: Path, force: bool, limit: int | None = None) -> tuple[list
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("table", choices=("tasks", "library", "robustness"))
-    ap.add_argument("--variants", nargs="+", default=list("AMBC"), choices=list("AMBC"))
+    ap.add_argument("--variants", nargs="+", default=list("AMBCE"), choices=list("AMBCE"),
+                    help="E: ours, not the paper's (C plus the dynamic-consistency term)")
     ap.add_argument("--limit", type=int, default=None, help="library: only the first N clips")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
