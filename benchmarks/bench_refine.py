@@ -1,9 +1,10 @@
-"""Refinement speed on one core (600-frame synthetic nailgun clip, variant C), the
-solver's convergence, and agreement with a general NLP solver on a small clip.
+"""Refinement speed on one core (600-frame synthetic nailgun clip, variant C, and beside it
+variant E: ours, C plus the dynamic-consistency term), the solver's convergence, and
+agreement with a general NLP solver on a small clip.
 
-Usage: python benchmarks/bench_refine.py [--repeats N] [--reference-frames N] [--ipopt] [--json]
+Usage: python benchmarks/bench_refine.py [--repeats N] [--repeats-e N] [--reference-frames N] [--ipopt] [--json]
 Prints a table, and one JSON object on the last line.
-Goal: a 600-frame clip refined in at most 1 s median on one core.
+Goal: a 600-frame clip refined in at most 1 s median on one core (C and E).
 """
 
 import os
@@ -52,6 +53,7 @@ def crop_annotation(ann: dict, start: int, n: int, fps: float) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats-e", type=int, default=2, help="runs of variant E (several times C's solve)")
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--reference-frames", type=int, default=20)
     ap.add_argument("--ipopt", action="store_true", help="also run IPOPT (slow: L-BFGS, minutes)")
@@ -92,6 +94,21 @@ def main(argv=None):
         qp_steps[solver] = {"seconds": r.seconds, "iterations": r.iterations, "final_cost": r.cost_history[-1]}
         say(f"  same steps as {solver} QPs: {r.seconds:.2f} s ({r.iterations} iterations, cost {r.cost_history[-1]:.4g})")
     say(f"  E_foot {m['e_foot_cm']:.4f} cm, E_work {m['e_work_cm']:.4f} cm, d_handmesh {m['d_handmesh_cm']:.2f} cm")
+
+    # variant E on the same clip, in the same run
+    from roofopt.metrics import cop_margins
+
+    cfg_e = RefineConfig(variant="E", solver="banded")
+    runs_e = [refine(motion, roof, spec, cfg_e) for _ in range(args.repeats_e)]
+    secs_e = [r.seconds for r in runs_e]
+    m_e = task_metrics(runs_e[0].motion, roof, spec)
+    cop = {v: cop_margins(mo, roof, spec) for v, mo in (("C", runs[0].motion), ("E", runs_e[0].motion))}
+    cop_out = {v: 100.0 * float(np.mean(c[~np.isnan(c)] < 0)) for v, c in cop.items()}
+    say(f"refinement E (C + dynamics term), {args.frames} frames, one core:")
+    say(f"  median {statistics.median(secs_e):.3f} s (min {min(secs_e):.3f}), {runs_e[0].iterations} LM iterations;"
+        f" goal 1 s -> ratio {statistics.median(secs_e) / 1.0:.2f}; {statistics.median(secs_e) / statistics.median(secs):.1f}x C")
+    say(f"  E_foot {m_e['e_foot_cm']:.4f} cm, E_work {m_e['e_work_cm']:.4f} cm, d_handmesh {m_e['d_handmesh_cm']:.2f} cm;"
+        f" full-dynamics CoP outside the support: C {cop_out['C']:.1f} %, E {cop_out['E']:.1f} % of supported frames")
 
     # Reference solve on a small slice inside the work phase: the fast path against
     # the same program handed to SNOPT (and the MathematicalProgram step QPs).
@@ -137,6 +154,12 @@ def main(argv=None):
         "iterations": runs[0].iterations,
         "cost_history": runs[0].cost_history,
         "metrics_cm": {k: m[k] for k in ("e_foot_cm", "e_work_cm", "d_handmesh_cm")},
+        "variant_e": {"seconds_median": statistics.median(secs_e), "seconds_min": min(secs_e),
+                      "repeats": args.repeats_e, "ratio_to_goal": statistics.median(secs_e) / 1.0,
+                      "ratio_to_c": statistics.median(secs_e) / statistics.median(secs),
+                      "iterations": runs_e[0].iterations, "cost_history": runs_e[0].cost_history,
+                      "metrics_cm": {k: m_e[k] for k in ("e_foot_cm", "e_work_cm", "d_handmesh_cm")},
+                      "cop_outside_pct": cop_out},
         "qp_step_solvers": qp_steps,
         "speedup_banded_vs": {k: v["seconds"] / statistics.median(secs) for k, v in qp_steps.items()},
         "reference_frames": n,

@@ -265,10 +265,39 @@ def test_a_planned_hand_contact_is_a_contact_not_a_penetration(sliced, roof):
 
 def test_refine_rejects_unknown_variants_and_solvers(sliced, roof):
     m, sp = sliced
-    with pytest.raises(ValueError, match="variants B and C"):
+    with pytest.raises(ValueError, match="variants B, C and E"):
         refine(m, roof, sp, RefineConfig(variant="M"))
     with pytest.raises(ValueError, match="unknown solver"):
         refine(m, roof, sp, RefineConfig(solver="gurobi"))
+    with pytest.raises(ValueError, match="couples neighbouring frames"):
+        refine(m, roof, sp, RefineConfig(variant="E", solver="osqp"))
+
+
+def test_variant_e_keeps_c_figures_and_meets_its_dynamics_term(sliced, roof):
+    """E (ours) on the 40-frame slice: C's kinematic figures, the pivot hinge far lower than
+    at C's solution, and the whole program's gradient against finite differences."""
+    m, sp = sliced
+    c = refine(m, roof, sp, RefineConfig(variant="C"))
+    e = refine(m, roof, sp, RefineConfig(variant="E"))
+    mc, me = task_metrics(c.motion, roof, sp), task_metrics(e.motion, roof, sp)
+    assert me["e_foot_cm"] < 0.1 and me["e_work_cm"] < 0.1 and me["d_handmesh_cm"] >= 0
+    assert mc["e_foot_cm"] < 0.1 and mc["e_work_cm"] < 0.1
+    problem = RefinementProblem(m, roof, sp, RefineConfig(variant="E"))
+    x_c = np.zeros((problem.T, problem.nx))           # C's solution in E's variables
+    x_c[:, :1] = c.x[:, :1]
+    x_c[:, 3:] = c.x[:, 1:]
+    _, at_c = problem.cost(x_c, per_term=True)
+    assert at_c["dyn_cop"] > 0
+    assert e.term_costs["dyn_cop"] < 0.5 * at_c["dyn_cop"]
+    _, g, _ = problem.normal_equations(e.x)
+    rng = np.random.default_rng(0)
+    xf = e.x.ravel()
+    for i in rng.choice(len(xf), 12, replace=False):
+        hi, lo = xf.copy(), xf.copy()
+        hi[i] += 1e-6
+        lo[i] -= 1e-6
+        fd = (problem.cost(hi.reshape(e.x.shape)) - problem.cost(lo.reshape(e.x.shape))) / 2e-6
+        assert 2 * g[i] == pytest.approx(fd, rel=1e-3, abs=1e-3)
 
 
 # ----------------------------------------------------------------------------- solvers
