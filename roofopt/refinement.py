@@ -265,8 +265,9 @@ class DynamicsTerm:
 
     A stencil term: frame t's residuals depend on the CoM at t-k, t and t+k through the
     central-difference acceleration a_t = (c_{t+k} - 2 c_t + c_{t-k}) / (k dt)^2 (k: the
-    ``stride``), so its Gauss-Newton blocks couple frames up to 2k apart and the normal
-    matrix stays banded (half-bandwidth (2k + 1) nx - 1).
+    ``stride``, one frame by default), so its Gauss-Newton blocks couple frames up to
+    ``reach`` = max(2k, 3) apart (the jerk below spans four frames) and the normal matrix
+    stays banded (half-bandwidth (reach + 1) nx - 1).
     The contact force is f = m (a_t - g); its pivot s on the plane (p0, n) is
 
         s = T'(c_t - p0) - T'f h / (n . f),   h = n . (c_t - p0),   T = (t_u, t_v)
@@ -282,19 +283,21 @@ class DynamicsTerm:
     plus what the refinement changes. A 30 Hz capture's jitter, differenced twice, moves
     the pivot by ~30 cm (p90 on the synthetic nailgun clip); the executor low-passes its
     reference before differencing too, so that jitter is not the refinement's to remove.
-    For the same reason k is more than one frame: at k = 1 a 1 mm frame-to-frame zig-zag of
-    the CoM moves the pivot by ~25 cm, a way to meet the term that the executor's low-pass
-    removes again. A change of least norm that meets a second-difference request oscillates,
-    so the term also prices the CoM change's frame-to-frame second difference
-    (``weight_com_acc``, per m^2): a sustained shift of the pivot costs a fifth of a 5 Hz
-    oscillation that shifts it as far.
+    For the same reason the term prices the CoM change's frame-to-frame jerk (third
+    difference, ``smooth_order`` 3, ``weight_com_acc`` per m^2): at k = 1 a 1 mm zig-zag of
+    the CoM moves the pivot by ~25 cm, and a change of least norm that meets a
+    second-difference request is such a zig-zag, which the executor's low-pass removes
+    again. A sustained shift of the pivot has almost no jerk. (Pricing the second difference
+    instead, with k = 3, leaves a 5 Hz oscillation only five times dearer: on the synthetic
+    nailgun clip 12.8 % of the frames kept their full-dynamics centre of pressure outside,
+    against 6.1 % with the jerk at k = 1.)
     """
 
     name = "dyn"
 
     def __init__(self, weight_cop: float, weight_friction: float, planes: list, mass_kg: float, dt_s: float,
                  mu: float, margin_m: float, com_offset_W: np.ndarray | None = None, stride: int = 1,
-                 weight_com_acc: float = 0.0, com_raw_W: np.ndarray | None = None):
+                 weight_com_acc: float = 0.0, com_raw_W: np.ndarray | None = None, smooth_order: int = 2):
         self.w_cop, self.w_fric, self.w_acc = np.sqrt(weight_cop), np.sqrt(weight_friction), np.sqrt(weight_com_acc)
         self.planes, self.mass, self.mu, self.margin = planes, mass_kg, mu, margin_m
         self.stride = int(stride)
@@ -309,18 +312,26 @@ class DynamicsTerm:
         self.com_frames = np.zeros(T, bool)      # frames whose CoM a residual reads
         for j in range(-k, k + 1):
             self.com_frames[np.clip(np.flatnonzero(self.active) + j, 0, T - 1)] = True
-        # the CoM change's frame-to-frame acceleration is priced where all three frames are read
-        self.smooth_frames = np.flatnonzero(self.com_frames[:-2] & self.com_frames[1:-1] & self.com_frames[2:]) + 1
+        # the CoM change's frame-to-frame difference of ``smooth_order`` (2: acceleration, 3: jerk),
+        # priced where all its frames t-1 .. t-1+order are read
+        self.smooth_coef = {2: np.array([1.0, -2.0, 1.0]), 3: np.array([-1.0, 3.0, -3.0, 1.0])}[smooth_order]
+        n = len(self.smooth_coef)
+        read = np.stack([self.com_frames[j:T - n + 1 + j] for j in range(n)]).all(axis=0)
+        self.smooth_frames = np.flatnonzero(read) + 1
+        self.reach = max(2 * k, n - 1)           # the farthest two frames one residual reads
         self.com0_W = (np.zeros((T, 3)) if com_raw_W is None else np.asarray(com_raw_W, float)) + self.com_offset_W
 
+    def smooth_frames_of(self, t: int) -> list[int]:
+        return list(range(t - 1, t - 1 + len(self.smooth_coef)))
+
     def smooth_residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
-        """Weighted second difference (3,) of the CoM change at t-1, t, t+1 (c_W, Jc as in
-        :meth:`residual`, at stride one), and its blocks (3, 3, nx)."""
-        dc = c_W - self.com0_W[t - 1:t + 2]
-        r = self.w_acc * (dc[2] - 2 * dc[1] + dc[0])
+        """Weighted frame-to-frame difference (3,) of the CoM change at :meth:`smooth_frames_of`
+        (c_W (n, 3), Jc (n, 3, nx) at those frames), and its blocks (n, 3, nx)."""
+        dc = c_W - self.com0_W[self.smooth_frames_of(t)]
+        r = self.w_acc * (self.smooth_coef @ dc)
         if Jc is None:
             return r, None
-        return r, self.w_acc * np.array([1.0, -2.0, 1.0])[:, None, None] * Jc
+        return r, self.w_acc * self.smooth_coef[:, None, None] * Jc
 
     def residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
         """Weighted residuals (2,) from the CoM at t-k, t, t+k (3, 3), and with their Jacobians
@@ -421,7 +432,7 @@ class RefineWeights:
     mesh: float = 1e5
     dyn_cop: float = 1e3           # per m^2 of the pivot outside the support polygon (variant E)
     dyn_friction: float = 1e2      # per unit^2 of (|f_t| - mu f_n) / m g (variant E)
-    dyn_com_acc: float = 1e5       # per m^2 of the CoM change's frame-to-frame second difference (E)
+    dyn_com_acc: float = 1e6       # per m^2 of the CoM change's frame-to-frame jerk (third difference; E)
     prior_root: float = 1.0        # per m^2 of dr_n
     prior_leg: float = 0.1         # per rad^2
     prior_waist: float = 10.0      # the waist moves the whole upper body: keep it
@@ -446,7 +457,8 @@ class RefineConfig:
     friction_mu: float = 0.6
     cop_margin_m: float = 0.01
     com_smooth_s: float = 0.3               # the raw CoM's low-pass window (roofopt.metrics uses the same)
-    dyn_stride: int = 3                     # frames between the CoM samples of an acceleration
+    dyn_stride: int = 1                     # frames between the CoM samples of an acceleration
+    com_smooth_order: int = 3               # the CoM change's priced difference: 2 acceleration, 3 jerk
 
 
 @dataclass
@@ -651,7 +663,7 @@ class RefinementProblem:
         w = self.cfg.weights
         return DynamicsTerm(w.dyn_cop, w.dyn_friction, planes, mass, 1.0 / self.motion.fps,
                             self.cfg.friction_mu, self.cfg.cop_margin_m, offset, self.cfg.dyn_stride,
-                            w.dyn_com_acc, c_raw)
+                            w.dyn_com_acc, c_raw, self.cfg.com_smooth_order)
 
     # -- evaluation
     def frame_residuals(self, x: np.ndarray, jacobian: bool = True):
@@ -703,7 +715,7 @@ class RefinementProblem:
                     self.stencil.append(("dyn", st, r, J))
             if dyn.w_acc > 0:
                 for t in dyn.smooth_frames:
-                    st = [t - 1, t, t + 1]
+                    st = dyn.smooth_frames_of(t)
                     r, J = dyn.smooth_residual(t, c_W[st], Jc[st] if jacobian else None)
                     self.stencil.append(("dyn_com_acc", st, r, J))
         if not mesh:
@@ -929,7 +941,7 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
 
 
 def _solve_banded(problem: RefinementProblem, cfg: RefineConfig):
-    reach = 2 * problem.dyn_term.stride if problem.dyn_term is not None else 0
+    reach = problem.dyn_term.reach if problem.dyn_term is not None else 0
     system = BandedSystem(problem.H_traj, problem.T, problem.nx, reach=reach)
     active = {"set": None}
 

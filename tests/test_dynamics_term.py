@@ -118,3 +118,18 @@ def test_full_dynamics_wrench_of_a_gliding_pose_is_its_weight():
     np.testing.assert_allclose(f, np.tile([0.0, 0.0, 9.81 * mass], (15, 1)), atol=1e-8)
     np.testing.assert_allclose(tau, 0.0, atol=1e-9)
     np.testing.assert_allclose(c, shared_kinematics().com_W(m.qpos()), atol=1e-9)
+
+
+def test_jerk_of_the_com_change_is_a_third_difference():
+    T = 8
+    com0 = np.zeros((T, 3))
+    term = DynamicsTerm(1.0, 1.0, planes_for(T), 30.0, 1 / 30, 0.6, 0.01, weight_com_acc=4.0,
+                        com_raw_W=com0, smooth_order=3)
+    assert term.reach == 3 and term.smooth_frames_of(3) == [2, 3, 4, 5]
+    c = np.array([[0.0, 0, 0], [0.001, 0, 0], [0.004, 0, 0], [0.009, 0, 0]])    # x = t^2 mm: no jerk
+    r, J = term.smooth_residual(3, c, np.ones((4, 3, 2)))
+    np.testing.assert_allclose(r, 0.0, atol=1e-15)
+    c[3, 1] = 0.001
+    r, _ = term.smooth_residual(3, c)
+    np.testing.assert_allclose(r, [0.0, 2.0 * 0.001, 0.0], atol=1e-15)
+    np.testing.assert_allclose(J[:, 0, 0], 2.0 * np.array([-1.0, 3.0, -3.0, 1.0]))
