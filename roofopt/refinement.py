@@ -459,6 +459,10 @@ class RefineConfig:
     com_smooth_s: float = 0.3               # the raw CoM's low-pass window (roofopt.metrics uses the same)
     dyn_stride: int = 1                     # frames between the CoM samples of an acceleration
     com_smooth_order: int = 3               # the CoM change's priced difference: 2 acceleration, 3 jerk
+    # the dynamics term off this close to a contact switch (0: on). Measured on the synthetic
+    # kneeling clip: 0 leaves the knee target and a sole > 1 cm off in 4-5 frames at knee
+    # touch-down, 0.07 s meets them but keeps the CoP outside in 32 % of frames, not 13 %
+    dyn_switch_s: float = 0.0
 
 
 @dataclass
@@ -479,6 +483,10 @@ class FrameHessian:
 
     diag: np.ndarray
     off: dict = field(default_factory=dict)
+    # mean diagonal entry of the per-frame terms alone, where a stencil term is present: the
+    # dynamics term's entries are ~1e5 times larger (an acceleration is a position over dt^2),
+    # and damping every variable at their scale would stall the kinematic terms
+    scale: float | None = None
 
     @property
     def reach(self) -> int:
@@ -643,10 +651,18 @@ class RefinementProblem:
                     if isinstance(ft, FootAnchorTerm) for f in ft.active_by_foot]
         contacts += [(ft.targets_W[:, None], ft.active) for ft in self.frame_terms
                      if isinstance(ft, PointTargetTerm) and ft.name.startswith(("knee_", "hand_contact_"))]
+        # around a contact switch the load moves between contacts faster than one polygon per
+        # frame describes (the executor ramps a contact's force over 0.06 s): optionally off there
+        on = np.stack([np.asarray(a, bool) for _, a in contacts]) if contacts else np.zeros((0, self.T), bool)
+        switch = np.flatnonzero((on[:, 1:] != on[:, :-1]).any(axis=0)) + 1
+        near_switch = np.zeros(self.T, bool)
+        half = int(round(self.cfg.dyn_switch_s * self.motion.fps))
+        for t in switch:
+            near_switch[max(0, t - half):t + half] = True
         planes = []
         for t in range(self.T):
-            p = [pts[t] for pts, on in contacts if on[t]]
-            if not p:
+            p = [pts[t] for pts, a in contacts if a[t]]
+            if not p or near_switch[t]:
                 planes.append(None)
                 continue
             p = np.concatenate(p)
@@ -776,7 +792,9 @@ class RefinementProblem:
             g[t * nx:(t + 1) * nx] = J.T @ r
             cost += float(r @ r)
         off = {}
+        scale = None
         if self.dyn_term is not None:
+            scale = float(np.einsum("tii->", blocks) / max(1, T * nx))
             gv = g.reshape(T, nx)
             for _, frames, r, J in self.stencil:          # J: (3, m, nx) for the three frames
                 cost += float(r @ r)
@@ -793,7 +811,7 @@ class RefinementProblem:
         Hx = self.H_traj @ xf
         g += Hx
         cost += float(xf @ Hx)
-        return FrameHessian(blocks, off), g, cost
+        return FrameHessian(blocks, off, scale), g, cost
 
     def apply(self, x: np.ndarray) -> RobotMotion:
         m = self.motion
@@ -913,7 +931,8 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
     x = np.zeros((T, nx))
     blocks, g, cost = problem.normal_equations(x)
     history = [cost]
-    diag_max = max(float(np.einsum("tii->", blocks.diag) / max(1, T * nx)), 1.0)
+    diag_max = max(blocks.scale if blocks.scale is not None else float(np.einsum("tii->", blocks.diag) / max(1, T * nx)),
+                   1.0)
     mu, nu = 1e-4 * diag_max, 2.0
     it = 0
     for it in range(1, cfg.max_iterations + 1):

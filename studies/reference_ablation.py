@@ -71,19 +71,24 @@ def run(tasks, seed: int, solver: str = "banded", progress=print) -> pd.DataFram
             log, ann_path = demo.write(tmp)
             outs, _ = run_clip(log, tmp)
             registered = RobotMotion.load(outs.registered)
-            refs, spec, table = ground_clip(registered, load_annotation(ann_path), solver=solver, dynamic=True)
+            # best effort where E cannot meet a request (A/M/B/C meet all of theirs): the table lists them
+            refs, spec, table = ground_clip(registered, load_annotation(ann_path), solver=solver, dynamic=True,
+                                            on_infeasible="record")
             roof = roof_of(registered)
             for variant, m in table.items():
                 rows.append({"task": task, "variant": variant,
                              "target_clearance_cm": None if spec.d_w_m is None else 100 * spec.d_w_m,
                              **{k: m.get(k) for k in COLUMNS}, **force_line_columns(refs[variant], spec),
-                             **cop_columns(refs[variant], roof, spec)})
+                             **cop_columns(refs[variant], roof, spec),
+                             "unmet": "; ".join(f"{k}: {n} frames" for k, n in (m.get("infeasible") or {}).items())
+                             or None})
             progress(f"{task}: {time.perf_counter() - t0:.1f} s")
     return pd.DataFrame(rows)
 
 
 def to_markdown(df: pd.DataFrame, header: list[str]) -> str:
-    shown = df.rename(columns={**COLUMNS, **FORCE_LINE, **COP, "target_clearance_cm": "d_w (cm)"})
+    shown = df.rename(columns={**COLUMNS, **FORCE_LINE, **COP, "target_clearance_cm": "d_w (cm)",
+                               "unmet": "unmet requests (> 1 cm)"})
     fmt = lambda v: "-" if v is None or (isinstance(v, float) and pd.isna(v)) else (
         ("yes" if v else "no") if isinstance(v, bool) else (f"{v:.3f}" if isinstance(v, float) else str(v)))
     cols = list(shown.columns)
