@@ -319,19 +319,28 @@ class DynamicsTerm:
         read = np.stack([self.com_frames[j:T - n + 1 + j] for j in range(n)]).all(axis=0)
         self.smooth_frames = np.flatnonzero(read) + 1
         self.reach = max(2 * k, n - 1)           # the farthest two frames one residual reads
+        # the change starts at rest: the executor starts from the clip's first frame standing
+        # still, and a CoM already shifting there needs forces its feet do not have
+        self.rest = ([(list(range(len(c))), c) for c in (np.array([-1.0, 1.0]), np.array([1.0, -2.0, 1.0]))]
+                     if self.com_frames[:3].all() else [])
         self.com0_W = (np.zeros((T, 3)) if com_raw_W is None else np.asarray(com_raw_W, float)) + self.com_offset_W
 
     def smooth_frames_of(self, t: int) -> list[int]:
         return list(range(t - 1, t - 1 + len(self.smooth_coef)))
 
-    def smooth_residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
-        """Weighted frame-to-frame difference (3,) of the CoM change at :meth:`smooth_frames_of`
-        (c_W (n, 3), Jc (n, 3, nx) at those frames), and its blocks (n, 3, nx)."""
-        dc = c_W - self.com0_W[self.smooth_frames_of(t)]
-        r = self.w_acc * (self.smooth_coef @ dc)
+    def smoothing(self) -> list[tuple[list[int], np.ndarray]]:
+        """(frames, coefficients) of every priced difference of the CoM change: the jerk
+        windows and, at the clip's start, its first and second differences."""
+        return [(self.smooth_frames_of(t), self.smooth_coef) for t in self.smooth_frames] + self.rest
+
+    def smooth_residual(self, frames: list[int], coef: np.ndarray, c_W: np.ndarray, Jc: np.ndarray | None = None):
+        """Weighted difference coef @ (c - c0) (3,) of the CoM change at ``frames`` (c_W (n, 3),
+        Jc (n, 3, nx) at those frames), and its blocks (n, 3, nx)."""
+        dc = c_W - self.com0_W[frames]
+        r = self.w_acc * (coef @ dc)
         if Jc is None:
             return r, None
-        return r, self.w_acc * self.smooth_coef[:, None, None] * Jc
+        return r, self.w_acc * coef[:, None, None] * Jc
 
     def residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
         """Weighted residuals (2,) from the CoM at t-k, t, t+k (3, 3), and with their Jacobians
@@ -730,9 +739,8 @@ class RefinementProblem:
                 if r.any():
                     self.stencil.append(("dyn", st, r, J))
             if dyn.w_acc > 0:
-                for t in dyn.smooth_frames:
-                    st = dyn.smooth_frames_of(t)
-                    r, J = dyn.smooth_residual(t, c_W[st], Jc[st] if jacobian else None)
+                for st, coef in dyn.smoothing():
+                    r, J = dyn.smooth_residual(st, coef, c_W[st], Jc[st] if jacobian else None)
                     self.stencil.append(("dyn_com_acc", st, r, J))
         if not mesh:
             return out

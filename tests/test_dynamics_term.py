@@ -127,9 +127,16 @@ def test_jerk_of_the_com_change_is_a_third_difference():
                         com_raw_W=com0, smooth_order=3)
     assert term.reach == 3 and term.smooth_frames_of(3) == [2, 3, 4, 5]
     c = np.array([[0.0, 0, 0], [0.001, 0, 0], [0.004, 0, 0], [0.009, 0, 0]])    # x = t^2 mm: no jerk
-    r, J = term.smooth_residual(3, c, np.ones((4, 3, 2)))
+    frames, coef = term.smoothing()[0]
+    assert frames == [0, 1, 2, 3]
+    r, J = term.smooth_residual([2, 3, 4, 5], coef, c, np.ones((4, 3, 2)))
     np.testing.assert_allclose(r, 0.0, atol=1e-15)
     c[3, 1] = 0.001
-    r, _ = term.smooth_residual(3, c)
+    r, _ = term.smooth_residual([2, 3, 4, 5], coef, c)
     np.testing.assert_allclose(r, [0.0, 2.0 * 0.001, 0.0], atol=1e-15)
     np.testing.assert_allclose(J[:, 0, 0], 2.0 * np.array([-1.0, 3.0, -3.0, 1.0]))
+    # the clip's start: the change's velocity and acceleration are priced too
+    (f1, c1), (f2, c2) = term.rest
+    assert f1 == [0, 1] and f2 == [0, 1, 2]
+    r, _ = term.smooth_residual(f1, c1, np.array([[0.0, 0, 0], [0.003, 0, 0]]))
+    np.testing.assert_allclose(r, [2.0 * 0.003, 0, 0])
