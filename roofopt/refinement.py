@@ -400,7 +400,7 @@ class PriorTerm(TrajectoryTerm):
 
     name = "prior"
 
-    def __init__(self, w_diag: np.ndarray, first_frame_extra: float = 0.0):
+    def __init__(self, w_diag: np.ndarray, first_frame_extra: float | np.ndarray = 0.0):
         self.w, self.first = np.asarray(w_diag, float), first_frame_extra
 
     def matrix(self, T, nx):
@@ -447,6 +447,7 @@ class RefineWeights:
     prior_waist: float = 10.0      # the waist moves the whole upper body: keep it
     prior_arm: float = 0.1
     first_frame: float = 10.0
+    first_frame_root_tangent: float = 1e4   # E: the first frame's root move in the roof plane, per m^2
     vel: float = 1.0
     acc: float = 10.0
 
@@ -555,7 +556,13 @@ class RefinementProblem:
 
         prior = np.array([w.prior_root] * self.nr + [w.prior_leg if j in LEGS else w.prior_waist if j in WAIST else w.prior_arm
                                            for j in self.joints])
-        self.traj_terms: list[TrajectoryTerm] = [PriorTerm(prior, w.first_frame), SmoothnessTerm(w.vel, w.acc)]
+        first = w.first_frame
+        if self.nr > 1:
+            # the clip starts from the deployment pose: E may shift the pelvis over the feet
+            # later, not teleport it there at the first frame
+            first = np.full(self.nx, w.first_frame)
+            first[1:self.nr] = w.first_frame_root_tangent
+        self.traj_terms: list[TrajectoryTerm] = [PriorTerm(prior, first), SmoothnessTerm(w.vel, w.acc)]
         self.traj_A = {tt.name: tt.matrix(self.T, self.nx).tocsr() for tt in self.traj_terms}
         A = sp.vstack(list(self.traj_A.values())).tocsr()
         self.H_traj = (A.T @ A).tocsr()
