@@ -189,6 +189,10 @@ def main(argv=None) -> int:
     if args.table == "tasks":
         rows = run_tasks(args.variants, runs, args.force)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        if "E" in args.variants:
+            notes.insert(0, "Variants A/M/B/C are the paper's; E is ours, not the paper's: C plus the refinement's "
+                            "dynamic-consistency term (roofopt.refinement.DynamicsTerm), its references refined from "
+                            "the same registered motion and task spec as C's.")
         md, csv = write_table(rows, "execution_tasks", "Executing the task collection's references in physics",
                               notes, Path(args.out))
     elif args.table == "robustness":
