@@ -7,6 +7,10 @@ and a selected subset S of leg, waist and task-arm joints,
 
     p*_t = p_t + dr_n n,        q*_t = q_t + E dq_S,        q_lo <= q*_t <= q_hi.
 
+Variant E (ours, not the paper's) adds the root's move in the roof plane to delta_t and a
+*stencil term*, :class:`DynamicsTerm`, whose residuals at frame t read frames t-1..t+2
+(the CoM's pivot and friction, and its change's jerk).
+
 Every term is its own object (as mink's tasks are):
 
 - a *frame term* returns, for one frame, its weighted residuals r (m,) and their

@@ -215,3 +215,16 @@ def test_refine_writes_a_beyondmimic_file_per_corrected_variant(capsys, outs, tm
     np.testing.assert_allclose(z["joint_pos"][[0, -1]], ref_c.joint_pos[[0, -1]], atol=1e-9)
     assert np.abs(ref_c.joint_pos - registered.joint_pos).max() > 1e-3
     assert not (tmp_path / "nailgun_17deg.A.beyondmimic50.npz").exists()
+
+
+def test_refine_dynamic_adds_variant_e_beside_the_papers_four(capsys, outs, tmp_path):
+    rc, out, _ = _run(capsys, ["refine", outs.registered, "--annotation", ANN, "--out", tmp_path, "--dynamic",
+                               "--json"])
+    assert rc == 0
+    res = json.loads(out)
+    assert list(res["table"]) == ["A", "M", "B", "C", "E"]
+    assert res["outputs"]["reference_E"] == str(tmp_path / "nailgun_17deg.ref_E.npz")
+    assert "beyondmimic50_E" in res["outputs"]
+    e = RobotMotion.load(tmp_path / "nailgun_17deg.ref_E.npz")
+    assert e.meta["refinement"]["variant"] == "E" and "dyn_cop" in e.meta["refinement"]["term_costs"]
+    assert res["table"]["E"]["e_foot_cm"] < 0.1 and res["table"]["E"]["e_work_cm"] < 0.1
