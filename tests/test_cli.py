@@ -262,3 +262,16 @@ def test_demo_on_a_roof_the_take_does_not_fit_names_the_unmet_support_and_the_wa
     assert rc == 0
     table = json.loads(out)["ablation"]
     assert any("on no surface" in k for k in table["B"]["infeasible"])
+
+
+def test_refine_dynamic_adds_variant_e_beside_the_papers_four(capsys, outs, tmp_path):
+    rc, out, _ = _run(capsys, ["refine", outs.registered, "--annotation", ANN, "--out", tmp_path, "--dynamic",
+                               "--json"])
+    assert rc == 0
+    res = json.loads(out)
+    assert list(res["table"]) == ["A", "M", "B", "C", "E"]
+    assert res["outputs"]["reference_E"] == str(tmp_path / "nailgun_17deg.ref_E.npz")
+    assert "beyondmimic50_E" in res["outputs"]
+    e = RobotMotion.load(tmp_path / "nailgun_17deg.ref_E.npz")
+    assert e.meta["refinement"]["variant"] == "E" and "dyn_cop" in e.meta["refinement"]["term_costs"]
+    assert res["table"]["E"]["e_foot_cm"] < 0.1 and res["table"]["E"]["e_work_cm"] < 0.1
