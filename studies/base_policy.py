@@ -230,9 +230,11 @@ def plot_curve(committed: Path = COMMITTED) -> Path | None:
 
 
 def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips: int | None = 9,
-          runs: Path = RUNS, committed: Path = COMMITTED, names: list[str] | None = None) -> dict:
+          runs: Path = RUNS, committed: Path = COMMITTED, names: list[str] | None = None,
+          iterations: int | None = None) -> dict:
     """One training segment of ``minutes`` from the committed state (or from scratch), then
-    commit, evaluate and append to the record. ``names``: training clips (default the library)."""
+    commit, evaluate and append to the record. ``names``: training clips (default the library);
+    ``iterations``: stop the segment after that many PPO iterations (if the minutes last)."""
     from roofopt_rl.learn import learning
 
     train_clips, held_out = prepare_library(runs, progress=progress, names=names)
@@ -241,7 +243,9 @@ def train(minutes: float, num_envs: int = 64, progress: bool = True, eval_clips:
     state0 = learning.read_state(last) if last else None
     wall0 = float(state0["wall_clock_s"]) if state0 else 0.0
     steps0 = int(state0["num_timesteps"]) if state0 else 0
-    budget = dataclasses.replace(learning.CPU, name="cpu", num_envs=num_envs, iterations=10**9,
+    it0 = int(state0["iterations"]) if state0 else 0
+    budget = dataclasses.replace(learning.CPU, name="cpu", num_envs=num_envs,
+                                 iterations=10**9 if iterations is None else it0 + int(iterations),
                                  time_limit_s=wall0 + 60.0 * minutes, keep_checkpoints=2)
     t0 = time.time()
     res = learning.train(_config(train_clips), budget, seed=0, out_dir=runs, resume=True, progress=progress,

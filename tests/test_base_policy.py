@@ -16,16 +16,17 @@ def test_segments_continue_from_the_committed_state(tmp_path):
     from roofopt_rl.learn.learning import MODEL_FILE, latest_checkpoint, read_state
 
     runs, committed = tmp_path / "runs", tmp_path / "committed"
+    # one PPO iteration per segment, however loaded the machine (the minutes only cap it)
     kw = dict(num_envs=2, progress=False, eval_clips=1, runs=runs, committed=committed,
-              names=["uphill_17deg_rep1"])
-    first = base_policy.train(0.05, **kw)
+              names=["uphill_17deg_rep1"], iterations=1)
+    first = base_policy.train(10.0, **kw)
     assert first["segment"] == 0 and not first["started_from_committed"] and first["steps"] > 0
     state = read_state(committed / "checkpoint")
     # Adam's moments are not committed: the committed model is smaller than the run's
     run_ck = latest_checkpoint(runs)
     assert (committed / "checkpoint" / MODEL_FILE).stat().st_size < 0.6 * (run_ck / MODEL_FILE).stat().st_size
     # a fresh run directory (another machine, a later session) continues from the committed state
-    second = base_policy.train(0.05, **{**kw, "runs": tmp_path / "elsewhere"})
+    second = base_policy.train(10.0, **{**kw, "runs": tmp_path / "elsewhere"})
     assert second["started_from_committed"] and second["segment"] == 1
     assert second["total_steps"] == state["num_timesteps"] + second["steps"]
     record = json.loads((committed / "record.json").read_text())
@@ -34,9 +35,8 @@ def test_segments_continue_from_the_committed_state(tmp_path):
     assert {"criterion", "evaluation"} <= set(record["segments"][1])
     curve = pd.read_csv(committed / "curve.csv")
     assert curve["time/total_iterations"].is_monotonic_increasing
-    iterations = read_state(committed / "checkpoint")["iterations"]
-    # a 3 s segment may finish no PPO iteration (then it logs no row, and the curve is empty)
-    assert (curve["time/total_iterations"].iloc[-1] == iterations) if iterations else curve.empty
+    assert read_state(committed / "checkpoint")["iterations"] == 2
+    assert curve["time/total_iterations"].iloc[-1] == 2
 
 
 def test_a_segment_that_logged_no_iteration_keeps_the_curve(tmp_path):

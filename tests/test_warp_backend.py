@@ -15,7 +15,8 @@ def reference(nailgun_clip):
 
 
 def test_warp_and_cpu_agree_on_a_randomized_rollout(reference):
-    cfg = dict(action_mode="reference_residual", assist=AssistConfig())
+    # MuJoCo Warp has no no-slip pass: both backends with soft friction only
+    cfg = dict(action_mode="reference_residual", assist=AssistConfig(), noslip_iterations=0)
     cpu = TrackingCore([reference], 3, EnvConfig(**cfg), seed=5)
     warp = TrackingCore([reference], 3, EnvConfig(backend="warp", warp_device="cpu", **cfg), seed=5)
     # the same randomized parameters reach the device's batched model fields
@@ -48,3 +49,11 @@ def test_warp_backend_rejects_depth():
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="backend"):
         EnvConfig(backend="jax")
+
+
+def test_warp_backend_refuses_the_no_slip_pass_it_does_not_have():
+    from roofopt_rl.tasks.tracking.env import _check_backend_options
+
+    with pytest.raises(ValueError, match="no-slip"):
+        _check_backend_options(EnvConfig(backend="warp"))
+    _check_backend_options(EnvConfig(backend="warp", noslip_iterations=0))
