@@ -166,19 +166,24 @@ def library_names() -> list[str]:
     return [library_clip_name(m, p, k) for m in MOTION_TYPES for p in LIBRARY_PITCHES_DEG for k in (1, 2, 3)]
 
 
-def run_library(runs: Path, force: bool, limit: int | None = None) -> tuple[list[dict], dict]:
+def run_library(runs: Path, force: bool, limit: int | None = None, variants=("C",)) -> tuple[list[dict], dict]:
     from clips import library_clip, try_clips
 
     names = library_names()[:limit]
-    clips, skipped = try_clips(names, lambda n: library_clip(n, runs))
-    return [execute_clip(c, "C", runs, force) for c in clips], skipped
+    rows, skipped = [], {}
+    for v in variants:
+        clips, skip = try_clips(names, lambda n, v=v: library_clip(n, runs, v))
+        rows += [execute_clip(c, v, runs, force) for c in clips]
+        skipped.update({f"{k} ({v})": m for k, m in skip.items()})
+    return rows, skipped
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("table", choices=("tasks", "library", "robustness"))
-    ap.add_argument("--variants", nargs="+", default=list("AMBCE"), choices=list("AMBCE"),
-                    help="E: ours, not the paper's (C plus the dynamic-consistency term)")
+    ap.add_argument("--variants", nargs="+", default=None, choices=list("AMBCE"),
+                    help="default A M B C E for tasks, C for the library; E: ours, not the paper's "
+                         "(C plus the dynamic-consistency term)")
     ap.add_argument("--limit", type=int, default=None, help="library: only the first N clips")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
@@ -187,9 +192,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     runs, t0 = Path(args.runs), time.perf_counter()
     if args.table == "tasks":
-        rows = run_tasks(args.variants, runs, args.force)
+        rows = run_tasks(args.variants or list("AMBCE"), runs, args.force)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
-        if "E" in args.variants:
+        if "E" in (args.variants or "E"):
             notes.insert(0, "Variants A/M/B/C are the paper's; E is ours, not the paper's: C plus the refinement's "
                             "dynamic-consistency term (roofopt.refinement.DynamicsTerm), its references refined from "
                             "the same registered motion and task spec as C's.")
@@ -206,15 +211,20 @@ def main(argv=None) -> int:
         md, csv = write_table(rows, "execution_robustness", "Executing the task references under perturbations",
                               notes, Path(args.out), columns=["condition", "pushes"] + COLUMNS)
     else:
-        rows, skipped = run_library(runs, args.force, args.limit)
+        variants = args.variants or ["C"]
+        rows, skipped = run_library(runs, args.force, args.limit, variants)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
         if skipped:
             notes.append(f"{len(skipped)} clips yielded no reference (refinement infeasible before solving): "
                          + "; ".join(f"{k}: {v[:120]}" for k, v in skipped.items()))
-        done = sum(r["completed"] for r in rows)
-        notes.insert(0, f"{done}/{len(rows)} library C references completed "
-                        f"({100.0 * done / max(len(rows), 1):.1f} %).")
-        md, csv = write_table(rows, "execution_library", "Executing the 81-clip library's C references in physics",
+        for v in reversed(variants):
+            mine = [r for r in rows if r["variant"] == v]
+            done = sum(r["completed"] for r in mine)
+            ours = " (ours, not the paper's: C plus the dynamic-consistency term)" if v == "E" else ""
+            notes.insert(0, f"{done}/{len(mine)} library {v} references completed{ours} "
+                            f"({100.0 * done / max(len(mine), 1):.1f} %).")
+        md, csv = write_table(rows, "execution_library",
+                              f"Executing the 81-clip library's {'/'.join(variants)} references in physics",
                               notes, Path(args.out))
     fig = {"table": args.table, "rows": len(rows), "completed": int(sum(r["completed"] for r in rows)),
            "success": int(sum(r["success"] for r in rows)), "md": str(md), "csv": str(csv),
