@@ -31,8 +31,15 @@ import torch as th
 
 from roofopt.atomic import atomic_write_text
 from roofopt_rl.control.executor import ExecutorConfig
-from roofopt_rl.learn.learning import (PAPER_PPO, Budget, PPOSettings, get_budget, initial_checkpoint,
-                                       new_model, wrap_env)
+from roofopt_rl.learn.learning import (
+    PAPER_PPO,
+    Budget,
+    PPOSettings,
+    get_budget,
+    initial_checkpoint,
+    new_model,
+    wrap_env,
+)
 from roofopt_rl.learn.teacher import ExecutorTeacher
 from roofopt_rl.tasks.tracking.env import POLICY_DT
 

@@ -21,7 +21,6 @@ from roofopt import g1
 from roofopt.metrics import mpjpe, task_metrics
 from roofopt.motion import RobotMotion, TrackingReference
 from roofopt.semantics import SupportSegment, TaskSpec, mask_to_intervals
-
 from roofopt_rl.tasks.tracking.env import EnvConfig, TrackingVecEnv
 
 
