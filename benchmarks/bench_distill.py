@@ -44,14 +44,17 @@ def run_distill(config, ref, share_s: float, arm: dict) -> None:
     t0 = time.monotonic()
     steps, rounds = 60, 1
     with tempfile.TemporaryDirectory() as tmp:
-        # one distillation per size, doubling the rounds while the share lasts
-        while time.monotonic() - t0 < share_s:
+        # one distillation per size, doubling the rounds while the next one (twice the last) fits
+        last = 0.0
+        while time.monotonic() - t0 + 2 * last < share_s:
+            t_run = time.monotonic()
             s = DistillSettings(num_envs=16, rounds=rounds, steps_per_round=steps, updates_per_round=400,
                                 eval_every_round=False)
             rep = distill(config, learning.SMOKE, 42, Path(tmp) / f"r{rounds}", s)
             ev = rep["rounds"][-1]["student_evaluation"][0]
             arm.setdefault("teacher", rep["teacher_evaluation"][0])
             _record(arm, ev["frames"], ref.num_frames, rep["teacher_samples"], time.monotonic() - t0)
+            last = time.monotonic() - t_run
             rounds *= 2
 
 
