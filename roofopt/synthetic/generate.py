@@ -273,15 +273,8 @@ def generate_library(out_dir, seed: int = 0, pitches=LIBRARY_PITCHES_DEG, repeti
     out_dir = Path(out_dir)
     jobs = [(m, p, r) for m in motion_types for p in pitches for r in range(1, repetitions + 1)
             if only is None or library_clip_name(m, p, r) in only]
-    paths, rows = [], []
-    for m, p, r in _progress(jobs, "library", progress):
-        demo = generate_clip(m, p, r, seed)
-        log, ann = demo.write(out_dir)
-        paths.append((log, ann))
-        rows.append(_row(demo, log, ann))
-    if rows:
-        _write_manifest(out_dir, "library_manifest.json", seed, rows)
-    return paths
+    return _write_clips(out_dir, seed, [lambda m=m, p=p, r=r: generate_clip(m, p, r, seed) for m, p, r in jobs],
+                        "library", progress)
 
 
 def generate_task_collection(out_dir, seed: int = 0, tasks=TASKS, progress: bool = True,
@@ -289,14 +282,19 @@ def generate_task_collection(out_dir, seed: int = 0, tasks=TASKS, progress: bool
     """Write the task-semantic clips (17 deg; pushing on the two-module roof) and ``tasks_manifest.json``."""
     out_dir = Path(out_dir)
     jobs = [t for t in tasks if only is None or task_clip_name(t) in only]
+    return _write_clips(out_dir, seed, [lambda t=t: generate_task_clip(t, seed) for t in jobs], "tasks", progress)
+
+
+def _write_clips(out_dir: Path, seed: int, makers, label: str, progress: bool) -> list[tuple[Path, Path]]:
+    """Generate and write each clip, then ``<label>_manifest.json`` of those written."""
     paths, rows = [], []
-    for task in _progress(jobs, "tasks", progress):
-        demo = generate_task_clip(task, seed)
+    for make in _progress(makers, label, progress):
+        demo = make()
         log, ann = demo.write(out_dir)
         paths.append((log, ann))
         rows.append(_row(demo, log, ann))
     if rows:
-        _write_manifest(out_dir, "tasks_manifest.json", seed, rows)
+        _write_manifest(out_dir, f"{label}_manifest.json", seed, rows)
     return paths
 
 

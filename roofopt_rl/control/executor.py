@@ -214,6 +214,13 @@ class WholeBodyExecutor:
         self._step, self._com_hold, self._steps_taken = None, None, []
         self._last_forces: dict = {}
 
+    def contacts_fully_loaded(self) -> None:
+        """The contacts held now bear their full share at once: a start in the middle of a clip
+        stands on them already, so no touch-down load ramp."""
+        for name, on in self._active.items():
+            if on:
+                self._loaded_at[name] -= self.cfg.contact_ramp_s
+
     def command(self, qpos: np.ndarray, qvel: np.ndarray, t_ref: float, t_clock: float,
                 touching: set[int], frozen: bool = False) -> tuple[QPSolution, list[Contact]]:
         """One control update at a measured state: the QP's solution and the contacts it held.

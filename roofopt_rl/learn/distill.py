@@ -187,12 +187,10 @@ def evaluate_student(model, vecnorm, refs, env_cfg) -> list[dict]:
     from roofopt_rl.learn.evaluation import evaluate
     from roofopt_rl.learn.learning import policy_fn
 
-    vecnorm.training = False
     rows = []
     for ref in refs:
         res = evaluate(policy_fn(model, vecnorm), ref, 1, cfg=env_cfg)
         rows.append(_row(ref, res["per_episode"][0]))
-    vecnorm.training = True
     return rows
 
 
@@ -230,12 +228,10 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     rng = np.random.default_rng(seed)
     prev_threads = th.get_num_threads()
     th.set_num_threads(settings.torch_threads)
-    # the student is built for the fine-tuning budget's env count; the data come from a
-    # separate env with the distillation's own count (same config, another seed)
-    ppo_env = make_vec_env(config, budget.num_envs, seed)
-    vecnorm, model = new_model(wrap_env(ppo_env), budget, ppo, seed, int(ppo_env.get_attr("actor_obs_dim")[0]))
-    venv = make_vec_env(config, settings.num_envs, seed + 1)
+    # the student is built on the data env; train() loads it onto the budget's env count
+    venv = make_vec_env(config, settings.num_envs, seed)
     core = _core_of(venv)
+    vecnorm, model = new_model(wrap_env(venv), budget, ppo, seed, int(venv.get_attr("actor_obs_dim")[0]))
     teacher = ExecutorTeacher(core, executor_cfg)
     student = _student_fn(model, vecnorm)
     weights = np.asarray(core.scene_info.effort_limit, float) ** 2
@@ -285,5 +281,4 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     finally:
         th.set_num_threads(prev_threads)
         venv.close()
-        ppo_env.close()
     return report

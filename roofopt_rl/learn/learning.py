@@ -569,7 +569,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
     out_dir.mkdir(parents=True, exist_ok=True)
     factory = env_factory or _default_env_factory()
     config = _jsonable(config)
-    batch_size = budget.batch_size(settings.n_minibatches)
+    budget.batch_size(settings.n_minibatches)   # refuse a rollout that does not split, before building envs
 
     if not resume:
         _archive_previous_run(out_dir)
@@ -595,7 +595,7 @@ def train(config: dict, budget: Budget | str, seed: int, out_dir: str | Path, re
         th.set_num_threads(budget.torch_threads)  # restored on return
     try:
         return _train(config, budget, seed, out_dir, settings, factory, progress, verbose, state, ckpt,
-                      seg_seed, t_start, batch_size)
+                      seg_seed, t_start)
     finally:
         th.set_num_threads(prev_threads)
 
@@ -629,16 +629,25 @@ def initial_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: str | Path
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.json", json.dumps(_jsonable(config), indent=2, sort_keys=True))
-    state = {"iterations": 0, "num_timesteps": int(model.num_timesteps), "wall_clock_s": round(wall_clock_s, 3),
-             "learning_rate": model.current_lr, "seed": int(seed), "segment": 0, "segment_seed": int(seed),
-             "budget": dataclasses.asdict(budget), "settings": dataclasses.asdict(settings),
-             "actor_obs_dim": int(model.policy.actor_obs_dim), "obs_dim": int(vecnorm.observation_space.shape[0]),
-             "assist_scale": None, "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **(extra or {})}
+    state = {**checkpoint_state(model, vecnorm, budget, settings, seed, 0, wall_clock_s, 0, seed, None),
+             **(extra or {})}
     return _save_checkpoint(model, vecnorm, out_dir, state, budget.keep_checkpoints)
 
 
+def checkpoint_state(model: RslPPO, vecnorm: VecNormalize, budget: Budget, settings: PPOSettings, seed: int,
+                     iterations: int, wall_clock_s: float, segment: int, segment_seed: int,
+                     assist_scale: float | None) -> dict:
+    """What a checkpoint's ``state.json`` holds: what ``train`` needs to resume, and provenance."""
+    return {"iterations": int(iterations), "num_timesteps": int(model.num_timesteps),
+            "wall_clock_s": round(float(wall_clock_s), 3), "learning_rate": model.current_lr, "seed": int(seed),
+            "segment": int(segment), "segment_seed": int(segment_seed), "budget": dataclasses.asdict(budget),
+            "settings": dataclasses.asdict(settings), "actor_obs_dim": int(model.policy.actor_obs_dim),
+            "obs_dim": int(vecnorm.observation_space.shape[0]), "assist_scale": assist_scale,
+            "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
 def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, state, ckpt, seg_seed,
-           t_start, batch_size) -> TrainResult:
+           t_start) -> TrainResult:
     from tqdm.auto import tqdm
 
     it0 = int(state["iterations"]) if state else 0
@@ -675,13 +684,8 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
         vecnorm.env_method("set_assist", float(state["assist_scale"]))
 
     def make_state(it: int, wall: float) -> dict:
-        return {"iterations": it, "num_timesteps": int(model.num_timesteps), "wall_clock_s": round(wall, 3),
-                "learning_rate": model.current_lr, "seed": int(seed), "segment": segment,
-                "segment_seed": seg_seed, "budget": dataclasses.asdict(budget),
-                "settings": dataclasses.asdict(settings), "actor_obs_dim": actor_obs_dim,
-                "obs_dim": int(vecnorm.observation_space.shape[0]),
-                "assist_scale": _env_assist_scale(vecnorm) if has_assist else None,
-                "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        return checkpoint_state(model, vecnorm, budget, settings, seed, it, wall, segment, seg_seed,
+                                _env_assist_scale(vecnorm) if has_assist else None)
 
     term_logger = RewardTermLogger()
     callback = CallbackList([term_logger, AssistCurriculum()]) if has_assist else term_logger

@@ -88,11 +88,9 @@ class ExecutorTeacher:
             qpos = core.state[i, core._qpos]
             qvel = core.state[i, core._qvel]
             t_ref = float(core.frame[i]) / ex.ref.fps
-            sol, contacts = ex.command(qpos, qvel, t_ref, self._clock[i], self._touching(qpos))
+            sol, _ = ex.command(qpos, qvel, t_ref, self._clock[i], self._touching(qpos))
             if self._fresh[i]:
-                # a start mid-clip stands on its contacts already: no touch-down load ramp
-                for c in contacts:
-                    ex._loaded_at[c.name] -= ex.cfg.contact_ramp_s
+                ex.contacts_fully_loaded()
                 self._fresh[i] = False
             self.calls += 1
             q, dq = qpos[self._qa], qvel[self._da]
