@@ -46,6 +46,17 @@ def test_teacher_completes_the_nailgun_clip_through_the_env(nailgun_refined):
     assert steps * POLICY_DT >= ref.duration_s - 2 * POLICY_DT
 
 
+def test_blended_labels_move_part_way_from_the_last_action(nailgun_refined):
+    env = TrackingVecEnv([nailgun_refined], 1, replace(EnvConfig(nthread=1), evaluation=True), 0)
+    env.reset()
+    env.step(np.full((1, 29), 0.3))                       # the env's last action
+    raw = ExecutorTeacher(env.core).actions()
+    half = ExecutorTeacher(env.core, blend=0.5).actions()   # same state, fresh controller state
+    np.testing.assert_allclose(half, 0.3 + 0.5 * (raw - 0.3), atol=1e-9)
+    with pytest.raises(ValueError, match="blend"):
+        ExecutorTeacher(env.core, blend=0.0)
+
+
 def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_clip, tmp_path):
     """Cloning + one DAgger round at a tiny size: the data counts and the mixing schedule are
     what the settings say, the cloning loss falls, and the result is iteration 0 of a run
@@ -123,3 +134,15 @@ def test_past_action_columns_hold_the_actions_sent(nailgun_refined):
     # the last action, then the history oldest first: what was sent, in that order
     expected = [sent[-1]] + sent[-1 - env.core.obs_cfg.history:-1]
     np.testing.assert_allclose(seen, np.concatenate(expected), atol=1e-6)
+
+
+def test_samples_just_before_a_fall_are_marked():
+    from roofopt_rl.learn.distill import before_falls
+
+    fell = np.zeros((8, 2), bool)
+    fell[5, 0] = True          # env 0 falls at the end of step 5
+    fell[1, 1] = fell[7, 1] = True
+    m = before_falls(fell, 3)
+    np.testing.assert_array_equal(np.flatnonzero(m[:, 0]), [3, 4, 5])
+    np.testing.assert_array_equal(np.flatnonzero(m[:, 1]), [0, 1, 5, 6, 7])
+    assert not before_falls(fell, 0).any()

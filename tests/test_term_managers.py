@@ -5,6 +5,7 @@ weight, sigma, kernel or clip in a term shows up here.
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -75,6 +76,13 @@ def test_observation_entries_give_the_layout_sizes_and_noise():
     assert louder.noise_halfwidth[louder.layout["proprio_history"]].max() == 1.5
     with pytest.raises(ValueError, match="unknown actor terms"):
         cfg.with_noise(nope=1.0)
+    # noise_scale scales every half-width, history included; 0 gives clean inputs
+    half = obs_terms.ObservationManager(replace(cfg, noise_scale=0.5), J, L, S)
+    np.testing.assert_allclose(half.noise_halfwidth, 0.5 * m.noise_halfwidth)
+    clean = obs_terms.ObservationManager(replace(cfg, noise_scale=0.0), J, L, S)
+    assert not clean.noise_halfwidth.any()
+    with pytest.raises(ValueError, match="noise_scale"):
+        obs_terms.ObservationManager(replace(cfg, noise_scale=-1.0), J, L, S)
     # the config is plain data: it pickles (to worker processes) and compares by value
     import pickle
     assert pickle.loads(pickle.dumps(cfg)) == cfg

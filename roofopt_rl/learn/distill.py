@@ -62,6 +62,9 @@ class DistillSettings:
     teacher_noise: float = 0.1        # std of the noise on executed teacher actions (DART): the data
                                       # then holds the states a slightly wrong policy reaches, labelled clean
     validation_share: float = 0.1     # envs whose data only measure the cloning error
+    teacher_blend: float = 1.0        # labels a_prev + blend (a_qp - a_prev) (ExecutorTeacher): < 1 smooths them
+    drop_before_fall_s: float = 0.2   # samples this close before a fall are not trained on: the
+                                      # state is already lost and the teacher's labels there are flailing
 
 
 def past_action_columns(core) -> np.ndarray:
@@ -88,13 +91,24 @@ def _core_of(venv):
     return core
 
 
+def before_falls(fell: np.ndarray, horizon_steps: int) -> np.ndarray:
+    """(steps, N) bool: the samples at most ``horizon_steps`` steps before a fall of their env
+    (``fell[t, i]``: env i fell at the end of step t; that step included)."""
+    out = np.zeros_like(fell, dtype=bool)
+    left = np.zeros(fell.shape[1], int)
+    for t in range(len(fell) - 1, -1, -1):
+        left = np.where(fell[t], horizon_steps, np.maximum(left - 1, 0))
+        out[t] = left > 0
+    return out
+
+
 def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rng: np.random.Generator,
             obs: np.ndarray, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """Run ``steps`` policy steps, executing per env the teacher's action (plus Gaussian
     ``noise``) with probability ``beta`` else ``student(obs)``; returns (observations
-    (steps, N, D), teacher actions (steps, N, A), the last observation, counts of falls,
-    time-outs and steps)."""
-    obs_buf, act_buf = [], []
+    (steps, N, D), teacher actions (steps, N, A), the last observation, stats: counts of
+    falls, time-outs and steps, and ``fell`` (steps, N), the steps that ended in a fall)."""
+    obs_buf, act_buf, fell = [], [], []
     falls = timeouts = teacher_steps = 0
     clip = teacher.core.cfg.action_clip
     for _ in range(steps):
@@ -106,16 +120,18 @@ def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rn
         executed = label + rng.normal(0.0, noise, label.shape) if noise > 0 else label
         action = executed if use_teacher.all() else np.where(use_teacher[:, None], executed, student(obs))
         obs, _, done, infos = venv.step(action)
+        fell.append(np.zeros(len(done), bool))
         for i in np.flatnonzero(done):
             if infos[i].get("TimeLimit.truncated") or infos[i].get("completed"):
                 timeouts += 1
             else:
                 falls += 1
+                fell[-1][i] = True
         teacher.reset(np.flatnonzero(done))
     O, A = np.stack(obs_buf), np.stack(act_buf)
     n = O.shape[0] * O.shape[1]
     stats = {"steps": int(n), "teacher_executed": teacher_steps, "falls": falls, "timeouts": timeouts,
-             "falls_per_s": falls / (n * POLICY_DT)}
+             "falls_per_s": falls / (n * POLICY_DT), "fell": np.stack(fell)}
     return O, A, obs, stats
 
 
@@ -194,12 +210,13 @@ def evaluate_student(model, vecnorm, refs, env_cfg) -> list[dict]:
     return rows
 
 
-def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig()) -> list[dict]:
+def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0
+                     ) -> list[dict]:
     """The teacher itself through the env's action space, deterministic, per clip."""
     from roofopt_rl.learn.evaluation import rollout_policy, score_rollouts
 
     def teacher_for(env):
-        teacher = ExecutorTeacher(env.core, executor_cfg)
+        teacher = ExecutorTeacher(env.core, executor_cfg, blend)
         return lambda obs: teacher.actions()
 
     rows = []
@@ -232,7 +249,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     venv = make_vec_env(config, settings.num_envs, seed)
     core = _core_of(venv)
     vecnorm, model = new_model(wrap_env(venv), budget, ppo, seed, int(venv.get_attr("actor_obs_dim")[0]))
-    teacher = ExecutorTeacher(core, executor_cfg)
+    teacher = ExecutorTeacher(core, executor_cfg, settings.teacher_blend)
     student = _student_fn(model, vecnorm)
     weights = np.asarray(core.scene_info.effort_limit, float) ** 2
     ignore = past_action_columns(core) if settings.ignore_past_actions else None
@@ -240,7 +257,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     report = {"settings": asdict(settings), "seed": int(seed), "clips": [r.name for r in core.refs],
               "synthetic": bool(all(r.meta.get("synthetic") for r in core.refs)), "rounds": []}
     try:
-        report["teacher_evaluation"] = evaluate_teacher(core.refs, env_cfg, executor_cfg)
+        report["teacher_evaluation"] = evaluate_teacher(core.refs, env_cfg, executor_cfg, settings.teacher_blend)
         obs = venv.reset()
         teacher.reset(np.arange(core.N))
         data_obs, data_act, val_obs, val_act = [], [], [], []
@@ -250,11 +267,13 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
             t_round = time.monotonic()
             o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs,
                                        settings.teacher_noise)
-            train_envs, val_envs = np.arange(n_val, core.N), np.arange(n_val)
-            data_obs.append(o[:, train_envs].reshape(-1, o.shape[-1]))
-            data_act.append(a[:, train_envs].reshape(-1, a.shape[-1]))
-            val_obs.append(o[:, val_envs].reshape(-1, o.shape[-1]))
-            val_act.append(a[:, val_envs].reshape(-1, a.shape[-1]))
+            keep = ~before_falls(stats.pop("fell"), int(round(settings.drop_before_fall_s / POLICY_DT)))
+            stats["dropped_before_falls"] = int((~keep).sum())
+            for envs, obs_list, act_list in ((np.arange(n_val, core.N), data_obs, data_act),
+                                             (np.arange(n_val), val_obs, val_act)):
+                k = keep[:, envs]
+                obs_list.append(o[:, envs][k])
+                act_list.append(a[:, envs][k])
             t_fit = time.monotonic()
             loss, val = fit(model, vecnorm, np.concatenate(data_obs), np.concatenate(data_act), weights, settings,
                             rng, ignore, (np.concatenate(val_obs), np.concatenate(val_act)))

@@ -38,11 +38,14 @@ def pd_target(q: np.ndarray, dq: np.ndarray, qdd: np.ndarray, tau: np.ndarray, k
 class ExecutorTeacher:
     """One executor per env of a :class:`TrackingCore` (each clip's plan computed once)."""
 
-    def __init__(self, core: TrackingCore, cfg: ExecutorConfig = ExecutorConfig()):
+    def __init__(self, core: TrackingCore, cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0):
         if core.cfg.action_mode != "default" or core.cfg.balance is not None:
             raise ValueError("the teacher writes the paper's actions (targets = default pose + "
                              "action_scale * a): use action_mode='default' and no balance layer")
+        if not 0.0 < blend <= 1.0:
+            raise ValueError(f"blend must be in (0, 1], got {blend}")
         self.core = core
+        self.blend = float(blend)
         protos = [WholeBodyExecutor(ref, cfg) for ref in core.refs]
         self.executors = [copy.deepcopy(protos[c]) for c in core.clip_id]
         self._clip = core.clip_id.copy()
@@ -104,6 +107,13 @@ class ExecutorTeacher:
         return out
 
     def actions(self) -> np.ndarray:
-        """(N, J) the paper's actions: (target - default pose) / action_scale."""
+        """(N, J) the paper's actions: (target - default pose) / action_scale, blended with
+        the env's last action as ``a_prev + blend (a_qp - a_prev)``. The QP's own targets
+        jump from step to step; the blended label is smoother, and a function of what the
+        actor observes (its last action) plus the QP's answer."""
         info = self.core.info
-        return (self.targets() - info.default_joint_pos) / info.action_scale
+        a = (self.targets() - info.default_joint_pos) / info.action_scale
+        if self.blend < 1.0:
+            prev = self.core.action
+            a = prev + self.blend * (a - prev)
+        return a

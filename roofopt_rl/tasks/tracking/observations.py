@@ -251,6 +251,7 @@ class ObservationConfig:
     depth_shape: tuple[int, int] = (24, 32)   # (rows, cols) of that image, flattened
     gap_clip: tuple[float, float] = (-0.5, 1.0)     # m; hand/knee gaps far from the roof saturate
     height_scan_clip: tuple[float, float] = (-1.0, 1.0)  # m; NaN (no terrain) reads as the low end
+    noise_scale: float = 1.0          # multiplies every actor term's noise half-width (0: clean inputs)
     actor_terms: tuple[ObsTerm, ...] = ACTOR_TERMS     # the deployed policy's input, in order
     critic_terms: tuple[ObsTerm, ...] = CRITIC_TERMS   # appended after the actor's
 
@@ -378,6 +379,9 @@ class ObservationManager:
                 half[s] = np.tile(frame, width // frame.size)
             else:
                 half[s] = t.noise
+        if not cfg.noise_scale >= 0.0:
+            raise ValueError(f"noise_scale must be >= 0, got {cfg.noise_scale}")
+        half = half * cfg.noise_scale
         self.noise_halfwidth = half
         self._noise32 = half.astype(np.float32)
 
