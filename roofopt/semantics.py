@@ -5,7 +5,8 @@ thresholds, short gaps filled, short intervals removed, each segment assigned to
 the floor or the roof by its smoothed sole centre). Knee contact likewise (a knee
 patch near the roof, slow, for long enough), and planned hand contact (a palm at the
 surface, slow, for long enough: a hand bearing weight while climbing or bracing).
-Work phases, the target clearance and the task hand come from the annotation file.
+Work phases, the target clearance and the task hand come from the annotation file, or are
+inferred from the motion when nobody annotated it (:func:`infer_work_phases`).
 
 Where a support foot stands on its surface (:func:`support_anchor`): the rigid sole
 laid flat at the in-plane pose that best fits the foot's median sole points; a foot
@@ -62,13 +63,20 @@ class SemanticsConfig:
     work_still_pelvis_mps: float = 0.05  # while the pelvis holds its height (stooped, not moving down/up)
     work_min_duration_s: float = 1.5    # a continuous work phase lasts at least this
     work_gap_fill_s: float = 0.2        # interruptions of a work phase shorter than this are filled
-    work_hold_speed_mps: float = 0.05   # a held phase ends where the palm moves along n faster than this
+    work_hold_speed_mps: float = 0.08   # a held phase ends where the palm moves along n faster than this
+                                        # (a pushing palm adjusts 2-3 cm within 0.3 s as the body side-steps)
     work_hold_pelvis_mps: float = 0.15  # or the pelvis moves vertically faster than this, averaged
     work_hold_window_s: float = 0.5     # over this window (the bob of side-steps averages out,
                                         # standing up does not)
     work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
-    work_strike_tol_m: float = 0.02     # a strike: the frames within this of its minimum (a retargeted
-                                        # palm still settles 1-2 cm while the hand rests on the nail)
+    work_strike_tol_m: float = 0.02     # a strike's rest level: the median gap of the frames within this
+                                        # of its minimum (a retargeted palm still settles 1-2 cm while
+                                        # the hand rests on the nail)
+    work_strike_band_m: float = 0.005   # a strike lasts while the gap is within this of its rest level
+                                        # (the tracked hand's jitter)
+    work_min_travel_m: float = 0.05     # a held phase ends this far along the roof from where it began (a
+                                        # still stoop sways the hands back and forth by 1-3 cm; a tool
+                                        # moved between spots ends a hand's width, 6 cm or more, away)
     work_min_strikes: int = 3
     work_hand_tie_m: float = 0.015      # hands whose clearance is this close are both task hands
 
@@ -186,21 +194,76 @@ def infer_hand_contact(p_palm_W: np.ndarray, fps: float, roof,
 
 @dataclass
 class WorkInference:
-    work_mask: np.ndarray            # (T,) bool
+    work_mask: np.ndarray            # (T,) bool: the frames whose time lies in a work phase
     task_hands: tuple[str, ...]
     clearance_m: float | None        # the task hands' median palm clearance in the work frames
+    # the work phases as [start_s, end_s] from the first frame, edges placed between frames
+    # where the thresholds are crossed (a strike at 30 Hz rests only 3-5 frames)
+    intervals_s: list[tuple[float, float]] = field(default_factory=list)
 
 
-def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndarray, fps: float,
-               cfg: SemanticsConfig):
-    """(clearance level, work mask, "strikes" | "hold") of one hand, or None: repeated strikes (gap minima of
-    a swing, each the frames within ``work_strike_tol_m`` of its bottom) or a continuous dwell at
-    the hand's lowest steady clearance while the pelvis holds its height."""
+def _crossing(x: np.ndarray, i: int, thr: float, step: int) -> float:
+    """Sub-frame index where x, walked from frame i (x[i] <= thr) in direction step, first
+    exceeds thr (linear between the frames either side); the clip's end if it never does."""
+    j = i
+    while 0 <= j + step < len(x) and x[j + step] <= thr:
+        j += step
+    k = j + step
+    if not 0 <= k < len(x) or x[k] == x[j]:
+        return float(j)
+    return j + step * (thr - x[j]) / (x[k] - x[j])
+
+
+def _frames_to_mask(intervals_f, T: int) -> np.ndarray:
+    """Frames i with i inside a [start, end] interval given in (fractional) frames."""
+    mask = np.zeros(T, bool)
+    for a, b in intervals_f:
+        mask[max(0, int(np.ceil(a - 1e-9))):min(T, int(np.floor(b + 1e-9)) + 1)] = True
+    return mask
+
+
+def _merge(intervals_f) -> list[tuple[float, float]]:
+    out: list[list[float]] = []
+    for a, b in sorted(intervals_f):
+        if out and a <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]
+
+
+def _intersect(A, B) -> list[tuple[float, float]]:
+    out = [(max(a, c), min(b, d)) for a, b in A for c, d in B if min(b, d) > max(a, c)]
+    return _merge(out)
+
+
+def _travel_m(p_W: np.ndarray, roof, end_frames: int) -> float:
+    """How far a palm moves along the roof over a phase: between the medians of its feet on
+    the surface in the phase's first and last ``end_frames`` (sway and tracking jumps that
+    come back do not count)."""
+    q = roof.closest_point(p_W)
+    w = max(1, min(end_frames, len(q) // 2))
+    return float(np.linalg.norm(np.median(q[-w:], axis=0) - np.median(q[:w], axis=0)))
+
+
+def _hand_work(g: np.ndarray, p_W: np.ndarray, near: np.ndarray, footprint: np.ndarray, still: np.ndarray,
+               held: np.ndarray, speed_z: np.ndarray, fps: float, roof, cfg: SemanticsConfig):
+    """(clearance level, work intervals in fractional frames, "strikes" | "hold") of one hand, or None.
+
+    Strikes: repeated gap minima of a swing from one stance; each strike is the hand at rest on
+    the work piece: its rest level is the median gap of the frames within ``work_strike_tol_m``
+    of the minimum, and it lasts while the gap stays within ``work_strike_band_m`` of that level
+    (the edges where the gap crosses it, between frames). A short tap and a long press get the
+    same criterion. Hold: a continuous dwell entered at the hand's lowest steady clearance while
+    the pelvis holds its height, in which the hand moves along the roof (a tool moved from spot
+    to spot, an object pushed); a hand held motionless in a stoop, reaching or looking, has no
+    relation to the surface that a reference should keep."""
     from scipy.signal import find_peaks
 
     T = len(g)
-    mins, _ = find_peaks(-np.where(near, g, 1.0), prominence=cfg.work_strike_swing_m,
-                         distance=max(1, int(0.3 * fps)))
+    # minima of the gap itself: a hand hovering at the edge of the near band must not read
+    # as minima wherever it dips into the band
+    mins, _ = find_peaks(-g, prominence=cfg.work_strike_swing_m, distance=max(1, int(0.3 * fps)))
     mins = np.array([i for i in mins if near[i]], int)
     if len(mins) >= cfg.work_min_strikes:
         mins = mins[g[mins] <= np.median(g[mins]) + 2 * cfg.work_level_tol_m]
@@ -214,37 +277,44 @@ def _hand_work(g: np.ndarray, near: np.ndarray, still: np.ndarray, held: np.ndar
             bouts.append([i])
     mins = np.array([i for bout in bouts if len(bout) >= cfg.work_min_strikes for i in bout], int)
     if len(mins) >= cfg.work_min_strikes:
-        mask = np.zeros(T, bool)
+        strikes = []
         for i in mins:
-            a = i
-            while a > 0 and g[a - 1] <= g[i] + cfg.work_strike_tol_m:
-                a -= 1
-            b = i
-            while b < T - 1 and g[b + 1] <= g[i] + cfg.work_strike_tol_m:
-                b += 1
-            mask[a:b + 1] = True
-        return float(np.median(g[mins])), mask, "strikes"
+            a = int(np.floor(_crossing(g, i, g[i] + cfg.work_strike_tol_m, -1)))
+            b = int(np.ceil(_crossing(g, i, g[i] + cfg.work_strike_tol_m, +1)))
+            level = max(float(np.median(g[max(a, 0):min(b, T - 1) + 1])), float(g[i]))
+            thr = level + cfg.work_strike_band_m
+            strikes.append((_crossing(g, i, thr, -1), _crossing(g, i, thr, +1)))
+        return float(np.median(g[mins])), _merge(strikes), "strikes"
     dwell = near & still
     if dwell.sum() < 3:
         return None
     level = float(np.percentile(g[dwell], 5))
     # Hysteresis: a phase is entered at the hand's lowest steady clearance, and held while
-    # the palm stays near the roof without moving along its normal. A hand that works
-    # along the roof (pushing an object across it) drifts a few cm off its entry level
-    # as the body side-steps; only lifting it away, or the pelvis rising, ends the phase.
+    # the palm does not move along the roof normal and the pelvis holds its height. A hand
+    # that works along the roof (pushing an object across it) drifts off its entry level,
+    # by up to 10 cm over a long stroke as the body side-steps; only lifting it away, or
+    # the pelvis rising, ends the phase.
     g_dot = np.gradient(moving_average(g[:, None], max(1, int(round(cfg.smooth_window_s * fps))))[:, 0], 1.0 / fps)
-    hold = fill_gaps(near & held & (np.abs(g_dot) < cfg.work_hold_speed_mps), int(round(cfg.work_gap_fill_s * fps)))
+    hold = fill_gaps(footprint & held & (np.abs(g_dot) < cfg.work_hold_speed_mps),
+                     int(round(cfg.work_gap_fill_s * fps)))
     entry = dwell & (g <= level + cfg.work_level_tol_m)
+    p_s = moving_average(p_W, max(1, int(round(cfg.smooth_window_s * fps))))
     keep = []
     for a, b in mask_to_intervals(hold):
         if not entry[a:b].any():
             continue
-        # the phase's ends are where the stance is still (stooped, not yet rising)
-        d = np.flatnonzero(dwell[a:b])
-        a, b = a + d[0], a + d[-1] + 1
-        if b - a >= cfg.work_min_duration_s * fps:
-            keep.append((a, b))
-    return (level, intervals_to_mask(keep, T), "hold") if keep else None
+        # the phase's ends are where the stance comes to rest and where it starts to rise
+        d = np.flatnonzero(still[a:b])
+        a, b = a + d[0], a + d[-1]
+        travel = _travel_m(p_s[a:b + 1], roof, int(round(cfg.work_hold_window_s * fps)))
+        if b - a + 1 < cfg.work_min_duration_s * fps or travel < cfg.work_min_travel_m:
+            continue
+        # an end where the stance starts or stops moving lies between the frames where the
+        # pelvis speed crosses its threshold; one where the hand leaves is that frame
+        thr = cfg.work_still_pelvis_mps
+        keep.append((_crossing(speed_z, a, thr, -1) if a > 0 and not still[a - 1] else float(a),
+                     _crossing(speed_z, b, thr, +1) if b < T - 1 and not still[b + 1] else float(b)))
+    return (level, keep, "hold") if keep else None
 
 
 def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps: float, roof,
@@ -253,42 +323,52 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
 
     A hand works where it dwells near the roof (within ``work_max_gap_m``, over the roof):
     either in repeated strikes (hammering: at least ``work_min_strikes`` gap minima of a
-    swing) or held for ``work_min_duration_s`` (tool work, pushing; a brief reach down, as
-    when picking something up, is too short): entered at the hand's lowest steady clearance
-    while the pelvis holds its height, held while the palm does not move along the roof
-    normal and the pelvis does not rise or sink (hysteresis: slow drift and the bob of
-    side-steps do not split it), its ends where the stance is still. The task hands are those working nearest the roof (within
-    ``work_hand_tie_m`` of the lowest: a hand holding the nail beside the hammer is higher),
-    and the work phase is where all of them work."""
+    swing, each the time the hand rests at its bottom) or held for ``work_min_duration_s``
+    while it moves along the roof by ``work_min_travel_m`` (tool work from spot to spot,
+    pushing; a brief reach down, as when picking something up, is too short, and a stoop
+    holding the hands still over the roof moves them only with the body's sway): entered at
+    the hand's lowest steady clearance while the pelvis holds its height, held while the
+    palm does not move along the roof normal and the pelvis does not rise or sink
+    (hysteresis: slow drift and the bob of side-steps do not split it), its ends where the
+    stance comes to rest and where it starts to rise. The task hands are those working
+    nearest the roof (within ``work_hand_tie_m`` of the lowest: a hand holding the nail
+    beside the hammer is higher), and the work phase is where all of them work. Phase
+    edges are placed between frames where the thresholds are crossed."""
     T = len(pelvis_z_m)
     vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], 5)[:, 0], 1.0 / fps)
-    still = np.abs(vz) < cfg.work_still_pelvis_mps
+    speed_z = np.abs(vz)
+    still = speed_z < cfg.work_still_pelvis_mps
     vz_mean = moving_average(vz[:, None], max(1, int(round(cfg.work_hold_window_s * fps))))[:, 0]
     held = np.abs(vz_mean) < cfg.work_hold_pelvis_mps
     found, gaps = {}, {}
     for side in FEET:
         p = moving_average(palm_W[side], 3)
         g = roof.signed_gap(p)
-        near = roof.in_footprint(p) & (g < cfg.work_max_gap_m)
+        footprint = roof.in_footprint(p)
+        near = footprint & (g < cfg.work_max_gap_m)
         gaps[side] = g
-        got = _hand_work(g, near, still, held, fps, cfg)
-        if got is not None and got[1].any():
+        got = _hand_work(g, p, near, footprint, still, held, speed_z, fps, roof, cfg)
+        if got is not None and got[1]:
             found[side] = got
     if not found:
-        return WorkInference(np.zeros(T, bool), (), None)
+        return WorkInference(np.zeros(T, bool), (), None, [])
     # A hand that strikes is the tool hand; a hand held still beside it holds the work piece.
     if any(kind == "strikes" for _, _, kind in found.values()):
         found = {s: w for s, w in found.items() if w[2] == "strikes"}
     low = min(level for level, _, _ in found.values())
     hands = tuple(s for s in FEET if s in found and found[s][0] <= low + cfg.work_hand_tie_m)
-    mask = np.logical_and.reduce([found[h][1] for h in hands])
+    phases = found[hands[0]][1]
+    for h in hands[1:]:
+        phases = _intersect(phases, found[h][1])
+    phases = [(max(0.0, a), min(T - 1.0, b)) for a, b in phases]
+    mask = _frames_to_mask(phases, T)
     if not mask.any():
-        return WorkInference(mask, (), None)
+        return WorkInference(mask, (), None, [])
     if found[hands[0]][2] == "strikes":       # the clearance struck at, not the frames settling above it
         clearance = float(np.median([found[h][0] for h in hands]))
     else:
         clearance = float(np.median(np.concatenate([gaps[h][mask] for h in hands])))
-    return WorkInference(mask, hands, clearance)
+    return WorkInference(mask, hands, clearance, [(a / fps, b / fps) for a, b in phases])
 
 
 def project_to_surface(p_W: np.ndarray, surface: str, roof) -> np.ndarray:

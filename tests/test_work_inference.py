@@ -10,12 +10,19 @@ from roofopt import g1, synthetic
 from roofopt.kinematics import shared_kinematics
 from roofopt.motion import RobotMotion
 from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
-from roofopt.semantics import infer_work_phases, mask_to_intervals
+from roofopt.semantics import _crossing, infer_work_phases, mask_to_intervals
 
 
 def interval_iou(a: np.ndarray, b: np.ndarray) -> float:
     union = (a | b).sum()
     return 1.0 if union == 0 else float((a & b).sum() / union)
+
+
+def interval_iou_s(a, b) -> float:
+    """IoU by length of two sets of disjoint [start_s, end_s] intervals."""
+    inter = sum(max(0.0, min(a1, b1) - max(a0, b0)) for a0, a1 in a for b0, b1 in b)
+    union = sum(a1 - a0 for a0, a1 in a) + sum(b1 - b0 for b0, b1 in b) - inter
+    return 1.0 if union <= 0 else inter / union
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +34,7 @@ def clips(tmp_path_factory):
         outs, _ = run_clip(log, tmp)
         motion = RobotMotion.load(outs.registered)
         ann = load_annotation(ann_path)
-        out[task] = (motion, task_spec_for(motion, roof_of(motion), ann))
+        out[task] = (motion, task_spec_for(motion, roof_of(motion), ann), ann)
     return out
 
 
@@ -41,9 +48,11 @@ def _inferred(motion):
 
 @pytest.mark.parametrize("task", ["nailgun", "pushing"])
 def test_continuous_work_phases_agree_with_the_annotation(clips, task):
-    motion, spec = clips[task]
+    motion, spec, ann = clips[task]
     got = _inferred(motion)
     assert got.task_hands == spec.task_hands
+    # in seconds: the inferred edges lie between frames, the annotated ones are times
+    assert interval_iou_s(got.intervals_s, ann["work_phases_s"]) >= 0.9
     assert interval_iou(got.work_mask, spec.work_mask) >= 0.9
     # the clearance is the demonstrated one (the synthetic hands sit 10-16 cm above the roof)
     assert 0.08 < got.clearance_m < 0.2
@@ -51,34 +60,40 @@ def test_continuous_work_phases_agree_with_the_annotation(clips, task):
 
 @pytest.mark.parametrize("task", ["bending", "kneeling"])
 def test_tasks_without_a_work_relation_get_no_work_phase(clips, task):
-    motion, spec = clips[task]
+    motion, spec, _ = clips[task]
     assert not spec.work_mask.any()
     got = _inferred(motion)
     assert not got.work_mask.any() and got.task_hands == ()
 
 
 def test_hammering_strikes_are_found_with_the_striking_hand(clips):
-    motion, spec = clips["hammering"]
+    motion, spec, ann = clips["hammering"]
     got = _inferred(motion)
     assert got.task_hands == ("right",)              # not the hand holding the nail
-    strikes, annotated = mask_to_intervals(got.work_mask), mask_to_intervals(spec.work_mask)
-    assert len(strikes) == len(annotated)
-    # each strike overlaps its annotated one (the frame-exact edges differ by 1-2 frames)
-    for (a, b), (c, d) in zip(strikes, annotated):
-        assert min(b, d) > max(a, c)
+    annotated = ann["work_phases_s"]
+    assert len(got.intervals_s) == len(annotated) == len(mask_to_intervals(got.work_mask))
+    # Each strike starts within a frame of its annotated start and covers the annotated dwell.
+    # Its end comes 2-3 frames late: the keyed lift eases out of the dwell and the retargeted
+    # palm stays within the rest band while the annotation has it rising, so the strikes'
+    # IoU in seconds stays far below the hold phases' (0.56 on this clip, see work_phases.md).
+    dt = 1.0 / motion.fps
+    for (a, b), (c, d) in zip(got.intervals_s, annotated):
+        assert abs(a - c) <= dt
+        assert d - dt <= b <= d + 3 * dt
 
 
 def test_an_unannotated_clip_gets_the_inferred_phases_in_its_task_spec(clips):
-    motion, spec = clips["nailgun"]
+    motion, spec, _ = clips["nailgun"]
     blind = task_spec_for(motion, roof_of(motion), {})
     assert blind.task_hands == ("right",) and blind.d_w_m is not None
     assert interval_iou(blind.work_mask, spec.work_mask) >= 0.9
     assert blind.safety_mask.sum() > blind.work_mask.sum()          # padded around the work
 
 
-def _hold_with_drift(roof, T=300, fps=30.0, drift_m=0.05, bob_mps=0.10):
+def _hold_with_drift(roof, T=300, fps=30.0, drift_m=0.05, bob_mps=0.10, slide_m=0.25):
     """A crafted work phase on the platform (frames 60..240): the palm comes down to 12 cm,
-    then drifts up by drift_m while the pelvis bobs vertically (side-steps), then lifts."""
+    then drifts up by drift_m and slides slide_m along the roof (frames 80..220: an object
+    pushed) while the pelvis bobs vertically (side-steps), then lifts."""
     t = np.arange(T)
     s = np.clip((t - 20) / 40, 0, 1)                  # stoop over frames 20..60
     r = np.clip((t - 240) / 40, 0, 1)                 # stand up over frames 240..280
@@ -89,7 +104,8 @@ def _hold_with_drift(roof, T=300, fps=30.0, drift_m=0.05, bob_mps=0.10):
         + 0.48 * (3 * r**2 - 2 * r**3)
     n = roof.basis()[:, 2]
     on_roof = roof.closest_point(np.array([1.2, 0.0, 2.0]))
-    right = on_roof + gap[:, None] * n
+    slide = slide_m * np.clip((t - 80) / 140, 0, 1)
+    right = on_roof + gap[:, None] * n + slide[:, None] * roof.basis()[:, 1]
     left = on_roof + np.array([0.0, 0.3, 0.0]) + 0.6 * n + np.zeros((T, 1))
     return {"left": left, "right": right}, pelvis_z, fps
 
@@ -120,6 +136,27 @@ def test_a_hand_lifted_away_ends_the_work_phase():
     phases = mask_to_intervals(got.work_mask)
     assert len(phases) == 2
     assert phases[0][1] <= 152 and phases[1][0] >= 163
+
+
+def test_a_stoop_holding_the_hands_still_over_the_roof_is_not_work():
+    """Crafted: the same stoop with both palms 12 cm over the roof for 6 s, neither moving
+    along it (reaching, looking): no relation to the surface for a reference to keep."""
+    from roofopt.geometry import Roof
+
+    roof = Roof.platform(17.0)
+    palm, pelvis_z, fps = _hold_with_drift(roof, drift_m=0.0, bob_mps=0.0, slide_m=0.0)
+    palm["left"] = palm["right"] + np.array([0.0, 0.3, 0.0])
+    got = infer_work_phases(palm, pelvis_z, fps, roof)
+    assert not got.work_mask.any() and got.task_hands == () and got.intervals_s == []
+
+
+def test_phase_edges_lie_between_frames_where_the_threshold_is_crossed():
+    x = np.array([0.03, 0.01, 0.0, 0.0, 0.02, 0.05])
+    # walking out of the rest at frames 2..3: 0.005 is crossed half-way to frame 1
+    # and a quarter of the way to frame 4
+    assert _crossing(x, 2, 0.005, -1) == pytest.approx(1.5)
+    assert _crossing(x, 2, 0.005, +1) == pytest.approx(3.25)
+    assert _crossing(x, 2, 0.1, +1) == 5.0          # never exceeded: the clip's last frame
 
 
 def _over_roof(roof, gap_m: np.ndarray, lateral_m: float = 0.0) -> np.ndarray:
