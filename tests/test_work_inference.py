@@ -67,7 +67,7 @@ def test_tasks_without_a_work_relation_get_no_work_phase(clips, task):
 
 
 def test_hammering_strikes_are_found_with_the_striking_hand(clips):
-    motion, spec, ann = clips["hammering"]
+    motion, _, ann = clips["hammering"]
     got = _inferred(motion)
     assert got.task_hands == ("right",)              # not the hand holding the nail
     annotated = ann["work_phases_s"]
