@@ -61,6 +61,8 @@ class SemanticsConfig:
     work_max_gap_m: float = 0.22        # a working palm is within this of the roof
     work_level_tol_m: float = 0.02      # and within this of its lowest steady clearance
     work_still_pelvis_mps: float = 0.05  # while the pelvis holds its height (stooped, not moving down/up)
+    work_palm_smooth_s: float = 0.1     # moving-average windows on the palm centres and the pelvis height
+    work_pelvis_smooth_s: float = 0.17
     work_min_duration_s: float = 1.5    # a continuous work phase lasts at least this
     work_gap_fill_s: float = 0.2        # interruptions of a work phase shorter than this are filled
     work_hold_speed_mps: float = 0.08   # a held phase ends where the palm moves along n faster than this
@@ -335,14 +337,18 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
     beside the hammer is higher), and the work phase is where all of them work. Phase
     edges are placed between frames where the thresholds are crossed."""
     T = len(pelvis_z_m)
-    vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], 5)[:, 0], 1.0 / fps)
+    def frames(window_s: float) -> int:     # windows in seconds: captures come at 30-120 Hz
+        return max(1, int(round(window_s * fps)))
+
+    vz = np.gradient(moving_average(np.asarray(pelvis_z_m, float)[:, None], frames(cfg.work_pelvis_smooth_s))[:, 0],
+                     1.0 / fps)
     speed_z = np.abs(vz)
     still = speed_z < cfg.work_still_pelvis_mps
     vz_mean = moving_average(vz[:, None], max(1, int(round(cfg.work_hold_window_s * fps))))[:, 0]
     held = np.abs(vz_mean) < cfg.work_hold_pelvis_mps
     found, gaps = {}, {}
     for side in FEET:
-        p = moving_average(palm_W[side], 3)
+        p = moving_average(palm_W[side], frames(cfg.work_palm_smooth_s))
         g = roof.signed_gap(p)
         footprint = roof.in_footprint(p)
         near = footprint & (g < cfg.work_max_gap_m)

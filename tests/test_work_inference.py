@@ -38,12 +38,15 @@ def clips(tmp_path_factory):
     return out
 
 
-def _inferred(motion):
+def _palms(motion) -> dict[str, np.ndarray]:
     pts = g1.robot_points()
     q = motion.qpos()
-    palm = {s: shared_kinematics().points_W(q, {b: pts.palm_centers[s][None]})[b][:, 0]
+    return {s: shared_kinematics().points_W(q, {b: pts.palm_centers[s][None]})[b][:, 0]
             for s, b in pts.hand_bodies.items()}
-    return infer_work_phases(palm, motion.root_pos[:, 2], motion.fps, roof_of(motion))
+
+
+def _inferred(motion):
+    return infer_work_phases(_palms(motion), motion.root_pos[:, 2], motion.fps, roof_of(motion))
 
 
 @pytest.mark.parametrize("task", ["nailgun", "pushing"])
@@ -56,6 +59,21 @@ def test_continuous_work_phases_agree_with_the_annotation(clips, task):
     assert interval_iou(got.work_mask, spec.work_mask) >= 0.9
     # the clearance is the demonstrated one (the synthetic hands sit 10-16 cm above the roof)
     assert 0.08 < got.clearance_m < 0.2
+
+
+@pytest.mark.parametrize("task", ["nailgun", "pushing"])
+def test_the_same_phases_are_found_at_a_capture_rate_of_120_hz(clips, task):
+    motion, spec, ann = clips[task]
+    palm, pelvis_z, roof = _palms(motion), motion.root_pos[:, 2], roof_of(motion)
+    t = np.arange(motion.num_frames) / motion.fps
+    t_120 = np.arange(0.0, t[-1], 1.0 / 120.0)
+
+    def up(x):
+        return np.stack([np.interp(t_120, t, x[:, k]) for k in range(x.shape[1])], axis=1)
+
+    got = infer_work_phases({s: up(p) for s, p in palm.items()}, np.interp(t_120, t, pelvis_z), 120.0, roof)
+    assert got.task_hands == spec.task_hands
+    assert interval_iou_s(got.intervals_s, ann["work_phases_s"]) >= 0.9
 
 
 @pytest.mark.parametrize("task", ["bending", "kneeling"])
