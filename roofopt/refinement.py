@@ -328,6 +328,28 @@ class DynamicsTerm:
         self.rest = ([(list(range(len(c))), c) for c in (np.array([-1.0, 1.0]), np.array([1.0, -2.0, 1.0]))]
                      if self.com_frames[:3].all() else [])
         self.com0_W = (np.zeros((T, 3)) if com_raw_W is None else np.asarray(com_raw_W, float)) + self.com_offset_W
+        # The supports of the active frames stacked once (they depend only on the task spec's
+        # contacts and their fixed anchors): polygons padded to the most edges with lines that
+        # never bite (b = -inf).
+        self._frames = np.flatnonzero(self.active)
+        on = [planes[t] for t in self._frames]
+        E = max((len(p.b) for p in on), default=0)
+        self._p0 = np.array([p.p0_W for p in on]).reshape(-1, 3)
+        self._R = np.array([p.R_WP for p in on]).reshape(-1, 3, 3)
+        self._A = np.zeros((len(on), E, 2))
+        self._b = np.full((len(on), E), -np.inf)
+        for i, p in enumerate(on):
+            self._A[i, :len(p.b)], self._b[i, :len(p.b)] = p.A, p.b
+        # the priced differences of the CoM change as one constant matrix (S, T), applied to
+        # each coordinate: r_smooth = D (c - c0); its Gauss-Newton matrix D'D is constant
+        # too, kept as its diagonals (D'D)[t + d, t]
+        rows = [(fr, coef) for fr, coef in self.smoothing()] if self.w_acc > 0 else []
+        D = np.zeros((len(rows), T))
+        for i, (fr, coef) in enumerate(rows):
+            D[i, fr] = self.w_acc * coef
+        self.smooth_D = sp.csr_matrix(D)
+        DtD = (self.smooth_D.T @ self.smooth_D).toarray()
+        self._smooth_M = {d: np.diagonal(DtD, -d).copy() for d in range(self.reach + 1)}
 
     def smooth_frames_of(self, t: int) -> list[int]:
         return list(range(t - 1, t - 1 + len(self.smooth_coef)))
@@ -349,43 +371,97 @@ class DynamicsTerm:
     def residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
         """Weighted residuals (2,) from the CoM at t-k, t, t+k (3, 3), and with their Jacobians
         (3, 3, nx) the blocks d r / d delta at those frames (3, 2, nx)."""
-        from .balance import GRAVITY_W
-
         plane = self.planes[t]
-        n, T = plane.n_W, plane.R_WP[:, :2]
-        k = self.mass / self.dt ** 2
-        f = k * (c_W[2] - 2 * c_W[1] + c_W[0]) - self.mass * GRAVITY_W
-        fn = float(f @ n)
-        mg = self.mass * 9.81
-        r = np.zeros(2)
-        dr_dc = np.zeros((3, 2, 3))              # d r / d c_{t-k}, c_t, c_{t+k}
-        # pivot: only where the contacts push (a pull is the friction hinge's to report)
-        if fn > 0.1 * mg:
-            u = c_W[1] - plane.p0_W
-            h = float(n @ u)
-            Tf = T.T @ f
-            s = T.T @ u - Tf * h / fn
-            viol = plane.A @ s + plane.b + self.margin
-            i = int(np.argmax(viol))
-            if viol[i] > 0:
-                r[0] = self.w_cop * viol[i]
-                a = self.w_cop * plane.A[i]
-                ds_du = T.T - np.outer(Tf, n) / fn
-                ds_df = -h / fn * T.T + h * np.outer(Tf, n) / fn ** 2
-                g_f = a @ ds_df
-                dr_dc[0, 0] = k * g_f
-                dr_dc[1, 0] = a @ ds_du - 2 * k * g_f
-                dr_dc[2, 0] = k * g_f
-        f_t = f - fn * n
-        ft = float(np.linalg.norm(f_t))
-        excess = (ft - self.mu * fn) / mg
-        if excess > 0:
-            r[1] = self.w_fric * excess
-            g_f = self.w_fric / mg * ((f_t / ft if ft > 0 else np.zeros(3)) - self.mu * n)
-            dr_dc[0, 1], dr_dc[1, 1], dr_dc[2, 1] = k * g_f, -2 * k * g_f, k * g_f
+        r, dr_dc = _pivot_friction_residuals(
+            np.asarray(c_W, float)[None], plane.p0_W[None], plane.R_WP[None], plane.A[None], plane.b[None],
+            self.mass, self.dt, self.mu, self.margin, self.w_cop, self.w_fric)
         if Jc is None:
-            return r, None
-        return r, np.einsum("kmi,kin->kmn", dr_dc, Jc)
+            return r[0], None
+        return r[0], np.einsum("kmi,kin->kmn", dr_dc[0], Jc)
+
+    def evaluate(self, c_W: np.ndarray):
+        """Every residual of the term from the CoM of all frames c_W (T, 3) (the low-pass offset
+        added), in CoM space, batched over frames:
+
+        - ``r`` (F, 2) at the active frames ``frames`` (F,), with ``dr_dc`` (F, 3, 2, 3): d r /
+          d c at t-k, t, t+k;
+        - ``r_smooth`` (S, 3), the priced differences of the CoM change (``smooth_D`` @ (c - c0)).
+
+        Its Gauss-Newton contribution through the CoM Jacobians is :meth:`com_normal_equations`.
+        """
+        F = self._frames
+        k = self.stride
+        c3 = np.stack([c_W[F - k], c_W[F], c_W[F + k]], axis=1)                 # (F, 3, 3)
+        r, dr_dc = _pivot_friction_residuals(c3, self._p0, self._R, self._A, self._b, self.mass, self.dt,
+                                             self.mu, self.margin, self.w_cop, self.w_fric)
+        r_smooth = self.smooth_D @ (c_W - self.com0_W)
+        return r, dr_dc, r_smooth
+
+    def com_normal_equations(self, r: np.ndarray, dr_dc: np.ndarray, r_smooth: np.ndarray):
+        """Gauss-Newton gradient (T, 3) and matrix of the term in CoM coordinates: {d: M_d}
+        with M_d[t] = sum of (d r / d c_{t+d})' (d r / d c_t) (T - d, 3, 3), d = 0 .. reach."""
+        T, k, F = len(self.planes), self.stride, self._frames
+        g_c = self.smooth_D.T @ r_smooth
+        M = {d: self._smooth_M[d][:, None, None] * np.eye(3) for d in range(self.reach + 1)}
+        at = (F - k, F, F + k)
+        for a in range(3):
+            g_c[at[a]] += np.einsum("fmi,fm->fi", dr_dc[:, a], r)          # frames unique: no add.at
+            for b in range(a + 1):
+                # rows at frame at[a], columns at at[b]: offset (a - b) k, indexed by the column frame
+                M[(a - b) * k][at[b]] += np.einsum("fmi,fmj->fij", dr_dc[:, a], dr_dc[:, b])
+        return g_c, {d: (m if d == 0 else m[:T - d]) for d, m in M.items()}
+
+
+def _pivot_friction_residuals(c3_W, p0_W, R_WP, A, b, mass_kg, dt_s, mu, margin_m, w_cop, w_fric):
+    """The dynamics term's two hinges at F frames, batched: CoM samples c3_W (F, 3, 3) at
+    t-k, t, t+k, each frame's support plane (p0 (F, 3), R_WP (F, 3, 3) columns t_u, t_v, n)
+    and polygon half-planes (A (F, E, 2), b (F, E); padding rows b = -inf). Returns the
+    weighted residuals (F, 2) and d r / d c (F, 3, 2, 3) at the three samples."""
+    from .balance import GRAVITY_W
+
+    F = len(c3_W)
+    n, Tb = R_WP[:, :, 2], R_WP[:, :, :2]                 # (F, 3), (F, 3, 2)
+    kk = mass_kg / dt_s ** 2
+    f = kk * (c3_W[:, 2] - 2 * c3_W[:, 1] + c3_W[:, 0]) - mass_kg * GRAVITY_W
+    fn = np.einsum("fi,fi->f", f, n)
+    mg = mass_kg * 9.81
+    r = np.zeros((F, 2))
+    g_f = np.zeros((F, 2, 3))                             # d r / d f
+    g_c = np.zeros((F, 2, 3))                             # d r / d c_t beyond its part through f
+    # pivot: only where the contacts push (a pull is the friction hinge's to report)
+    push = fn > 0.1 * mg
+    if push.any():
+        i = np.flatnonzero(push)
+        u = c3_W[i, 1] - p0_W[i]
+        fi, ni, Ti, fni = f[i], n[i], Tb[i], fn[i]
+        h = np.einsum("fi,fi->f", ni, u)
+        Tf = np.einsum("fij,fi->fj", Ti, fi)                               # T' f (F, 2)
+        s = np.einsum("fij,fi->fj", Ti, u) - Tf * (h / fni)[:, None]
+        viol = np.einsum("fej,fj->fe", A[i], s) + b[i] + margin_m
+        e = np.argmax(viol, axis=1)
+        v = viol[np.arange(len(i)), e]
+        bite = v > 0
+        if bite.any():
+            i, e, v = i[bite], e[bite], v[bite]
+            Ti, ni, fni, h, Tf = Ti[bite], ni[bite], fni[bite], h[bite], Tf[bite]
+            r[i, 0] = w_cop * v
+            a = w_cop * A[i, e]                                            # (F, 2)
+            Tt = Ti.transpose(0, 2, 1)                                      # T' (F, 2, 3)
+            outer = Tf[:, :, None] * ni[:, None, :]                          # T'f n' (F, 2, 3)
+            ds_du = Tt - outer / fni[:, None, None]
+            ds_df = -(h / fni)[:, None, None] * Tt + (h / fni ** 2)[:, None, None] * outer
+            g_f[i, 0] = np.einsum("fj,fji->fi", a, ds_df)
+            g_c[i, 0] = np.einsum("fj,fji->fi", a, ds_du)
+    f_t = f - fn[:, None] * n
+    ft = np.linalg.norm(f_t, axis=1)
+    excess = (ft - mu * fn) / mg
+    slide = excess > 0
+    if slide.any():
+        r[slide, 1] = w_fric * excess[slide]
+        unit = np.divide(f_t[slide], ft[slide, None], out=np.zeros_like(f_t[slide]), where=ft[slide, None] > 0)
+        g_f[slide, 1] = w_fric / mg * (unit - mu * n[slide])
+    dr_dc = np.stack([kk * g_f, g_c - 2 * kk * g_f, kk * g_f], axis=1)   # (F, 3, 2, 3)
+    return r, dr_dc
 
 
 # ----------------------------------------------------------------------------- trajectory terms
@@ -709,7 +785,8 @@ class RefinementProblem:
         of the mesh terms' bodies (and the CoM where the dynamics term reads it); the mesh
         terms then find their lowest vertices in a batch, and a second pass visits only the
         frames where a mesh term bites. The dynamics term's residuals, which span three
-        frames, are in :attr:`stencil` after the call: (name, frames (3,), r, J (3, m, nx) or None).
+        frames, are in :attr:`dyn_eval` after the call (:meth:`DynamicsTerm.evaluate`, and the CoM
+        Jacobians or None).
         """
         out = [[] for _ in range(self.T)]
         dyn = self.dyn_term
@@ -742,17 +819,9 @@ class RefinementProblem:
                 for b in bodies:
                     X = self.kin.plant.EvalBodyPoseInWorld(self.kin.context, handles[b])
                     R[b][slot[t]], p[b][slot[t]] = X.rotation().matrix(), X.translation()
-        self.stencil = []
-        if dyn is not None:
-            for t in np.flatnonzero(dyn.active):
-                st = [t - dyn.stride, t, t + dyn.stride]
-                r, J = dyn.residual(t, c_W[st], Jc[st] if jacobian else None)
-                if r.any():
-                    self.stencil.append(("dyn", st, r, J))
-            if dyn.w_acc > 0:
-                for st, coef in dyn.smoothing():
-                    r, J = dyn.smooth_residual(st, coef, c_W[st], Jc[st] if jacobian else None)
-                    self.stencil.append(("dyn_com_acc", st, r, J))
+        # the dynamics term, batched over frames in CoM space: (r, dr_dc, r_smooth), and the
+        # CoM Jacobians (T, 3, nx) that carry it to the deltas
+        self.dyn_eval = (dyn.evaluate(c_W), Jc) if dyn is not None else None
         if not mesh:
             return out
         for ft in mesh:
@@ -774,9 +843,10 @@ class RefinementProblem:
             for name, r, _ in items:
                 terms[name] = terms.get(name, 0.0) + float(r @ r)
         if self.dyn_term is not None:
-            terms["dyn_cop"] = sum(float(r[0] ** 2) for n, _, r, _ in self.stencil if n == "dyn")
-            terms["dyn_friction"] = sum(float(r[1] ** 2) for n, _, r, _ in self.stencil if n == "dyn")
-            terms["dyn_com_acc"] = sum(float(r @ r) for n, _, r, _ in self.stencil if n == "dyn_com_acc")
+            (r, _, r_smooth), _ = self.dyn_eval
+            terms["dyn_cop"] = float(r[:, 0] @ r[:, 0])
+            terms["dyn_friction"] = float(r[:, 1] @ r[:, 1])
+            terms["dyn_com_acc"] = float(np.sum(r_smooth ** 2))
         xf = x.ravel()
         for name, A in self.traj_A.items():
             r = A @ xf
@@ -814,18 +884,17 @@ class RefinementProblem:
         scale = None
         if self.dyn_term is not None:
             scale = float(np.einsum("tii->", blocks) / max(1, T * nx))
-            gv = g.reshape(T, nx)
-            for _, frames, r, J in self.stencil:          # J: (3, m, nx) for the three frames
-                cost += float(r @ r)
-                for a, ta in enumerate(frames):
-                    gv[ta] += J[a].T @ r
-                    blocks[ta] += J[a].T @ J[a]
-                    for b in range(a):                 # frames ascend: ta > tb
-                        tb = frames[b]
-                        B = off.get(ta - tb)
-                        if B is None:
-                            B = off[ta - tb] = np.zeros((T - (ta - tb), nx, nx))
-                        B[tb] += J[a].T @ J[b]
+            (r, dr_dc, r_smooth), Jc = self.dyn_eval
+            cost += float(np.sum(r ** 2)) + float(np.sum(r_smooth ** 2))
+            g_c, M = self.dyn_term.com_normal_equations(r, dr_dc, r_smooth)
+            g += np.einsum("tci,tc->ti", Jc, g_c).ravel()
+            Jt = Jc.transpose(0, 2, 1)
+            for d, M_d in M.items():
+                B = Jt[d:] @ (M_d @ Jc[:T - d])                  # J_{t+d}' M_d J_t (T - d, nx, nx)
+                if d == 0:
+                    blocks += B
+                else:
+                    off[d] = B
         xf = x.ravel()
         Hx = self.H_traj @ xf
         g += Hx
@@ -859,28 +928,40 @@ class BandedSystem:
         np.add.at(self.base, (coo.row - coo.col, coo.col), coo.data)
         ii, jj = np.tril_indices(nx)
         self._blk = (ii, jj)
-        self._rows = (ii - jj)[None, :]
-        self._cols = (np.arange(T)[:, None] * nx + jj[None, :])
-        a, b = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")   # full off-diagonal blocks
-        self._off = (a.ravel(), b.ravel())
+        # where each stored entry of the blocks lands in the flattened band storage (all
+        # distinct, so a fancy-indexed += adds each once): diagonal blocks' lower triangles,
+        # and per frame offset the full blocks H[t+d, t] (built when first asked)
+        rows = (ii - jj)[None, :]
+        cols = np.arange(T)[:, None] * nx + jj[None, :]
+        self._diag_flat = (rows * self.n + cols).ravel()
+        self._off_flat = {}
 
     def assemble(self, H, mu: float) -> np.ndarray:
         """Lower band storage of H_traj + H (a FrameHessian, or its diagonal blocks) + mu I."""
         blocks = H.diag if isinstance(H, FrameHessian) else H
         ab = self.base.copy()
+        flat = ab.reshape(-1)
         ii, jj = self._blk
-        ab[self._rows.repeat(self.T, 0), self._cols] += blocks[:, ii, jj]
+        flat[self._diag_flat] += blocks[:, ii, jj].ravel()
         if isinstance(H, FrameHessian) and H.off:
             if self.bw < (H.reach + 1) * self.nx - 1:
                 raise ValueError(f"the frame terms couple frames {H.reach} apart: build the system with that reach")
-            a, b = self._off
-            nx = self.nx
-            for k, off in H.off.items():
+            for d, off in H.off.items():
                 if len(off):
-                    cols = np.arange(len(off))[:, None] * nx + b[None, :]
-                    ab[np.broadcast_to(k * nx + a - b, cols.shape), cols] += off[:, a, b]
+                    flat[self._off_index(d, len(off))] += off.ravel()
         ab[0] += mu
         return ab
+
+    def _off_index(self, d: int, count: int) -> np.ndarray:
+        """Flat band-storage index of the entries of ``count`` blocks H[t+d, t] (t, a, b order)."""
+        idx = self._off_flat.get((d, count))
+        if idx is None:
+            nx = self.nx
+            a, b = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
+            rows = d * nx + a.ravel() - b.ravel()                          # entry (t+d, a), (t, b)
+            cols = np.arange(count)[:, None] * nx + b.ravel()[None, :]
+            idx = self._off_flat[(d, count)] = (rows[None, :] * self.n + cols).ravel()
+        return idx
 
     def solve_box(self, ab: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                   fixed0: np.ndarray | None = None, max_rounds: int = 12):
