@@ -926,42 +926,26 @@ class BandedSystem:
             raise ValueError("trajectory terms couple variables further than two frames apart")
         self.base = np.zeros((self.bw + 1, self.n))
         np.add.at(self.base, (coo.row - coo.col, coo.col), coo.data)
-        ii, jj = np.tril_indices(nx)
-        self._blk = (ii, jj)
-        # where each stored entry of the blocks lands in the flattened band storage (all
-        # distinct, so a fancy-indexed += adds each once): diagonal blocks' lower triangles,
-        # and per frame offset the full blocks H[t+d, t] (built when first asked)
-        rows = (ii - jj)[None, :]
-        cols = np.arange(T)[:, None] * nx + jj[None, :]
-        self._diag_flat = (rows * self.n + cols).ravel()
-        self._off_flat = {}
 
     def assemble(self, H, mu: float) -> np.ndarray:
         """Lower band storage of H_traj + H (a FrameHessian, or its diagonal blocks) + mu I."""
         blocks = H.diag if isinstance(H, FrameHessian) else H
         ab = self.base.copy()
-        flat = ab.reshape(-1)
-        ii, jj = self._blk
-        flat[self._diag_flat] += blocks[:, ii, jj].ravel()
+        T, nx = self.T, self.nx
+        # Entry (t d + a, t b) of a block H[t+d, t] lies in band row d nx + a - b, column t nx + b:
+        # the block's (a - b)-th diagonal fills one band row at columns b of every frame.
+        for k in range(nx):                                  # diagonal blocks: lower triangles
+            ab[k].reshape(T, nx)[:, :nx - k] += np.diagonal(blocks, -k, axis1=1, axis2=2)
         if isinstance(H, FrameHessian) and H.off:
             if self.bw < (H.reach + 1) * self.nx - 1:
                 raise ValueError(f"the frame terms couple frames {H.reach} apart: build the system with that reach")
             for d, off in H.off.items():
-                if len(off):
-                    flat[self._off_index(d, len(off))] += off.ravel()
+                m = len(off)
+                for k in range(1 - nx, nx):                  # k = a - b
+                    b0, b1 = max(0, -k), min(nx, nx - k)
+                    ab[d * nx + k].reshape(T, nx)[:m, b0:b1] += np.diagonal(off, -k, axis1=1, axis2=2)
         ab[0] += mu
         return ab
-
-    def _off_index(self, d: int, count: int) -> np.ndarray:
-        """Flat band-storage index of the entries of ``count`` blocks H[t+d, t] (t, a, b order)."""
-        idx = self._off_flat.get((d, count))
-        if idx is None:
-            nx = self.nx
-            a, b = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
-            rows = d * nx + a.ravel() - b.ravel()                          # entry (t+d, a), (t, b)
-            cols = np.arange(count)[:, None] * nx + b.ravel()[None, :]
-            idx = self._off_flat[(d, count)] = (rows[None, :] * self.n + cols).ravel()
-        return idx
 
     def solve_box(self, ab: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                   fixed0: np.ndarray | None = None, max_rounds: int = 12):
@@ -999,6 +983,64 @@ class BandedSystem:
                     return d, fixed
                 # release bounds whose multiplier has the wrong sign
                 grad = self.matvec(ab, d) + g
+                release = fixed & (((d_fixed <= lo) & (grad < 0)) | ((d_fixed >= hi) & (grad > 0)))
+                if not release.any():
+                    return d, fixed
+                fixed &= ~release
+                continue
+            fixed |= below | above
+            d_fixed = np.where(below, lo, np.where(above, hi, d_fixed))
+        return np.clip(d, lo, hi), fixed
+
+    def solve_box_factored(self, ab: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                           fixed0: np.ndarray | None = None, max_rounds: int = 12):
+        """:meth:`solve_box`'s active-set loop on one factorization of H.
+
+        Holding the variables F at their bounds is the bordered system H d + g = E_F lam,
+        d_F = d_fixed: with Z = H^-1 E_F (one back-substitution per held variable, kept
+        across rounds) d = d0 + Z lam, where d0 = -H^-1 g and (Z_F) lam = d_fixed - d0_F, and the
+        multipliers lam are the gradient H d + g on F that decides a release. A round costs
+        |F| back-substitutions, not a factorization: the choice where the band is wide (the
+        dynamics term's blocks reach (reach + 1) nx - 1 entries off the diagonal) and an
+        active-set round would otherwise refactor the whole matrix. Same rounds, same step
+        to rounding.
+        """
+        n = self.n
+        factor = (scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False), True)
+        solve = lambda rhs: scipy.linalg.cho_solve_banded(factor, rhs, check_finite=False)  # noqa: E731
+        d0 = solve(-g)
+        Z_all, col = np.zeros((n, 0)), {}             # H^-1 e_j in column col[j]
+        fixed = np.zeros(n, bool) if fixed0 is None else fixed0.copy()
+        at_lo = np.zeros(n, bool)
+        if fixed.any():
+            at_lo = fixed & (g > 0)                   # the gradient at d = 0
+            fixed &= (at_lo & (lo > -np.inf)) | (~at_lo & (hi < np.inf))
+        d_fixed = np.where(at_lo, lo, hi)
+        d = d0
+        for _ in range(max_rounds):
+            idx = np.flatnonzero(fixed)
+            lam = np.zeros(0)
+            if len(idx):
+                new = [j for j in idx if j not in col]
+                if new:
+                    E = np.zeros((n, len(new)))
+                    E[new, np.arange(len(new))] = 1.0
+                    col.update((j, Z_all.shape[1] + i) for i, j in enumerate(new))
+                    Z_all = np.hstack([Z_all, solve(E)])
+                c = np.array([col[j] for j in idx])
+                lam = np.linalg.solve(Z_all[np.ix_(idx, c)], d_fixed[idx] - d0[idx])
+                lam_all = np.zeros(Z_all.shape[1])
+                lam_all[c] = lam
+                d = d0 + Z_all @ lam_all
+                d[idx] = d_fixed[idx]
+            else:
+                d = d0
+            below, above = (d < lo - 1e-12) & ~fixed, (d > hi + 1e-12) & ~fixed
+            if not (below | above).any():
+                if not len(idx):
+                    return d, fixed
+                grad = np.zeros(n)
+                grad[idx] = lam
                 release = fixed & (((d_fixed <= lo) & (grad < 0)) | ((d_fixed >= hi) & (grad > 0)))
                 if not release.any():
                     return d, fixed
@@ -1063,9 +1105,12 @@ def _solve_banded(problem: RefinementProblem, cfg: RefineConfig):
     reach = problem.dyn_term.reach if problem.dyn_term is not None else 0
     system = BandedSystem(problem.H_traj, problem.T, problem.nx, reach=reach)
     active = {"set": None}
+    # B and C (band 2 nx) refactor per active-set round, as their published figures were
+    # made; E's band is (reach + 1) nx wide, where a factorization costs ~5x more: one per step
+    solve_box = system.solve_box_factored if reach > 0 else system.solve_box
 
     def step(blocks, g, mu, lo, hi):
-        d, active["set"] = system.solve_box(system.assemble(blocks, mu), g, lo, hi, active["set"])
+        d, active["set"] = solve_box(system.assemble(blocks, mu), g, lo, hi, active["set"])
         return d
 
     return _lm_solve(problem, step, cfg)
