@@ -755,14 +755,18 @@ class RefinementProblem:
         half = int(round(self.cfg.dyn_switch_s * self.motion.fps))
         for t in switch:
             near_switch[max(0, t - half):t + half] = True
-        planes = []
+        planes, seen = [], {}
         for t in range(self.T):
             p = [pts[t] for pts, a in contacts if a[t]]
             if not p or near_switch[t]:
                 planes.append(None)
                 continue
             p = np.concatenate(p)
-            planes.append(support_plane(p, self.roof.surface_normal(p[:, :2])))
+            # feet rest on fixed anchors through a whole support segment: one hull per contact set
+            key = p.tobytes()
+            if key not in seen:
+                seen[key] = support_plane(p, self.roof.surface_normal(p[:, :2]))
+            planes.append(seen[key])
         from scipy.signal import savgol_filter
 
         mass = float(self.kin.plant.CalcTotalMass(self.kin.context))

@@ -140,3 +140,90 @@ def test_jerk_of_the_com_change_is_a_third_difference():
     assert f1 == [0, 1] and f2 == [0, 1, 2]
     r, _ = term.smooth_residual(f1, c1, np.array([[0.0, 0, 0], [0.003, 0, 0]]))
     np.testing.assert_allclose(r, [2.0 * 0.003, 0, 0])
+
+
+def test_batched_evaluation_matches_the_per_frame_residuals_and_a_dense_normal_matrix():
+    """DynamicsTerm.evaluate / com_normal_equations (all frames at once, in CoM space) against
+    the per-frame residual and the dense J'J, J'r of every residual row stacked."""
+    T, k = 12, 1
+    planes = planes_for(T)
+    planes[5] = support_plane(SQUARE * [1.0, 0.5, 0.0] + [0.05, 0.0, 0.0], UP)      # a narrower, shifted one
+    planes[8] = None                                                                  # flight
+    rng = np.random.default_rng(3)
+    com0 = np.array([0.0, 0.0, 0.85]) + 0.01 * rng.normal(size=(T, 3))
+    term = DynamicsTerm(1e3, 1e2, planes, 30.0, 1 / 30, 0.6, 0.01, stride=k, weight_com_acc=4.0,
+                        com_raw_W=com0, smooth_order=3)
+    # moved so that some pivots leave their polygon and some frames slide
+    c = com0 + np.array([0.12, 0.0, 0.0]) * (np.arange(T) % 2)[:, None] + 0.004 * rng.normal(size=(T, 3))
+    r, dr_dc, r_smooth = term.evaluate(c)
+    frames = np.flatnonzero(term.active)
+    rows, J = [], []
+    for i, t in enumerate(frames):
+        st = [t - k, t, t + k]
+        r_t, J_t = term.residual(t, c[st], np.eye(3)[None].repeat(3, 0))           # Jc = I: d r / d c
+        np.testing.assert_allclose(r[i], r_t, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(dr_dc[i], J_t, rtol=1e-12, atol=1e-12)
+        for m in range(2):
+            row = np.zeros((T, 3))
+            row[st] += J_t[:, m]
+            rows.append(r_t[m])
+            J.append(row.ravel())
+    assert (r[:, 0] > 0).any() and (r[:, 1] > 0).any() and (r[:, 0] == 0).any()
+    for fr, coef in term.smoothing():
+        r_s, J_s = term.smooth_residual(fr, coef, c[fr], np.eye(3)[None].repeat(len(fr), 0))
+        for m in range(3):
+            row = np.zeros((T, 3))
+            row[fr] += J_s[:, m]
+            rows.append(r_s[m])
+            J.append(row.ravel())
+    np.testing.assert_allclose(np.sort(r_smooth.ravel()), np.sort(np.asarray(rows[2 * len(frames):])), atol=1e-15)
+    J, rows = np.array(J), np.array(rows)
+    g_c, M = term.com_normal_equations(r, dr_dc, r_smooth)
+    np.testing.assert_allclose(g_c.ravel(), J.T @ rows, rtol=1e-10, atol=1e-12)
+    dense = J.T @ J
+    for d, M_d in M.items():
+        for t in range(T - d):
+            np.testing.assert_allclose(M_d[t], dense[3 * (t + d):3 * (t + d + 1), 3 * t:3 * (t + 1)],
+                                       rtol=1e-10, atol=1e-9)
+    assert max(M) == term.reach == 3
+
+
+def test_factored_box_step_matches_the_refactoring_one_and_a_general_solver():
+    """solve_box_factored (one factorization, bordered system for the held bounds) against
+    solve_box (a factorization per round) and L-BFGS-B, on a stencil-coupled band, cold and
+    warm-started from an active set with one wrong entry."""
+    from scipy.optimize import minimize
+
+    T, nx, reach = 10, 3, 3
+    rng = np.random.default_rng(4)
+    H_traj = (lambda A: (A.T @ A).tocsr())(PriorTerm(np.ones(nx)).matrix(T, nx))
+    system = BandedSystem(H_traj, T, nx, reach=reach)
+    Jc = rng.normal(size=(T, 2, nx))          # a low-rank coupling, as the CoM Jacobians make it
+    diag = np.stack([(lambda M: M.T @ M)(rng.normal(size=(3, nx))) for _ in range(T)])
+    off = {d: 0.3 * np.einsum("tci,tcj->tij", Jc[d:], Jc[:T - d]) for d in range(1, reach + 1)}
+    diag = diag + np.einsum("tci,tcj->tij", Jc, Jc) * 1.0
+    H = FrameHessian(diag, off)
+    ab = system.assemble(H, 1e-2)
+    dense = H_traj.toarray() + 1e-2 * np.eye(T * nx)
+    for t in range(T):
+        dense[t * nx:(t + 1) * nx, t * nx:(t + 1) * nx] += diag[t]
+    for d, B in off.items():
+        for t in range(T - d):
+            dense[(t + d) * nx:(t + d + 1) * nx, t * nx:(t + 1) * nx] += B[t]
+            dense[t * nx:(t + 1) * nx, (t + d) * nx:(t + d + 1) * nx] += B[t].T
+    assert np.linalg.eigvalsh(dense).min() > 0
+    g = 3.0 * rng.normal(size=T * nx)
+    lo, hi = -0.4 * np.ones(T * nx), 0.4 * np.ones(T * nx)
+    lo[::7] = -np.inf
+    d_ref, fixed_ref = system.solve_box(ab, g, lo, hi)
+    d, fixed = system.solve_box_factored(ab, g, lo, hi)
+    np.testing.assert_allclose(d, d_ref, atol=1e-10)
+    assert (fixed == fixed_ref).all() and fixed.sum() >= 3
+    ref = minimize(lambda z: 0.5 * z @ dense @ z + g @ z, np.zeros(T * nx), jac=lambda z: dense @ z + g,
+                   bounds=list(zip(lo, hi)), method="L-BFGS-B", options=dict(ftol=1e-15, gtol=1e-12))
+    assert np.abs(d - ref.x).max() < 1e-5
+    wrong = fixed.copy()
+    wrong[np.flatnonzero(~fixed)[0]] = True
+    d_warm, _ = system.solve_box_factored(ab, g, lo, hi, wrong)
+    np.testing.assert_allclose(d_warm, system.solve_box(ab, g, lo, hi, wrong)[0], atol=1e-10)
+    assert np.abs(d_warm - ref.x).max() < 1e-5
