@@ -4,7 +4,9 @@ agreement with a general NLP solver on a small clip.
 
 Usage: python benchmarks/bench_refine.py [--repeats N] [--repeats-e N] [--reference-frames N] [--ipopt] [--json]
 Prints a table, and one JSON object on the last line.
-Goal: a 600-frame clip refined in at most 1 s median on one core (C and E).
+Goal: a 600-frame clip refined in at most 1 s median on one core (C and E). Beside each wall
+time the process's CPU time of the same solve (``cpu_seconds_*``): on a machine shared with
+other work the wall time also counts the waits for the core, the CPU time does not.
 """
 
 import os
@@ -50,10 +52,17 @@ def crop_annotation(ann: dict, start: int, n: int, fps: float) -> dict:
     return out
 
 
+def timed_refine(motion, roof, spec, cfg):
+    """refine() and the CPU seconds this process spent in it."""
+    t = time.process_time()
+    r = refine(motion, roof, spec, cfg)
+    return r, time.process_time() - t
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--repeats-e", type=int, default=2, help="runs of variant E (several times C's solve)")
+    ap.add_argument("--repeats-e", type=int, default=3, help="runs of variant E")
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--reference-frames", type=int, default=20)
     ap.add_argument("--ipopt", action="store_true", help="also run IPOPT (slow: L-BFGS, minutes)")
@@ -80,12 +89,13 @@ def main(argv=None):
 
     cfg = RefineConfig(variant="C", solver="banded")
     refine(motion, roof, spec, cfg)  # warm-up: model loads, caches
-    runs = [refine(motion, roof, spec, cfg) for _ in range(args.repeats)]
+    refine(motion, roof, spec, RefineConfig(variant="E", solver="banded"))  # and E's (scipy.signal's import)
+    runs, cpu = zip(*[timed_refine(motion, roof, spec, cfg) for _ in range(args.repeats)])
     secs = [r.seconds for r in runs]
     m = task_metrics(runs[0].motion, roof, spec)
     say(f"refinement C, {args.frames} frames (synthetic nailgun, 17 deg), one core:")
     say(f"  median {statistics.median(secs):.3f} s (min {min(secs):.3f}), {runs[0].iterations} LM iterations;"
-        f" goal 1 s -> ratio {statistics.median(secs) / 1.0:.2f}")
+        f" goal 1 s -> ratio {statistics.median(secs) / 1.0:.2f}; CPU {statistics.median(cpu):.3f} s")
     say("  cost per accepted iteration: " + ", ".join(f"{c:.4g}" for c in runs[0].cost_history))
     # the same LM steps posed as sparse MathematicalPrograms (one run each)
     qp_steps = {}
@@ -99,14 +109,15 @@ def main(argv=None):
     from roofopt.metrics import cop_margins
 
     cfg_e = RefineConfig(variant="E", solver="banded")
-    runs_e = [refine(motion, roof, spec, cfg_e) for _ in range(args.repeats_e)]
+    runs_e, cpu_e = zip(*[timed_refine(motion, roof, spec, cfg_e) for _ in range(args.repeats_e)])
     secs_e = [r.seconds for r in runs_e]
     m_e = task_metrics(runs_e[0].motion, roof, spec)
     cop = {v: cop_margins(mo, roof, spec) for v, mo in (("C", runs[0].motion), ("E", runs_e[0].motion))}
     cop_out = {v: 100.0 * float(np.mean(c[~np.isnan(c)] < 0)) for v, c in cop.items()}
     say(f"refinement E (C + dynamics term), {args.frames} frames, one core:")
     say(f"  median {statistics.median(secs_e):.3f} s (min {min(secs_e):.3f}), {runs_e[0].iterations} LM iterations;"
-        f" goal 1 s -> ratio {statistics.median(secs_e) / 1.0:.2f}; {statistics.median(secs_e) / statistics.median(secs):.1f}x C")
+        f" goal 1 s -> ratio {statistics.median(secs_e) / 1.0:.2f}; {statistics.median(secs_e) / statistics.median(secs):.1f}x C;"
+        f" CPU {statistics.median(cpu_e):.3f} s, {statistics.median(cpu_e) / statistics.median(cpu):.1f}x C's")
     say(f"  E_foot {m_e['e_foot_cm']:.4f} cm, E_work {m_e['e_work_cm']:.4f} cm, d_handmesh {m_e['d_handmesh_cm']:.2f} cm;"
         f" full-dynamics CoP outside the support: C {cop_out['C']:.1f} %, E {cop_out['E']:.1f} % of supported frames")
 
@@ -148,6 +159,7 @@ def main(argv=None):
         "solver": "banded",
         "seconds_median": statistics.median(secs),
         "seconds_min": min(secs),
+        "cpu_seconds_median": statistics.median(cpu),
         "repeats": args.repeats,
         "goal_seconds": 1.0,
         "ratio_to_goal": statistics.median(secs) / 1.0,
@@ -157,6 +169,8 @@ def main(argv=None):
         "variant_e": {"seconds_median": statistics.median(secs_e), "seconds_min": min(secs_e),
                       "repeats": args.repeats_e, "ratio_to_goal": statistics.median(secs_e) / 1.0,
                       "ratio_to_c": statistics.median(secs_e) / statistics.median(secs),
+                      "cpu_seconds_median": statistics.median(cpu_e),
+                      "cpu_ratio_to_c": statistics.median(cpu_e) / statistics.median(cpu),
                       "iterations": runs_e[0].iterations, "cost_history": runs_e[0].cost_history,
                       "metrics_cm": {k: m_e[k] for k in ("e_foot_cm", "e_work_cm", "d_handmesh_cm")},
                       "cop_outside_pct": cop_out},

@@ -869,9 +869,23 @@ class RefinementProblem:
                 y[:-k] += np.einsum("tji,tj->ti", B, D[k:])
         return y.ravel() + self.H_traj @ d
 
-    def normal_equations(self, x: np.ndarray):
-        """Gauss-Newton H (as per-frame blocks + constant trajectory part), gradient g, cost."""
-        fr = self.frame_residuals(x, jacobian=True)
+    def normal_equations(self, x: np.ndarray, jacobian: bool = True):
+        """Gauss-Newton H (as per-frame blocks + constant trajectory part), gradient g, cost.
+
+        ``jacobian=False``: (None, None, cost), the cost summed exactly as with the Jacobians
+        (the same float: the solver's decisions do not depend on which was asked)."""
+        fr = self.frame_residuals(x, jacobian=jacobian)
+        if not jacobian:
+            cost = 0.0
+            for items in fr:
+                if items:
+                    r = np.concatenate([it[1] for it in items])
+                    cost += float(r @ r)
+            if self.dyn_term is not None:
+                (r, _, r_smooth), _ = self.dyn_eval
+                cost += float(np.sum(r ** 2)) + float(np.sum(r_smooth ** 2))
+            xf = x.ravel()
+            return None, None, cost + float(xf @ (self.H_traj @ xf))
         nx, T = self.nx, self.T
         blocks = np.zeros((T, nx, nx))
         g = np.zeros(T * nx)
@@ -1070,8 +1084,11 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
     """Levenberg-Marquardt outer loop (Nielsen's damping update from the gain ratio).
 
     ``step_fn(blocks, g, mu, lo, hi)`` returns the box-constrained Gauss-Newton step.
-    A trial point is evaluated with its Jacobians at once: when it is accepted (the
-    usual case) that evaluation is the next linearization.
+    Without a stencil term a trial point is evaluated with its Jacobians at once: when it
+    is accepted (the usual case: B and C accept ~all) that evaluation is the next
+    linearization. With the dynamics term LM rejects about half of its trials (the pivot
+    hinge's active frames change under a step), so the trial's cost is evaluated alone and
+    the Jacobians only once it is accepted; the costs are the same floats either way.
     """
     T, nx = problem.T, problem.nx
     x = np.zeros((T, nx))
@@ -1080,6 +1097,7 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
     diag_max = max(blocks.scale if blocks.scale is not None else float(np.einsum("tii->", blocks.diag) / max(1, T * nx)),
                    1.0)
     mu, nu = 1e-4 * diag_max, 2.0
+    cost_first = problem.dyn_term is not None
     it = 0
     for it in range(1, cfg.max_iterations + 1):
         lo = (problem.x_lo - x).ravel()
@@ -1087,10 +1105,12 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
         d = step_fn(blocks, g, mu, lo, hi)
         predicted = -(2 * g @ d + d @ problem.hessian_vector(blocks, d))
         x_new = x + d.reshape(T, nx)
-        trial = problem.normal_equations(x_new)
+        trial = problem.normal_equations(x_new, jacobian=not cost_first)
         rho = (cost - trial[2]) / predicted if predicted > 0 else -1.0
         if rho > 0:
             decrease = cost - trial[2]
+            if cost_first:
+                trial = problem.normal_equations(x_new)
             x, (blocks, g, cost) = x_new, trial
             history.append(cost)
             mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
