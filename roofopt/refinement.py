@@ -343,7 +343,7 @@ class DynamicsTerm:
         # the priced differences of the CoM change as one constant matrix (S, T), applied to
         # each coordinate: r_smooth = D (c - c0); its Gauss-Newton matrix D'D is constant
         # too, kept as its diagonals (D'D)[t + d, t]
-        rows = [(fr, coef) for fr, coef in self.smoothing()] if self.w_acc > 0 else []
+        rows = self.smoothing() if self.w_acc > 0 else []
         D = np.zeros((len(rows), T))
         for i, (fr, coef) in enumerate(rows):
             D[i, fr] = self.w_acc * coef
@@ -1025,7 +1025,10 @@ class BandedSystem:
         """
         n = self.n
         factor = (scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False), True)
-        solve = lambda rhs: scipy.linalg.cho_solve_banded(factor, rhs, check_finite=False)  # noqa: E731
+
+        def solve(rhs):
+            return scipy.linalg.cho_solve_banded(factor, rhs, check_finite=False)
+
         d0 = solve(-g)
         Z_all, col = np.zeros((n, 0)), {}             # H^-1 e_j in column col[j]
         fixed = np.zeros(n, bool) if fixed0 is None else fixed0.copy()
