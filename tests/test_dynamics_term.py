@@ -196,10 +196,12 @@ def test_factored_box_step_matches_the_refactoring_one_and_a_general_solver():
 
     T, nx, reach = 10, 3, 3
     rng = np.random.default_rng(4)
-    H_traj = (lambda A: (A.T @ A).tocsr())(PriorTerm(np.ones(nx)).matrix(T, nx))
+    prior = PriorTerm(np.ones(nx)).matrix(T, nx)
+    H_traj = (prior.T @ prior).tocsr()
     system = BandedSystem(H_traj, T, nx, reach=reach)
     Jc = rng.normal(size=(T, 2, nx))          # a low-rank coupling, as the CoM Jacobians make it
-    diag = np.stack([(lambda M: M.T @ M)(rng.normal(size=(3, nx))) for _ in range(T)])
+    G = rng.normal(size=(T, 3, nx))
+    diag = np.einsum("tci,tcj->tij", G, G)
     off = {d: 0.3 * np.einsum("tci,tcj->tij", Jc[d:], Jc[:T - d]) for d in range(1, reach + 1)}
     diag = diag + np.einsum("tci,tcj->tij", Jc, Jc) * 1.0
     H = FrameHessian(diag, off)
@@ -220,7 +222,7 @@ def test_factored_box_step_matches_the_refactoring_one_and_a_general_solver():
     np.testing.assert_allclose(d, d_ref, atol=1e-10)
     assert (fixed == fixed_ref).all() and fixed.sum() >= 3
     ref = minimize(lambda z: 0.5 * z @ dense @ z + g @ z, np.zeros(T * nx), jac=lambda z: dense @ z + g,
-                   bounds=list(zip(lo, hi)), method="L-BFGS-B", options=dict(ftol=1e-15, gtol=1e-12))
+                   bounds=list(zip(lo, hi)), method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12})
     assert np.abs(d - ref.x).max() < 1e-5
     wrong = fixed.copy()
     wrong[np.flatnonzero(~fixed)[0]] = True
