@@ -44,7 +44,7 @@ import scipy.sparse as sp
 from . import g1
 from .geometry import Roof
 from .motion import RobotMotion
-from .semantics import TaskSpec, sole_anchor, support_anchor  # noqa: F401 (sole_anchor: API)
+from .semantics import TaskSpec, mask_to_intervals, sole_anchor, support_anchor, toe_contact_mask  # noqa: F401 (sole_anchor: API)
 
 LEGS = tuple(f"{s}_{j}_joint" for s in ("left", "right")
              for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll"))
@@ -536,6 +536,8 @@ class RefinementProblem:
             for side in ("left", "right"):
                 if spec.knee_mask(side).any():
                     self.frame_terms.append(self._knee_term(side, w.knee))
+                    self.frame_terms.append(self._knee_landing_term(side, w.knee))
+                    self.frame_terms += self._toe_terms(side, w.foot)
         if full:
             for h in spec.task_hands:
                 if spec.work_mask.any():
@@ -662,6 +664,50 @@ class RefinementProblem:
         targets[frames] = q + self.spec.config.knee_contact_margin_m * self.roof.surface_normal(q[:, :2])
         return PointTargetTerm(f"knee_{side}", weight, body, c, targets, mask)
 
+    def _knee_landing_term(self, side: str, weight: float, landing_s: float = 0.25) -> PointTargetTerm:
+        """The knee brought onto its contact target gradually: over ``landing_s`` before each
+        knee contact (and after it), the raw knee plus a growing share (smoothstep) of the
+        offset that the contact target asks at touch-down (lift-off). Without it the whole
+        offset is taken in the one frame where the contact starts: a knee that drops
+        centimetres in a frame is an impact the robot cannot absorb."""
+        pts = g1.robot_points()
+        body, c = pts.knee_bodies[side], pts.knee_patch_centers[side]
+        kneel = self.spec.knee_mask(side)
+        target_of = self.frame_terms[-1].targets_W          # the knee term just built
+        n = max(1, int(round(landing_s * self.motion.fps)))
+        targets, mask = np.zeros((self.T, 3)), np.zeros(self.T, bool)
+        for a, b in mask_to_intervals(kneel):
+            for t_edge, frames in ((a, range(a - 1, a - n - 1, -1)), (b - 1, range(b, b + n))):
+                offset = target_of[t_edge] - self._raw_points(t_edge, body, c[None])[0]
+                for i, t in enumerate(frames):
+                    if not 0 <= t < self.T or kneel[t]:
+                        break
+                    u = 1.0 - (i + 1) / (n + 1)
+                    targets[t] = self._raw_points(t, body, c[None])[0] + u * u * (3 - 2 * u) * offset
+                    mask[t] = True
+        return PointTargetTerm(f"landing_knee_{side}", weight, body, c, targets, mask)
+
+    def _toe_terms(self, side: str, weight: float) -> list[PointTargetTerm]:
+        """The kneeling leg's toe corners held where they rest on the surface while that leg is
+        on its toes (going down onto the knee, kneeling, getting up): fixed points on the
+        surface per run, the median of the raw toes projected onto it, so the foot neither
+        slides nor sinks while its heel turns about them."""
+        pts = g1.robot_points()
+        body = pts.foot_bodies[side]
+        toes_B = pts.sole_points[body][2:4]
+        raw = np.stack([self._raw_points(t, body, toes_B) for t in range(self.T)])        # (T, 2, 3)
+        gap = self.roof.signed_gap(raw.reshape(-1, 3)).reshape(self.T, 2).max(axis=1)
+        mask = toe_contact_mask(self.spec.support_mask(side), self.spec.knee_mask(side), gap, self.spec.config)
+        self.toe_masks = getattr(self, "toe_masks", {})
+        self.toe_masks[side] = mask
+        terms = []
+        for i in range(2):
+            targets = np.zeros((self.T, 3))
+            for a, b in mask_to_intervals(mask):
+                targets[a:b] = self.roof.closest_point(np.median(raw[a:b, i], axis=0)[None])[0]
+            terms.append(PointTargetTerm(f"toe_{side}_{i}", weight, body, toes_B[i], targets, mask))
+        return terms
+
     def _dynamics_term(self) -> DynamicsTerm:
         """The support of every frame as the refinement plans it: the anchored sole points of
         the supporting feet, the knee and hand contact targets, on their surfaces' plane."""
@@ -670,7 +716,7 @@ class RefinementProblem:
         contacts = [(ft.anchors[f], ft.active_by_foot[f]) for ft in self.frame_terms
                     if isinstance(ft, FootAnchorTerm) for f in ft.active_by_foot]
         contacts += [(ft.targets_W[:, None], ft.active) for ft in self.frame_terms
-                     if isinstance(ft, PointTargetTerm) and ft.name.startswith(("knee_", "hand_contact_"))]
+                     if isinstance(ft, PointTargetTerm) and ft.name.startswith(("knee_", "toe_", "hand_contact_"))]
         # around a contact switch the load moves between contacts faster than one polygon per
         # frame describes (the executor ramps a contact's force over 0.06 s): optionally off there
         on = np.stack([np.asarray(a, bool) for _, a in contacts]) if contacts else np.zeros((0, self.T), bool)
@@ -1113,7 +1159,7 @@ def feasibility_violations(problem: RefinementProblem, refined: RobotMotion) -> 
             bad[f"support ({foot} sole on its surface)"] = np.concatenate(frames)
     for ft in problem.frame_terms:
         frames = np.flatnonzero(ft.active)
-        if isinstance(ft, PointTargetTerm):
+        if isinstance(ft, PointTargetTerm) and not ft.name.startswith("landing_"):   # a path, not a request
             p = kin.points_W(q[frames], {ft.body: ft.p_B[None]})[ft.body][:, 0]
             err = np.linalg.norm(p - ft.targets_W[frames], axis=1)
             bad[f"{ft.name} (target {'clearance' if ft.name.startswith('work') else 'contact'})"] = frames[err > tol]

@@ -43,6 +43,10 @@ class SemanticsConfig:
     knee_speed_mps: float = 0.15        # and slower than this
     knee_min_duration_s: float = 0.5    # and for at least this long
     knee_contact_margin_m: float = 0.005  # planned knee target: projected patch + this along n
+    kneel_heel_lift_m: float = 0.03     # a kneeling leg's heel this much higher above the surface
+                                        # (relative to its toes, against the segment's median) is
+                                        # on its toes: its flat-sole support has ended
+    toe_contact_gap_m: float = 0.04     # a kneeling leg's toes within this of the surface rest on it
     safety_pad_s: float = 0.5           # approach/retraction added around the work phase when
                                         # the annotation gives no safety interval
     mesh_margin_m: float = 0.005        # m_b: clearance margin of the nonpenetration term
@@ -538,12 +542,46 @@ class TaskSpec:
                        m.get("work_source", "annotation"))
 
 
-def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: float) -> list[SupportSegment]:
+def _heel_rise_m(sole_W: np.ndarray, roof) -> np.ndarray:
+    """(T,) how much higher the heel corners sit above the surface than the toe corners
+    (sole points: heel corners 0-1, toe corners 2-3)."""
+    gap = roof.signed_gap(sole_W[:, :4].reshape(-1, 3)).reshape(len(sole_W), 4)
+    return gap[:, :2].mean(axis=1) - gap[:, 2:4].mean(axis=1)
+
+
+def _on_toes_next_to_knee(a: int, b: int, kneel: np.ndarray, rise: np.ndarray, cfg: SemanticsConfig
+                          ) -> np.ndarray:
+    """(T,) the frames of a support run [a, b), run up to its kneeling knee's contact (or away
+    from it), in which the heel has risen: the leg goes down onto its knee pivoting on its toes."""
+    T = len(kneel)
+    out = np.zeros(T, bool)
+    lifted = rise - np.median(rise[a:b]) > cfg.kneel_heel_lift_m
+    if b < T and kneel[b]:
+        t = b
+        while t > a and lifted[t - 1]:
+            t -= 1
+        out[t:b] = True
+    if a > 0 and kneel[a - 1]:
+        t = a
+        while t < b and lifted[t]:
+            t += 1
+        out[a:t] = True
+    return out
+
+
+def _without_kneeling_feet(support, knees, T: int, cfg: SemanticsConfig, fps: float, sole_W=None, roof=None
+                           ) -> list[SupportSegment]:
     out = []
     min_len = max(1, int(round(cfg.support_min_duration_s * fps)))
     for seg in support:
         kneel = intervals_to_mask(knees.get(seg.foot, []), T)
         keep = intervals_to_mask([(seg.start, seg.end)], T) & ~kneel
+        if sole_W is not None and kneel.any():
+            # nor while its heel rises before the knee lands (or comes down after it lifts):
+            # the sole is not flat then, and holding it flat would hold the knee up
+            rise = _heel_rise_m(sole_W[seg.foot], roof)
+            for a, b in mask_to_intervals(keep):
+                keep &= ~_on_toes_next_to_knee(a, b, kneel, rise, cfg)
         for a, b in mask_to_intervals(remove_short(keep, min_len)):
             out.append(SupportSegment(seg.foot, int(a), int(b), seg.surface, seg.contact, seg.points_B, seg.region))
     return out
@@ -594,8 +632,9 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
     wants_knee = task == "kneeling" or bool(annotation.get("planned_knee_contact")) or "task" not in annotation
     knees = {k: infer_knee_contact(knee_patch_W[k], fps, roof, cfg) for k in FEET} if wants_knee else {k: [] for k in FEET}
     # While a knee is down, that leg is supported by the knee: its foot rests on the
-    # toes with the sole tilted, so a flat-sole anchor would fight the knee target.
-    support = _without_kneeling_feet(support, knees, T, cfg, fps)
+    # toes with the sole tilted, so a flat-sole anchor would fight the knee target
+    # (:func:`toe_contact_mask`: where the toes carry it).
+    support = _without_kneeling_feet(support, knees, T, cfg, fps, sole_W, roof)
     work = _seconds_to_mask(annotation.get("work_phases_s", []), fps, T, "work phase", source, piece_start_s)
     inferred = None
     if ("work_phases_s" not in annotation and "task" not in annotation and palm_W is not None
@@ -638,3 +677,18 @@ def build_task_spec(sole_center_W: dict[str, np.ndarray], knee_patch_W: dict[str
             hands[side] = [(int(a), int(b)) for a, b in mask_to_intervals(mask)]
     return TaskSpec(task, fps, T, support, knees, work, safety, None if d_w is None else float(d_w),
                     task_hands, safe_hands, cfg, hands, "annotation" if inferred is None else "inferred")
+
+
+def toe_contact_mask(support_mask: np.ndarray, knee_mask: np.ndarray, toe_gap_m: np.ndarray,
+                     cfg: SemanticsConfig = SemanticsConfig()) -> np.ndarray:
+    """(T,) frames in which a kneeling leg rests on its toes: outside its flat-sole support, in
+    a run of frames that reaches its knee contact (going down, kneeling, getting up), with its
+    toe points (``toe_gap_m``: (T,), their largest gap to the surface) within
+    ``cfg.toe_contact_gap_m`` of the surface."""
+    support_mask, knee_mask = np.asarray(support_mask, bool), np.asarray(knee_mask, bool)
+    near = ~support_mask & (np.asarray(toe_gap_m) < cfg.toe_contact_gap_m)
+    out = np.zeros(len(near), bool)
+    for a, b in mask_to_intervals(near):
+        if knee_mask[max(a - 1, 0):b + 1].any():
+            out[a:b] = True
+    return out

@@ -164,3 +164,42 @@ class PointContact(Contact):
         jp = np.zeros((3, dyn.nv))
         mujoco.mj_jacDot(dyn.model, dyn.data, jp, None, dyn.data.site_xpos[self.site], body)
         return J, -jp @ dyn.qvel - self.kd * (J @ dyn.qvel)
+
+
+class ToeContact(PlanarContact):
+    """A foot on the two front corners of its sole (a kneeling leg's toes): the corners held
+    at their anchor, the line through them free, so the heel can turn up and down about it
+    while the knee goes down or comes up. Five motion rows (the corners' midpoint, and the
+    foot's rotation about the two axes across the toe line): two points on one rigid body fix
+    only five of its six motions, and a dependent row would make the hard QP infeasible.
+    Named as the foot: it is that foot's contact."""
+
+    def __init__(self, body: int, name: str, toes_B: np.ndarray, mu: float, kp: float = 100.0, **kw):
+        super().__init__(body, name, toes_B, mu, corner_scale=1.0, kp=kp, **kw)
+
+    def anchor(self, dyn: Dynamics, flat: bool = True) -> None:
+        """Anchor the toe corners where they are now."""
+        self.p_anchor, self.R_anchor = dyn.pose(self.body)
+
+    def motion_rows(self, dyn):
+        Jv, Jw = dyn.body_jacobian(self.body)
+        p, R = dyn.pose(self.body)
+        mid_B = self.corners_B.mean(axis=0)
+        mid = p + R @ mid_B
+        axis = R @ (self.corners_B[1] - self.corners_B[0])
+        axis /= np.linalg.norm(axis)
+        u1 = np.cross(axis, self.n_W)
+        u1 /= np.linalg.norm(u1)
+        U = np.stack([u1, np.cross(axis, u1)])               # (2, 3) across the toe line
+        r = skew(mid - p)
+        drift = dyn.body_drift(self.body)
+        w = Jw @ dyn.qvel
+        # the midpoint's acceleration: a_p + dw x r + w x (w x r)
+        a_mid = drift[:3] - r @ drift[3:] + np.cross(w, np.cross(w, mid - p))
+        J = np.vstack([Jv - r @ Jw, U @ Jw])
+        b = -np.concatenate([a_mid, U @ drift[3:]]) - self.kd * (J @ dyn.qvel)
+        if self.p_anchor is not None:
+            mid_anchor = self.p_anchor + self.R_anchor @ mid_B
+            b[:3] += self.kp * (mid_anchor - mid)
+            b[3:] += self.kp * (U @ orientation_error_W(self.R_anchor, R))
+        return J, b

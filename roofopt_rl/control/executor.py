@@ -40,12 +40,12 @@ from roofopt_rl.sim.scene import NOSLIP_ITERATIONS
 from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
-from .contacts import Contact, PlanarContact, PointContact
+from .contacts import Contact, PlanarContact, PointContact, ToeContact
 from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
 from .recovery import RecoveryConfig, capture_point, plan_step
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, QPSolution, WholeBodyQP
-from .tasks import ComTask, FrameTask, OrientationTask, PositionTask, PostureTask
+from .tasks import ComTask, FrameTask, OrientationTask, PointSiteTask, PositionTask, PostureTask
 
 SIDES = ("left", "right")
 GRAVITY_MPS2 = 9.81
@@ -127,6 +127,10 @@ class ExecutorConfig:
     touchdown_confirm: bool = True    # a planned contact starts when the sim reports contact
     touchdown_reach_m: float = 0.02   # a late foot reaches this far below its reference...
     touchdown_reach_mps: float = 0.3  # ...and further at this speed until it touches
+    w_knee: float = 1.0               # a knee going down onto its contact follows the reference's
+    knee_kp: float = 200.0
+    knee_kd: float = 30.0
+    knee_reach_mps: float = 0.1       # a late knee reaches down at this speed until it touches
     max_infeasible_ticks: int = 25    # consecutive infeasible QPs that end the run (50 ms)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
@@ -199,7 +203,9 @@ class WholeBodyExecutor:
         self.model = self._perturb(self.model, perturbation)
         self.data = mujoco.MjData(self.model)
         self.track = ReferenceTrack(ref, self.dyn.model, self.info)
-        self.schedule = ContactSchedule.from_reference(ref, cfg.contact_ramp_s)
+        toes_W = self.track.soles[:, :, 2:4]
+        toe_gap = self.roof.signed_gap(toes_W.reshape(-1, 3)).reshape(toes_W.shape[:3]).max(axis=2)
+        self.schedule = ContactSchedule.from_reference(ref, cfg.contact_ramp_s, toe_gap_m=toe_gap)
         self.plan: ComPlan = (plan_com(self.track, self.schedule, margin_m=cfg.planner_margin_m,
                                        transfer_s=cfg.planner_transfer_s, sole_scale=cfg.sole_scale)
                               if cfg.balance_planner
@@ -210,7 +216,7 @@ class WholeBodyExecutor:
 
     def reset_state(self) -> None:
         """Forget the contacts, recovery steps and CoM holds of a previous run."""
-        self._active, self._loaded_at = {}, {}
+        self._active, self._loaded_at, self._foot_mode = {}, {}, {}
         self._step, self._com_hold, self._steps_taken = None, None, []
         self._last_forces: dict = {}
 
@@ -269,8 +275,12 @@ class WholeBodyExecutor:
         corners = {s: np.asarray(pts.sole_points[pts.foot_bodies[s]][:4], float) for s in SIDES}
         self.foot_contact = {s: PlanarContact(self.foot_body[s], f"{s}_foot", corners[s], c.mu, c.sole_scale,
                                               c.contact_kp, kd=c.contact_kd) for s in SIDES}
+        self.toe_contact = {s: ToeContact(self.foot_body[s], f"{s}_foot", corners[s][2:4], c.mu, c.contact_kp,
+                                          kd=c.contact_kd) for s in SIDES}
         self.knee_contact = {s: PointContact(int(info.knee_site_ids[k]), f"{s}_knee", c.mu)
                              for k, s in enumerate(SIDES)}
+        self.knee_task = {s: PointSiteTask(int(info.knee_site_ids[k]), f"{s}_knee", c.knee_kp, c.knee_kd, c.w_knee)
+                          for k, s in enumerate(SIDES)}
         self.knee_body = {s: self._body(pts.knee_bodies[s]) for s in SIDES}
         jid = self.model.dof_jntid[info.joint_dof_adr]
         self.qp = WholeBodyQP(info.joint_dof_adr, info.effort_limit, self.model.nv, w_force=c.w_force,
@@ -308,7 +318,15 @@ class WholeBodyExecutor:
         the reference still)."""
         active = []
         for k, s in enumerate(SIDES):
-            for kind, contact, body in (("foot", self.foot_contact[s], self.foot_body[s]),
+            # a kneeling leg's foot rests on its toes while its heel is up: the same contact
+            # (same load, no ramp), held at its toe corners from where they are when it turns
+            toe = self.schedule.planned("toe", k, t_ref) and self._step is None
+            foot = self.toe_contact[s] if toe else self.foot_contact[s]
+            if self._foot_mode.get(s, foot) is not foot and self._active.get(f"{s}_foot", False):
+                foot.set_normal(self._foot_mode[s].n_W)
+                foot.anchor(self.dyn, flat=self.cfg.flatten_anchor)
+            self._foot_mode[s] = foot
+            for kind, contact, body in (("foot", foot, self.foot_body[s]),
                                         ("knee", self.knee_contact[s], self.knee_body[s])):
                 planned = self.schedule.planned(kind, k, t_ref)
                 was = self._active.get(contact.name, False)
@@ -400,11 +418,29 @@ class WholeBodyExecutor:
             v, _, acc, _ = tr.link_motion(name, t_ref)
             self.hand_task[s].set_target(p, z3 if frozen else v, z3 if frozen else acc)
             tasks.append(self.hand_task[s])
+        for k, s in enumerate(SIDES):
+            if self._active.get(f"{s}_knee", False) or not self._knee_coming(k, t_ref):
+                continue
+            # going down onto the knee: the knee follows the reference's, and once due and not
+            # touching yet it reaches on down along the normal until the simulation reports contact
+            p = tr.sample(tr.knee[:, k], t_ref)
+            v = z3 if frozen else tr.sample(tr.knee_vel[:, k], t_ref)
+            late = self.schedule.time_since_start("knee", k, t_ref)
+            if late > 0.0:
+                n = self.roof.surface_normal(p[:2])
+                p = p - n * (c.knee_reach_mps * late)
+                v = v - n * c.knee_reach_mps
+            self.knee_task[s].set_target(p, v, z3)
+            tasks.append(self.knee_task[s])
         zj = np.zeros(len(self.info.joint_names))
         self.posture.set_target(tr.sample(tr.joint_pos, t_ref), zj if frozen else tr.sample(tr.joint_vel, t_ref),
                                 zj if frozen else tr.sample(tr.joint_acc, t_ref))
         tasks.append(self.posture)
         return tasks
+
+    def _knee_coming(self, k: int, t_ref: float) -> bool:
+        """The knee is planned down now, or its foot is already on its toes for it."""
+        return self.schedule.planned("knee", k, t_ref) or self.schedule.planned("toe", k, t_ref)
 
     def _check_recovery(self, t_ref: float, t_clock: float, last_forces: dict) -> None:
         """Start a recovery step when both feet stand and the capture point has left them."""
@@ -415,6 +451,9 @@ class WholeBodyExecutor:
             self._com_hold = None  # the reference's own contact plan resumes
         if not all(self._active.get(f"{s}_foot", False) for s in SIDES):
             return
+        frame = self.track.frame(t_ref)
+        if self.schedule.knees[frame].any() or self.schedule.toes[frame].any():
+            return  # kneeling: the knee and the toes are part of the support, and no step is planned from it
         # only where the plan stands on both feet for longer than a step takes: a walking
         # double support hands over to the next stance by itself
         horizon = rc.swing_s + rc.standing_margin_s
@@ -501,8 +540,9 @@ class WholeBodyExecutor:
             rec["tau"][k], rec["cmd_q"][k], rec["cmd_dq"][k] = cmd.tau, cmd.q, cmd.dq
             slot = 0
             for name, n in (("left_foot", 4), ("right_foot", 4), ("left_knee", 1), ("right_knee", 1)):
-                if name in sol.forces:
-                    rec["contact_force"][k, slot:slot + n] = sol.forces[name]
+                if name in sol.forces:   # a foot on its toes fills its first two slots
+                    f = sol.forces[name]
+                    rec["contact_force"][k, slot:slot + len(f)] = f
                 slot += n
             friction_use[k] = max((c.friction_usage(sol.forces[c.name]) for c in contacts), default=0.0)
             torque_use[k] = float(np.max(np.abs(tau) / self.qp.tau_max))

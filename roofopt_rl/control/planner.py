@@ -32,7 +32,7 @@ from scipy.spatial import ConvexHull
 
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS
 from roofopt_rl.tasks.tracking.reference import PolicyReference
-from roofopt.semantics import mask_to_intervals
+from roofopt.semantics import mask_to_intervals, toe_contact_mask
 from roofopt.spatial import quat_to_matrix
 from roofopt_rl.sim.scene import SceneInfo
 
@@ -94,6 +94,7 @@ class ReferenceTrack:
             self.soles[t] = d.site_xpos[corners]
             self.sole_centre[t] = d.site_xpos[centres]
             self.knee[t] = d.site_xpos[info.knee_site_ids]
+        self.knee_vel = _gradient(_smooth(self.knee, self.sigma), self.dt)
         self.com = _smooth(self.com, self.sigma)
         self.com_vel = _gradient(self.com, self.dt)
         self.com_acc = _gradient(self.com_vel, self.dt)
@@ -135,12 +136,18 @@ class ContactSchedule:
     feet: np.ndarray
     knees: np.ndarray
     ramp_s: float = 0.06
+    # (T, 2) a kneeling leg's foot on its toes (flat-sole support is ``feet``); the foot
+    # contact's segments ("foot") run over both, so it is not unloaded where it turns onto its toes
+    toes: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.toes is None:
+            self.toes = np.zeros_like(self.feet, dtype=bool)
         # per frame, the first frame of its contact segment and the one past its last (the
         # per-tick questions "how late is this touch-down", "how long to lift-off")
         self._start, self._end = {}, {}
-        for kind, m in (("foot", self.feet), ("knee", self.knees)):
+        self._mask = {"foot": self.feet | self.toes, "knee": self.knees}
+        for kind, m in self._mask.items():
             start, end = np.zeros(m.shape, int), np.zeros(m.shape, int)
             for k in range(m.shape[1]):
                 for a, b in mask_to_intervals(m[:, k]):
@@ -148,18 +155,24 @@ class ContactSchedule:
             self._start[kind], self._end[kind] = start, end
 
     @classmethod
-    def from_reference(cls, ref: PolicyReference, ramp_s: float = 0.06, bridge_flight_s: float = 0.06
-                       ) -> "ContactSchedule":
+    def from_reference(cls, ref: PolicyReference, ramp_s: float = 0.06, bridge_flight_s: float = 0.06,
+                       toe_gap_m: np.ndarray | None = None) -> "ContactSchedule":
         """``bridge_flight_s``: a gap with no contact at all up to this long (a quick step's
         stance foot lifting a frame before the other lands) keeps the earlier stance foot
-        down until the next contact, instead of asking for a flight phase."""
+        down until the next contact, instead of asking for a flight phase. ``toe_gap_m``
+        (T, 2): the reference's toe corners' largest gap to the surface per foot; a kneeling
+        leg's foot rests on its toes where :func:`roofopt.semantics.toe_contact_mask` says so."""
         feet, knees = ref.support.astype(bool).copy(), ref.knee.astype(bool).copy()
-        none = ~(feet.any(axis=1) | knees.any(axis=1))
+        toes = np.zeros_like(feet)
+        if toe_gap_m is not None:
+            for k in range(feet.shape[1]):
+                toes[:, k] = toe_contact_mask(feet[:, k], knees[:, k], toe_gap_m[:, k])
+        none = ~(feet.any(axis=1) | knees.any(axis=1) | toes.any(axis=1))
         n_max = int(round(bridge_flight_s * ref.fps))
         for a, b in mask_to_intervals(none):
             if 0 < a and b < len(none) and b - a <= n_max:
                 feet[a:b] = feet[a - 1]
-        return cls(ref.fps, feet, knees, ramp_s)
+        return cls(ref.fps, feet, knees, ramp_s, toes & ~feet)
 
     @property
     def num_frames(self) -> int:
@@ -169,7 +182,8 @@ class ContactSchedule:
         return int(np.clip(np.floor(t_s * self.fps + 1e-9), 0, len(self.feet) - 1))
 
     def planned(self, kind: str, side: int, t_s: float) -> bool:
-        m = self.feet if kind == "foot" else self.knees
+        """A contact of ``kind`` "foot" (flat or on its toes), "knee" or "toe" (the foot on its toes)."""
+        m = self.toes if kind == "toe" else self._mask[kind]
         return bool(m[self._frame(t_s), side])
 
     def time_since_start(self, kind: str, side: int, t_s: float) -> float:
@@ -267,10 +281,11 @@ def desired_zmp(track: ReferenceTrack, schedule: ContactSchedule, margin_m: floa
         pts = [track.sole_centre[t, k, :2] + sole_scale * (track.soles[t, k, :, :2] - track.sole_centre[t, k, :2])
                for k in range(2) if schedule.feet[t, k]]
         pts += [track.knee[t, k, None, :2] for k in range(2) if schedule.knees[t, k]]
+        pts += [track.soles[t, k, 2:4, :2] for k in range(2) if schedule.toes[t, k]]
         if not pts:
             continue
         supported[t] = True
-        if len(pts) == 1 and not schedule.knees[t].any():
+        if len(pts) == 1 and not schedule.knees[t].any() and not schedule.toes[t].any():
             k = int(np.flatnonzero(schedule.feet[t])[0])
             single[t] = k
             zmp[t] = track.sole_centre[t, k, :2]
@@ -304,6 +319,7 @@ def _support_height(track: ReferenceTrack, schedule: ContactSchedule) -> np.ndar
     for t in range(track.T):
         zs = [track.sole_centre[t, k, 2] for k in range(2) if schedule.feet[t, k]]
         zs += [track.knee[t, k, 2] for k in range(2) if schedule.knees[t, k]]
+        zs += [track.soles[t, k, 2:4, 2].mean() for k in range(2) if schedule.toes[t, k]]
         if zs:
             z[t] = np.mean(zs)
     if np.isnan(z).all():

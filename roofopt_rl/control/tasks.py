@@ -9,6 +9,7 @@ in 1/s^2 (kp) and 1/s (kd); errors in W (world) coordinates.
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from roofopt.spatial import matrix_to_rotvec
@@ -120,6 +121,24 @@ class PositionTask(Task):
         self.error_m = self.p_ref - p
         b = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - Jv @ dyn.qvel) - drift
         return Jv, b
+
+
+class PointSiteTask(PositionTask):
+    """A site's position (3 rows), e.g. a knee patch going down onto its contact."""
+
+    def __init__(self, site: int, name: str, kp: float = 200.0, kd: float = 30.0, weight: float = 1.0):
+        super().__init__(-1, name, kp, kd, weight)
+        self.site = site
+
+    def rows(self, dyn):
+        J = np.zeros((3, dyn.nv))
+        mujoco.mj_jacSite(dyn.model, dyn.data, J, None, self.site)
+        p = dyn.site(self.site)
+        jdot = np.zeros((3, dyn.nv))
+        mujoco.mj_jacDot(dyn.model, dyn.data, jdot, None, p, int(dyn.model.site_bodyid[self.site]))
+        self.error_m = self.p_ref - p
+        b = self.a_ref + self.kp * self.error_m + self.kd * (self.v_ref - J @ dyn.qvel) - jdot @ dyn.qvel
+        return J, b
 
 
 class PostureTask(Task):
