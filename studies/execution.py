@@ -16,7 +16,7 @@ result.
 - ``robustness``: the five tasks' C references under the env's pushes, friction 0.6-1.0,
   mass +-10 % and 20 ms command latency -> ``paper_tables/execution_robustness.{md,csv}``.
 
-Usage: python studies/execution.py tasks|library|robustness [--variants A M B C E] [--limit N] [--force] [--json]
+Usage: python studies/execution.py tasks|library|robustness [--variants A M B C E] [--limit N] [--clips NAME|MOTION ...] [--force] [--json]
 """
 
 from __future__ import annotations
@@ -166,10 +166,17 @@ def library_names() -> list[str]:
     return [library_clip_name(m, p, k) for m in MOTION_TYPES for p in LIBRARY_PITCHES_DEG for k in (1, 2, 3)]
 
 
-def run_library(runs: Path, force: bool, limit: int | None = None, variants=("C",)) -> tuple[list[dict], dict]:
+def run_library(runs: Path, force: bool, limit: int | None = None, variants=("C",), clips=None
+                ) -> tuple[list[dict], dict]:
     from clips import library_clip, try_clips
 
-    names = library_names()[:limit]
+    names = library_names()
+    if clips:
+        unknown = sorted(set(clips) - set(names))
+        if unknown:
+            raise SystemExit(f"not library clips: {', '.join(unknown)} (names are <motion>_<pitch>deg_rep<k>)")
+        names = [n for n in names if n in clips]
+    names = names[:limit]
     rows, skipped = [], {}
     for v in variants:
         clips, skip = try_clips(names, lambda n, v=v: library_clip(n, runs, v))
@@ -185,6 +192,8 @@ def main(argv=None) -> int:
                     help="default A M B C E for tasks, C for the library; E: ours, not the paper's "
                          "(C plus the dynamic-consistency term)")
     ap.add_argument("--limit", type=int, default=None, help="library: only the first N clips")
+    ap.add_argument("--clips", nargs="+", default=None,
+                    help="library: only these clips (e.g. kneeling_17deg_rep1), or a motion type (kneeling)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
     ap.add_argument("--force", action="store_true", help="recompute finished jobs")
@@ -212,7 +221,13 @@ def main(argv=None) -> int:
                               notes, Path(args.out), columns=["condition", "pushes"] + COLUMNS)
     else:
         variants = args.variants or ["C"]
-        rows, skipped = run_library(runs, args.force, args.limit, variants)
+        clips = None
+        if args.clips:
+            from roofopt.synthetic import MOTION_TYPES
+
+            clips = [n for n in library_names() if n.split("_")[0] in args.clips] + \
+                [c for c in args.clips if c not in MOTION_TYPES]
+        rows, skipped = run_library(runs, args.force, args.limit, variants, clips)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
         if skipped:
             notes.append(f"{len(skipped)} clips yielded no reference (refinement infeasible before solving): "

@@ -142,3 +142,28 @@ def test_the_refined_knee_comes_down_softly_on_its_toes(kneeling_refined):
     assert runs and runs[0][0] < k0 and runs[-1][1] > k1 - 1
     # the toes rest on the roof all the while (before: the foot sank up to 14 cm into it)
     assert np.abs(toes[window]).max() < 0.01
+
+
+def test_the_executor_kneels_on_knee_and_toes(kneeling_refined):
+    """Through the kneel of the C reference (to 7 s, the clip's knee contact is 5.2-7.3 s):
+    no fall; the knee lands (confirmed by contact) and bears load; the kneeling leg's foot
+    stays a contact all the while, flat, then on its toes."""
+    from roofopt_rl.control.executor import CONTACT_NAMES, WholeBodyExecutor
+    from roofopt_rl.tasks.tracking.reference import build_reference
+
+    refs, spec = kneeling_refined
+    (side, ivs), = [(s, iv) for s, iv in spec.knee_contact.items() if iv]
+    (k0, k1), = ivs
+    ex = WholeBodyExecutor(build_reference(refs["C"], spec, name="kneeling_17deg"))
+    r = ex.run(max_s=7.0)
+    assert r.failure == {} and r.frames >= 350
+    settle = int(round(ex.cfg.settle_s / ex.cfg.control_dt_s))
+    t_s = (np.arange(len(r.contact_active)) - settle) * ex.cfg.control_dt_s
+    knee = CONTACT_NAMES.index(f"{side}_knee")
+    foot = CONTACT_NAMES.index(f"{side}_foot")
+    kneel = (t_s >= k0 / FPS + 0.3) & (t_s < 7.0)
+    assert r.contact_active[kneel, knee].all()
+    assert r.contact_active[(t_s >= 0.0) & (t_s < 7.0) & (t_s > 4.0), foot].all()
+    slot = 8 + ("left", "right").index(side)
+    f_knee = r.contact_force[kneel, slot] @ ex.knee_contact[side].n_W
+    assert np.median(f_knee) > 0.1 * 9.81 * ex.dyn.mass_kg
