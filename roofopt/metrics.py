@@ -129,10 +129,23 @@ def force_line_margin(p_com_W: np.ndarray, a_com_W: np.ndarray, support_W: np.nd
     return float(np.min(-(hull.equations[:, :2] @ point[:2] + hull.equations[:, 2])))
 
 
+def toe_masks(sole_W: dict[str, np.ndarray], spec: TaskSpec, roof) -> dict[str, np.ndarray]:
+    """side -> (T,) frames in which that kneeling leg rests on its toes (sole points 2-3 of
+    ``sole_W[side]``: (T, 5, 3)), :func:`roofopt.semantics.toe_contact_mask`."""
+    from .semantics import toe_contact_mask
+
+    out = {}
+    for s, p in sole_W.items():
+        T = min(len(p), spec.num_frames)
+        gap = roof.signed_gap(p[:T, 2:4].reshape(-1, 3)).reshape(T, 2).max(axis=1)
+        out[s] = toe_contact_mask(spec.support_mask(s)[:T], spec.knee_mask(s)[:T], gap, spec.config)
+    return out
+
+
 def force_line_margins(motion: RobotMotion, spec: TaskSpec, smooth_s: float = 0.3) -> np.ndarray:
     """(T,) :func:`force_line_margin` per frame of ``motion`` with its support plan: the supporting
-    feet and kneeling knees (NaN where nothing supports; a hand's contact, as in pushing, is not
-    a support here). The CoM acceleration is a Savitzky-Golay second derivative (cubic, a
+    feet, kneeling knees and a kneeling leg's toes (NaN where nothing supports; a hand's contact,
+    as in pushing, is not a support here). The CoM acceleration is a Savitzky-Golay second derivative (cubic, a
     window of ``smooth_s``): raw second differences of a 30 Hz kinematic motion are mostly
     noise."""
     from scipy.signal import savgol_filter
@@ -155,6 +168,14 @@ def force_line_margins(motion: RobotMotion, spec: TaskSpec, smooth_s: float = 0.
     contacts = {c: p_W[b] for c, b in bodies.items()}
     masks = {**{s: spec.support_mask(s) for s in ("left", "right")},
              **{s + "_knee": spec.knee_mask(s) for s in ("left", "right")}}
+    if any(spec.knee_mask(s).any() for s in ("left", "right")):
+        from .geometry import Roof
+
+        toes = toe_masks({s: contacts[s] for s in ("left", "right")}, spec, Roof.from_spec(motion.meta["roof"]))
+        for s in ("left", "right"):
+            contacts[s + "_toes"] = contacts[s][:, 2:4]
+            masks[s + "_toes"] = np.zeros(T, bool)
+            masks[s + "_toes"][:len(toes[s])] = toes[s]
     out = np.full(T, np.nan)
     for t in range(min(T, spec.num_frames)):
         sup = [contacts[c][t] for c in contacts if masks[c][t]]
@@ -203,8 +224,9 @@ def centroidal_wrench(motion: RobotMotion, smooth_s: float = 0.3) -> tuple[np.nd
 
 def support_contacts(motion: RobotMotion, roof, spec: TaskSpec) -> list[np.ndarray | None]:
     """Per frame, the contact points (K, 3) of the support plan (None: nothing supports): the
-    sole points of the supporting feet, the knee patches while kneeling, and the palm centre
-    of a planned hand contact projected onto the surface under it."""
+    sole points of the supporting feet, the knee patches while kneeling, a kneeling leg's toe
+    corners while it rests on its toes, and the palm centre of a planned hand contact
+    projected onto the surface under it."""
     kin, pts = shared_kinematics(), g1.robot_points()
     q = motion.qpos()
     T = min(motion.num_frames, spec.num_frames)
@@ -213,8 +235,12 @@ def support_contacts(motion: RobotMotion, roof, spec: TaskSpec) -> list[np.ndarr
     by_body |= {pts.hand_bodies[s]: pts.palm_centers[s][None] for s in ("left", "right")}
     p_W = kin.points_W(q[:T], by_body)
     contacts = []
+    toes = (toe_masks({s: p_W[pts.foot_bodies[s]] for s in ("left", "right")}, spec, roof)
+            if any(spec.knee_mask(s).any() for s in ("left", "right")) else {})
     for s in ("left", "right"):
         contacts.append((p_W[pts.foot_bodies[s]], spec.support_mask(s)))
+        if s in toes:
+            contacts.append((p_W[pts.foot_bodies[s]][:, 2:4], toes[s]))
         contacts.append((p_W[pts.knee_bodies[s]], spec.knee_mask(s)))
         palm = p_W[pts.hand_bodies[s]]
         contacts.append((roof.closest_point(palm.reshape(-1, 3)).reshape(palm.shape), spec.hand_contact_mask(s)))
