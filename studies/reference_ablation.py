@@ -129,15 +129,15 @@ def main(argv=None) -> int:
         "safety interval.",
         "- Force line (not a paper metric; roofopt.metrics.force_line_margins): where the contact force the CoM "
         "motion needs, m (a_com - g), meets the support, against the supporting feet's sole polygon (CoM "
-        "acceleration smoothed over 0.3 s; no angular-momentum term; kneeling knees count as support, the pushing "
-        "hand's contact does not). Outside = the motion cannot be followed kinematically without tipping; p5 = the "
+        "acceleration smoothed over 0.3 s; no angular-momentum term; kneeling knees and a kneeling leg's toes count "
+        "as support, the pushing hand's contact does not). Outside = the motion cannot be followed kinematically without tipping; p5 = the "
         "5th percentile of the signed margin (negative outside). It ignores angular momentum, the pitched "
         "sole plane, the load split between contacts, friction and torque limits.",
         "- Full-dynamics CoP (not a paper metric; roofopt.metrics.cop_margins): the centre of pressure of the net "
         "contact wrench the reference needs by rigid-body dynamics (m (a_com - g) and the rate of MuJoCo's "
         "centroidal angular momentum, both Savitzky-Golay over 0.3 s), on the support's own plane (the roof "
-        "plane on a roof), against the polygon of the supporting soles, kneeling knees and planned hand "
-        "contacts. Outside = no set of unilateral contact forces can produce the motion. It ignores how the "
+        "plane on a roof), against the polygon of the supporting soles, kneeling knees and toes and "
+        "planned hand contacts. Outside = no set of unilateral contact forces can produce the motion. It ignores how the "
         "load splits between the contacts, friction, torque limits and the impacts of contact switches; the "
         "executor's verdict on the same references is paper_tables/execution_tasks.",
     ]
