@@ -131,8 +131,8 @@ def test_the_refined_knee_comes_down_softly_on_its_toes(kneeling_refined):
     (k0, k1), = ivs
     knee = _points_gap(C, pts.knee_bodies[side], pts.knee_patch_centers[side][None], roof)[:, 0]
     pre = np.arange(k0 - 15, k0 + 1)
-    # measured: before the landing term and the toe window the knee fell 15 cm in the one
-    # frame where its contact began; now at most 3.2 cm per 30 Hz frame
+    # measured: with the foot held flat up to the contact and no landing path, the knee falls
+    # 15 cm in the one frame where its contact begins; here at most 3.2 cm per 30 Hz frame
     assert np.max(-np.diff(knee[pre])) < 0.05
     assert abs(knee[k0 + 2]) < 0.01
     toes = _points_gap(C, pts.foot_bodies[side], pts.sole_points[pts.foot_bodies[side]][2:4], roof)
@@ -140,7 +140,7 @@ def test_the_refined_knee_comes_down_softly_on_its_toes(kneeling_refined):
     window = toe_contact_mask(support, spec.knee_mask(side), toes.max(axis=1), spec.config)
     runs = mask_to_intervals(window)
     assert runs and runs[0][0] < k0 and runs[-1][1] > k1 - 1
-    # the toes rest on the roof all the while (before: the foot sank up to 14 cm into it)
+    # the toes rest on the roof all the while (with no toe terms the foot sinks up to 14 cm into it)
     assert np.abs(toes[window]).max() < 0.01
 
 
