@@ -12,7 +12,7 @@ import pytest
 
 from roofopt.geometry import Roof
 from roofopt_rl.control.executor import (CONTACT_NAMES, ExecutionResult, ExecutorConfig, Push,
-                                         WholeBodyExecutor)
+                                         WholeBodyExecutor, task_hand_weights)
 from roofopt_rl.control.planner import desired_zmp, project_into_polygon
 from roofopt_rl.control.plant import Dynamics, torque_plant
 from roofopt_rl.tasks.tracking.reference import standing_reference
@@ -191,3 +191,32 @@ def test_roofopt_command_forwards_execute_and_robot(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     assert main(["robot"]) == 2
     assert "robot {run,bridge,analyze}" in capsys.readouterr().err
+
+
+def test_the_task_hand_weighs_fully_only_around_its_work():
+    """Walking to the work the task hand's world-frame target pulls the CoM off its plan:
+    it weighs w_task_hand within one lead of a work phase, w_task_hand_idle two leads away."""
+    cfg = replace(ExecutorConfig(), w_task_hand=1.0, w_task_hand_idle=0.1, work_lead_s=0.5)
+    work = np.zeros(300, bool)
+    work[150:200] = True                       # 3.0-4.0 s at 50 Hz
+    w = task_hand_weights(work, 300, 50.0, cfg)
+    assert w[150] == w[199] == 1.0
+    assert w[125] == 1.0                       # 0.5 s before: one lead
+    assert w[100] == pytest.approx(0.1)        # 1.0 s before: two leads
+    assert w[0] == w[299] == pytest.approx(0.1)
+    assert w[112] == pytest.approx(0.1 + 0.9 * (2.0 - 38 / 50 / 0.5))   # 0.76 s before: between
+    assert np.all(task_hand_weights(np.zeros(300, bool), 300, 50.0, cfg) == pytest.approx(0.1))
+    assert np.all(task_hand_weights(None, 300, 50.0, cfg) == 1.0)
+
+
+def test_the_executor_weighs_the_nailgun_hand_by_its_work_phases(nailgun_refined):
+    ex = WholeBodyExecutor(nailgun_refined)
+    right = int(np.flatnonzero(nailgun_refined.task_hand)[0])
+    side = ("left", "right")[right]
+    first = int(np.flatnonzero(nailgun_refined.work)[0])
+    ex._set_targets(first / nailgun_refined.fps, False)
+    assert ex.hand_task[side].weight == ex.cfg.w_task_hand
+    ex._set_targets(0.0, False)                 # the walk-in, seconds before the first shot
+    assert first / nailgun_refined.fps > 2 * ex.cfg.work_lead_s
+    assert ex.hand_task[side].weight == pytest.approx(ex.cfg.w_task_hand_idle)
+    assert ex.hand_task[("left", "right")[1 - right]].weight == ex.cfg.w_other_hand

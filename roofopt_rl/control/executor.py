@@ -30,6 +30,7 @@ from types import SimpleNamespace
 
 import mujoco
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from roofopt import g1
 from roofopt.atomic import atomic_savez
@@ -106,8 +107,10 @@ class ExecutorConfig:
     flatten_anchor: bool = True        # the anchor's sole flat on the surface
     com_kp: float = 100.0
     com_kd: float = 20.0
-    w_com: float = 10.0
-    w_orientation: float = 1.0
+    # the CoM task outweighs the pelvis and torso orientation 100:1: on a steep roof, where the
+    # stance ankle sits on its limit, the plan's CoM is reached by tilting the trunk a little
+    w_com: float = 30.0
+    w_orientation: float = 0.3
     orientation_kp: float = 100.0
     orientation_kd: float = 20.0
     w_swing_foot: float = 1.0
@@ -115,6 +118,10 @@ class ExecutorConfig:
     foot_kd: float = 40.0
     w_task_hand: float = 1.0
     w_other_hand: float = 0.05
+    # outside its work phases (and ``work_lead_s`` around them) the task hand weighs as little
+    # as this: on a walk held in world coordinates it pulls the CoM off its plan
+    w_task_hand_idle: float = 0.1
+    work_lead_s: float = 0.5
     hand_kp: float = 200.0
     hand_kd: float = 30.0
     w_posture: float = 1e-2
@@ -264,6 +271,8 @@ class WholeBodyExecutor:
         task_hand = {s: bool(self.ref.task_hand[k]) for k, s in enumerate(SIDES)}
         self.hand_task = {s: PositionTask(self._body(hands[s]), f"{s}_hand", c.hand_kp, c.hand_kd,
                                           c.w_task_hand if task_hand[s] else c.w_other_hand) for s in SIDES}
+        self.hand_weight = {s: task_hand_weights(self.ref.work, self.track.T, self.ref.fps, c) if task_hand[s]
+                            else np.full(self.track.T, c.w_other_hand) for s in SIDES}
         self.posture = PostureTask(info.joint_qpos_adr, info.joint_dof_adr, self.model.nv, c.posture_kp,
                                    c.posture_kd, c.w_posture)
         corners = {s: np.asarray(pts.sole_points[pts.foot_bodies[s]][:4], float) for s in SIDES}
@@ -399,6 +408,7 @@ class WholeBodyExecutor:
             p, _ = tr.link_pose(name, t_ref)
             v, _, acc, _ = tr.link_motion(name, t_ref)
             self.hand_task[s].set_target(p, z3 if frozen else v, z3 if frozen else acc)
+            self.hand_task[s].weight = float(tr.sample(self.hand_weight[s], t_ref))
             tasks.append(self.hand_task[s])
         zj = np.zeros(len(self.info.joint_names))
         self.posture.set_target(tr.sample(tr.joint_pos, t_ref), zj if frozen else tr.sample(tr.joint_vel, t_ref),
@@ -595,6 +605,21 @@ class WholeBodyExecutor:
         agg = score_rollouts(self.ref, [motion], np.array([result.completed]))
         row = agg["per_episode"][0]
         return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in row.items()}
+
+
+def task_hand_weights(work: np.ndarray | None, num_frames: int, fps: float, cfg: ExecutorConfig) -> np.ndarray:
+    """(T,) the task hand's weight per reference frame: ``w_task_hand`` in the work phases and
+    ``work_lead_s`` around them, ``w_task_hand_idle`` from two leads away, linear between.
+    Without work masks the hand weighs ``w_task_hand`` throughout."""
+    if work is None:
+        return np.full(num_frames, cfg.w_task_hand)
+    work = np.asarray(work, bool)
+    lo = min(cfg.w_task_hand, cfg.w_task_hand_idle)
+    if not work.any():
+        return np.full(len(work), lo)
+    dist_s = distance_transform_edt(~work) / fps          # to the nearest work frame
+    s = np.clip(2.0 - dist_s / max(cfg.work_lead_s, 1e-9), 0.0, 1.0)
+    return lo + s * (cfg.w_task_hand - lo)
 
 
 def _departure(com: np.ndarray, com_ref: np.ndarray) -> dict:
