@@ -1,5 +1,6 @@
 """The executor as a teacher in the tracking env's own action space."""
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -117,6 +118,24 @@ def test_cloning_fits_the_labels(nailgun_refined):
     before = err()
     fit(model, vecnorm, obs, labels, w, DistillSettings(updates_per_round=200, batch_size=32), np.random.default_rng(0))
     assert err() < 0.7 * before
+
+    # regularized fits from the same start: weight decay shrinks the actor's weights, and noise
+    # on the inputs leaves a larger training error than the clean fit reaches
+    start = copy.deepcopy(model.policy.state_dict())
+
+    def refit(**kw):
+        model.policy.load_state_dict(start)
+        th.manual_seed(0)
+        fit(model, vecnorm, obs, labels, w, DistillSettings(updates_per_round=200, batch_size=32, **kw),
+            np.random.default_rng(0))
+        norm = sum(float((p ** 2).sum()) for p in model.policy.mlp_extractor.policy_net.parameters())
+        return err(), norm
+
+    clean, norm_clean = refit()
+    _, norm_decayed = refit(weight_decay=0.5)
+    noisy, _ = refit(input_noise=1.0)
+    assert norm_decayed < 0.95 * norm_clean
+    assert noisy > 1.1 * clean
 
 
 def test_past_action_columns_hold_the_actions_sent(nailgun_refined):

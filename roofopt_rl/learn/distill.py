@@ -65,6 +65,8 @@ class DistillSettings:
     teacher_blend: float = 1.0        # labels a_prev + blend (a_qp - a_prev) (ExecutorTeacher): < 1 smooths them
     drop_before_fall_s: float = 0.2   # samples this close before a fall are not trained on: the
                                       # state is already lost and the teacher's labels there are flailing
+    input_noise: float = 0.0          # std of Gaussian noise on the normalized actor inputs while fitting
+    weight_decay: float = 0.0         # AdamW's decoupled weight decay on the actor while fitting
 
 
 def past_action_columns(core) -> np.ndarray:
@@ -157,7 +159,7 @@ def fit(model, vecnorm, obs: np.ndarray, actions: np.ndarray, weights: np.ndarra
     # (action_scale = 0.25 effort / kp), so a wrist's error weighs ~1/700 of a knee's
     w = th.as_tensor(weights / weights.mean(), dtype=th.float32)
     params = list(policy.mlp_extractor.policy_net.parameters()) + list(policy.action_net.parameters())
-    opt = th.optim.Adam(params, lr=settings.learning_rate)
+    opt = th.optim.AdamW(params, lr=settings.learning_rate, weight_decay=settings.weight_decay)
     n, bs = len(x), min(settings.batch_size, len(x))
     first = policy.mlp_extractor.policy_net[0]
     mask = None
@@ -170,7 +172,10 @@ def fit(model, vecnorm, obs: np.ndarray, actions: np.ndarray, weights: np.ndarra
     recent = []
     for _ in range(settings.updates_per_round):
         idx = th.as_tensor(rng.integers(0, n, bs))
-        loss = (w * (policy.actor_mean(x[idx]) - y[idx]) ** 2).mean()
+        xb = x[idx]
+        if settings.input_noise > 0:
+            xb = xb + settings.input_noise * th.randn_like(xb)
+        loss = (w * (policy.actor_mean(xb) - y[idx]) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
