@@ -63,10 +63,9 @@ def test_feedforward_holds_a_horizontal_link_by_hand():
 
 
 def _standing_error(reference, **cfg):
-    c = EnvConfig(action_mode="reference_residual", nthread=1, reset_noise=ResetNoise(0, 0, 0, 0, 0),
-                  dr=RandomizationConfig(enabled=False), **cfg)
+    c = EnvConfig(action_mode="reference_residual", nthread=1, dr=RandomizationConfig(enabled=False),
+                  first_frame_share=1.0, **cfg)
     core = TrackingCore([reference], 1, c, seed=0)
-    core._sample_start = lambda ids: (np.zeros(len(ids), int), np.zeros(len(ids), int))
     core.reset([0])
     err = []
     for _ in range(25):

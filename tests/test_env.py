@@ -33,6 +33,32 @@ def test_spaces_and_reset_at_the_reference_state(reference):
     assert np.allclose(q[:, core.info.joint_qpos_adr], reference.joint_pos[0])
 
 
+def test_a_share_of_training_episodes_starts_as_evaluation_does(reference):
+    """first_frame_share: that share of training resets at frame 0 with no noise, the rest at
+    random phases with the reset noise."""
+    env = TrackingVecEnv([reference], 64, EnvConfig(first_frame_share=0.5), seed=3)
+    env.reset()
+    core = env.core
+    q = core.state[:, core._qpos]
+    exact = np.all(np.isclose(q[:, core.info.joint_qpos_adr], reference.joint_pos[0]), axis=1)
+    assert np.all(core.frame[exact] == 0)
+    assert 16 <= exact.sum() <= 48                        # binomial(64, 0.5): outside is < 1e-4
+    assert np.all(core.frame[~exact] > 0) or (core.frame[~exact] == 0).sum() <= 1   # noisy starts
+    with pytest.raises(ValueError, match="first_frame_share"):
+        EnvConfig(first_frame_share=1.5)
+
+
+def test_randomization_off_means_no_action_delay(reference):
+    from roofopt_rl.sim.randomization import RandomizationConfig
+
+    on = TrackingVecEnv([reference], 32, EnvConfig(), seed=0)
+    off = TrackingVecEnv([reference], 32, EnvConfig(dr=RandomizationConfig(enabled=False)), seed=0)
+    on.reset()
+    off.reset()
+    assert on.core.delay.any()                 # (0, 1) steps drawn per episode: 32 zeros is 2^-32
+    assert not off.core.delay.any()
+
+
 def test_step_rewards_terms_and_conditions(reference):
     env_c = TrackingVecEnv([reference], 3, EnvConfig(condition="C"), seed=0)
     env_d = TrackingVecEnv([reference], 3, EnvConfig(condition="D"), seed=0)

@@ -77,6 +77,7 @@ def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_
     assert 0 < rep["rounds"][1]["teacher_executed"] < 24
     assert rep["teacher_evaluation"][0]["completed"]          # the teacher, through the env's PD targets
     assert "student_evaluation" in rep["rounds"][-1]
+    assert rep["selected_round"] == 1                         # the only round evaluated
     model, _ = learning.load(tmp_path / "run")
     assert np.allclose(model.policy.log_std.detach().numpy(), np.log(settings.action_std))
     actor0 = [p.detach().clone() for p in model.policy.mlp_extractor.policy_net.parameters()]
@@ -165,3 +166,20 @@ def test_samples_just_before_a_fall_are_marked():
     np.testing.assert_array_equal(np.flatnonzero(m[:, 0]), [3, 4, 5])
     np.testing.assert_array_equal(np.flatnonzero(m[:, 1]), [0, 1, 5, 6, 7])
     assert not before_falls(fell, 0).any()
+
+
+def test_evaluation_score_ranks_success_then_completion_then_frames():
+    from roofopt_rl.learn.distill import evaluation_score
+
+    def rows(*runs):
+        return [{"success": s, "completed": c, "frames": f, "of_frames": 100} for s, c, f in runs]
+
+    fell_late, fell_early = rows((False, False, 90)), rows((False, False, 40))
+    completed, succeeded = rows((False, True, 100)), rows((True, True, 100))
+    assert evaluation_score(fell_late) > evaluation_score(fell_early)
+    assert evaluation_score(completed) > evaluation_score(fell_late)
+    assert evaluation_score(succeeded) > evaluation_score(completed)
+    # two clips: one success outranks two completions without it
+    assert evaluation_score(rows((True, True, 100), (False, False, 10))) > \
+        evaluation_score(rows((False, True, 100), (False, True, 100)))
+    assert evaluation_score(fell_late)[2] == 0.9

@@ -9,7 +9,9 @@ actions only; in round r the executed action is the teacher's with probability
 ``beta_r = beta_decay ** r`` per env and step, else the student's, and every visited state
 is labelled with the teacher's action. The student regresses the Gaussian mean onto the
 labels of all rounds so far (mean squared error in action units); the normalizer is the
-running mean and variance of every observation collected.
+running mean and variance of every observation collected. The student kept is that of the
+round whose deterministic evaluation scores best (:func:`evaluation_score`), as DAgger
+returns the best policy of its sequence; each round's student is also saved as it ends.
 
 The result is iteration 0 of an ordinary training run (:func:`learning.initial_checkpoint`):
 ``train(config, budget, seed, out_dir)`` fine-tunes it with PPO, ``load`` / ``evaluate`` /
@@ -20,6 +22,7 @@ deterministic evaluation after each round.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -61,6 +64,7 @@ class DistillSettings:
     ignore_past_actions: bool = False  # True: the student's first layer reads no past action (see fit)
     teacher_noise: float = 0.1        # std of the noise on executed teacher actions (DART): the data
                                       # then holds the states a slightly wrong policy reaches, labelled clean
+    student_noise: float = 0.0        # the same on executed student actions: states around the student's own
     validation_share: float = 0.1     # envs whose data only measure the cloning error
     teacher_blend: float = 1.0        # labels a_prev + blend (a_qp - a_prev) (ExecutorTeacher): < 1 smooths them
     drop_before_fall_s: float = 0.2   # samples this close before a fall are not trained on: the
@@ -105,9 +109,10 @@ def before_falls(fell: np.ndarray, horizon_steps: int) -> np.ndarray:
 
 
 def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rng: np.random.Generator,
-            obs: np.ndarray, noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+            obs: np.ndarray, noise: float = 0.0, student_noise: float = 0.0
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """Run ``steps`` policy steps, executing per env the teacher's action (plus Gaussian
-    ``noise``) with probability ``beta`` else ``student(obs)``; returns (observations
+    ``noise``) with probability ``beta`` else ``student(obs)`` (plus ``student_noise``); returns (observations
     (steps, N, D), teacher actions (steps, N, A), the last observation, stats: counts of
     falls, time-outs and steps, and ``fell`` (steps, N), the steps that ended in a fall)."""
     obs_buf, act_buf, fell = [], [], []
@@ -120,7 +125,13 @@ def collect(venv, teacher: ExecutorTeacher, student, beta: float, steps: int, rn
         use_teacher = rng.random(len(label)) < beta
         teacher_steps += int(use_teacher.sum())
         executed = label + rng.normal(0.0, noise, label.shape) if noise > 0 else label
-        action = executed if use_teacher.all() else np.where(use_teacher[:, None], executed, student(obs))
+        if use_teacher.all():
+            action = executed
+        else:
+            own = student(obs)
+            if student_noise > 0:
+                own = own + rng.normal(0.0, student_noise, own.shape)
+            action = np.where(use_teacher[:, None], executed, own)
         obs, _, done, infos = venv.step(action)
         fell.append(np.zeros(len(done), bool))
         for i in np.flatnonzero(done):
@@ -231,6 +242,13 @@ def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfi
     return rows
 
 
+def evaluation_score(rows: list[dict]) -> tuple:
+    """A student's evaluation as a key comparable with ``>``: clips completed with success,
+    then clips completed, then the share of all clips' frames executed."""
+    return (sum(r["success"] for r in rows), sum(r["completed"] for r in rows),
+            sum(r["frames"] for r in rows) / max(1, sum(r["of_frames"] for r in rows)))
+
+
 def _row(ref, row: dict) -> dict:
     return {"clip": ref.name, "completed": bool(row["completed"]), "success": bool(row["success"]),
             "frames": int(row["frames"]), "of_frames": int(ref.num_frames),
@@ -266,12 +284,13 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
         obs = venv.reset()
         teacher.reset(np.arange(core.N))
         data_obs, data_act, val_obs, val_act = [], [], [], []
+        best = None
         n_val = int(round(settings.validation_share * core.N))
         for r in range(settings.rounds):
             beta = settings.beta_decay ** r
             t_round = time.monotonic()
             o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs,
-                                       settings.teacher_noise)
+                                       settings.teacher_noise, settings.student_noise)
             keep = ~before_falls(stats.pop("fell"), int(round(settings.drop_before_fall_s / POLICY_DT)))
             stats["dropped_before_falls"] = int((~keep).sum())
             for envs, obs_list, act_list in ((np.arange(n_val, core.N), data_obs, data_act),
@@ -287,19 +306,31 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
                      "wall_s": round(time.monotonic() - t0, 1)}
             if settings.eval_every_round or r == settings.rounds - 1:
                 entry["student_evaluation"] = evaluate_student(model, vecnorm, core.refs, env_cfg)
+                score = evaluation_score(entry["student_evaluation"])
+                if best is None or score > best[0]:
+                    best = (score, r, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(vecnorm.obs_rms))
             report["rounds"].append(entry)
             Path(out_dir).mkdir(parents=True, exist_ok=True)
             atomic_write_text(Path(out_dir) / REPORT_FILE, json.dumps(report, indent=2))  # progress so far
+            # the student so far, inspectable (and evaluable) while later rounds run
+            initial_checkpoint(model, vecnorm, out_dir, config, budget, ppo, seed, time.monotonic() - t0,
+                               extra={"distilled": True, "round": r, "final": False})
             if progress:
                 ev = entry.get("student_evaluation", [])
                 print(f"round {r} beta {beta:.3f} data {entry['dataset']} mse {loss:.4f} val {val} falls {stats['falls']} "
                       f"eval {[(e['frames'], e['of_frames']) for e in ev]} {entry['wall_s']} s", flush=True)
+        if best is not None:
+            # DAgger returns the best policy of its sequence (Ross et al. 2011), not the last
+            model.policy.load_state_dict(best[2])
+            vecnorm.obs_rms = best[3]
+            report["selected_round"] = best[1]
         with th.no_grad():
             model.policy.log_std.fill_(math.log(settings.action_std))
         report["teacher_samples"] = int(sum(len(x) for x in data_obs + val_obs))
         report["wall_s"] = round(time.monotonic() - t0, 1)
         ckpt = initial_checkpoint(model, vecnorm, out_dir, config, budget, ppo, seed, report["wall_s"],
-                                  extra={"distilled": True, "teacher_samples": report["teacher_samples"]})
+                                  extra={"distilled": True, "teacher_samples": report["teacher_samples"],
+                                         "round": report.get("selected_round"), "final": True})
         report["checkpoint"] = str(ckpt)
         atomic_write_text(Path(out_dir) / REPORT_FILE, json.dumps(report, indent=2))
     finally:

@@ -71,6 +71,8 @@ class EnvConfig:
     height_scan_spacing_m: float = contract.HEIGHT_SCAN_SPACING_M
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
+    first_frame_share: float = 0.0             # this share of training episodes starts as evaluation does:
+                                               # frame 0, no reset noise (the rest at random phases)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
     rewards: reward_terms.RewardConfig | None = None   # None: the condition's terms, sum clipped at 0
     action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
@@ -94,6 +96,8 @@ class EnvConfig:
             raise ValueError("balance needs action_mode='reference_residual' (it corrects the reference's targets)")
         if self.action_mode not in ("default", "reference_residual"):
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
+        if not 0.0 <= self.first_frame_share <= 1.0:
+            raise ValueError(f"first_frame_share must be in [0, 1], got {self.first_frame_share}")
         if self.backend not in ("cpu", "warp"):
             raise ValueError(f"unknown backend {self.backend!r}: 'cpu' or 'warp'")
 
@@ -306,11 +310,14 @@ class TrackingCore:
 
     # ------------------------------------------------------------------ reset
     def _sample_start(self, env_ids):
+        """(clip, frame, as_evaluation) per env: as_evaluation starts at frame 0 without noise."""
         clip = self.rng.integers(len(self.refs), size=len(env_ids))
         frames = np.empty(len(env_ids), int)
+        first = (np.ones(len(env_ids), bool) if self.cfg.evaluation
+                 else self.rng.random(len(env_ids)) < self.cfg.first_frame_share)
         for k, c in enumerate(clip):
             ref = self.refs[c]
-            if self.cfg.evaluation:
+            if first[k]:
                 frames[k] = 0
             elif self.cfg.adaptive_sampling:
                 p = self.bins[c] / self.bins[c].sum()
@@ -319,7 +326,7 @@ class TrackingCore:
                 frames[k] = self.rng.integers(lo, max(lo + 1, hi))
             else:
                 frames[k] = self.rng.integers(0, max(1, ref.num_frames - 2))
-        return clip, frames
+        return clip, frames, first
 
     def reset(self, env_ids) -> StepBatch | None:
         """Start new episodes in ``env_ids``; returns their batch (what :meth:`observe` needs
@@ -327,7 +334,7 @@ class TrackingCore:
         env_ids = np.asarray(env_ids, int)
         if len(env_ids) == 0:
             return None
-        clip, frames = self._sample_start(env_ids)
+        clip, frames, first = self._sample_start(env_ids)
         noise = self.cfg.reset_noise
         ev = self.cfg.evaluation
         info = self.info
@@ -338,7 +345,7 @@ class TrackingCore:
             p = ref.root_pos[f].copy()
             q = ref.root_quat[f].copy()
             joints = ref.joint_pos[f].copy()
-            if not ev:
+            if not first[k]:
                 p[:2] += self.rng.uniform(-noise.pos_xy_m, noise.pos_xy_m, 2)
                 p[2] += self.rng.uniform(0.0, noise.pos_z_m)   # never start inside the roof
                 rpy = self.rng.uniform(-1, 1, 3) * [noise.roll_pitch_rad, noise.roll_pitch_rad, noise.yaw_rad]
@@ -358,8 +365,8 @@ class TrackingCore:
             self.clip_id[i], self.frame[i], self.steps[i] = clip[k], f, 0
             self.action[i] = self.prev_action[i] = 0.0
             self.applied_target[i] = info.default_joint_pos
-            self.delay[i] = 0 if ev else self.rng.integers(self.cfg.dr.action_delay_steps[0],
-                                                            self.cfg.dr.action_delay_steps[1] + 1)
+            self.delay[i] = 0 if ev or not self.cfg.dr.enabled else self.rng.integers(
+                self.cfg.dr.action_delay_steps[0], self.cfg.dr.action_delay_steps[1] + 1)
             self.next_push[i] = np.inf if ev or not self.cfg.dr.enabled else self.rng.uniform(*self.cfg.dr.push_interval_s)
         body = self._kinematics(env_ids)
         if self.cfg.balance is not None:
