@@ -134,7 +134,9 @@ class ExecutorConfig:
     touchdown_confirm: bool = True    # a planned contact starts when the sim reports contact
     touchdown_reach_m: float = 0.02   # a late foot reaches this far below its reference...
     touchdown_reach_mps: float = 0.3  # ...and further at this speed until it touches
-    w_knee: float = 1.0               # a knee going down onto its contact follows the reference's
+    # a knee going down onto its contact follows the reference's path; at 1 : 30 against the CoM
+    # task the CoM holds the knee up and it never lands (SYNTHETIC kneeling C); 1 : 10 lands it
+    w_knee: float = 3.0
     knee_kp: float = 200.0
     knee_kd: float = 30.0
     knee_reach_mps: float = 0.1       # a late knee reaches down at this speed until it touches
