@@ -42,9 +42,11 @@ from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
 from .contacts import Contact, PlanarContact, PointContact, ToeContact
-from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com
+from .planner import (ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com,
+                      project_into_polygon)
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
-from .recovery import RecoveryConfig, capture_point, plan_step
+from .recovery import (RecoveryConfig, capture_point, dcm_com_acc, plan_follow_step, plan_return_step, plan_step,
+                       predicted_capture_point, step_landing)
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, QPSolution, WholeBodyQP
 from .tasks import ComTask, FrameTask, OrientationTask, PointSiteTask, PositionTask, PostureTask
 
@@ -225,6 +227,7 @@ class WholeBodyExecutor:
         """Forget the contacts, recovery steps and CoM holds of a previous run."""
         self._active, self._loaded_at, self._foot_mode = {}, {}, {}
         self._step, self._com_hold, self._steps_taken = None, None, []
+        self._follow: tuple[int, float, str] | None = None  # (side, earliest start, "follow" | "return")
         self._last_forces: dict = {}
 
     def contacts_fully_loaded(self) -> None:
@@ -372,7 +375,16 @@ class WholeBodyExecutor:
         z3 = np.zeros(3)
         p_com = tr.sample(self.plan.com, t_ref)
         p_com[2] = tr.sample(tr.com[:, 2], t_ref)
-        if self._step is not None:
+        rc = c.recovery
+        if self._step is not None and rc.dcm:
+            # stepping: the CoP on the stance foot as near the capture point as it goes
+            stance = 1 - self._step.side
+            xi_ref = (self.dyn.site(self.info.sole_site_ids[stance, 4])[:2] if self._step.follow
+                      else self._com_hold_xy(t_clock))
+            cop = self._set_dcm_target(p_com[2], xi_ref, [SIDES[stance]])
+            if not self._step.follow and t_clock - self._step.t0_s < rc.adapt_landing_until * rc.swing_s:
+                self._adapt_landing(t_clock, cop)
+        elif self._step is not None:
             # stepping: let the CoM fall over the stance foot as the pendulum does
             com, vel, _ = self.dyn.com()
             p_s = self.dyn.site(self.info.sole_site_ids[1 - self._step.side, 4])
@@ -380,6 +392,8 @@ class WholeBodyExecutor:
             acc = np.zeros(3)
             acc[:2] = omega2 * (com[:2] - p_s[:2])
             self.com_task.set_target(np.array([com[0], com[1], p_com[2]]), np.array([vel[0], vel[1], 0.0]), acc)
+        elif self._com_hold is not None and rc.dcm:
+            self._set_dcm_target(p_com[2], self._com_hold_xy(t_clock), SIDES)
         elif self._com_hold is not None:
             xy0, xy1, t0 = self._com_hold
             b = np.clip((t_clock - t0) / c.recovery.settle_s, 0.0, 1.0)
@@ -425,8 +439,16 @@ class WholeBodyExecutor:
             name = self.hand_link[s]
             p, _ = tr.link_pose(name, t_ref)
             v, _, acc, _ = tr.link_motion(name, t_ref)
+            w_hand = float(tr.sample(self.hand_weight[s], t_ref))
+            if self._recovering():
+                # the hands go along with the CoM: held still relative to the body, not swung
+                # for momentum (a wrist 0.25 m off its height ends the run) nor held in the world
+                com, vel, _ = self.dyn.com()
+                p = p + com - tr.sample(self.plan.com, t_ref)
+                v, acc = vel.copy(), z3
+                w_hand = max(w_hand, c.recovery.w_hand)
             self.hand_task[s].set_target(p, z3 if frozen else v, z3 if frozen else acc)
-            self.hand_task[s].weight = float(tr.sample(self.hand_weight[s], t_ref))
+            self.hand_task[s].weight = w_hand
             tasks.append(self.hand_task[s])
         for k, s in enumerate(SIDES):
             if self._active.get(f"{s}_knee", False) or not self._knee_coming(k, t_ref):
@@ -452,6 +474,50 @@ class WholeBodyExecutor:
         """The knee is planned down now, or its foot is already on its toes for it."""
         return self.schedule.planned("knee", k, t_ref) or self.schedule.planned("toe", k, t_ref)
 
+    def _recovering(self) -> bool:
+        """A recovery step is under way, or the stance it left is being held."""
+        return self._step is not None or self._com_hold is not None or self._follow is not None
+
+    def _com_hold_xy(self, t_clock: float) -> np.ndarray:
+        """Where the CoM is brought after a recovery step (the new stance's middle, blended in
+        over ``settle_s``); the stance before the step while the swing lasts."""
+        centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4])[:2] for k in range(2)])
+        if self._com_hold is None:
+            return centres.mean(axis=0)
+        xy0, xy1, t0 = self._com_hold
+        b = np.clip((t_clock - t0) / self.cfg.recovery.settle_s, 0.0, 1.0)
+        b = b * b * (3 - 2 * b)
+        return (1 - b) * xy0 + b * xy1
+
+    def _set_dcm_target(self, z_com: float, xi_ref_xy: np.ndarray, stance: list) -> None:
+        """CoM task by capture-point feedback: horizontal acceleration from the centre of
+        pressure the stance feet can hold (:func:`recovery.dcm_com_acc`), height by PD."""
+        rc = self.cfg.recovery
+        com, vel, _ = self.dyn.com()
+        soles = [self.dyn.site(self.info.sole_site_ids[SIDES.index(s), 4]) for s in stance]
+        h = com[2] - float(np.mean([p[2] for p in soles]))
+        support = np.concatenate([self.foot_contact[s].corners_W(self.dyn)[:, :2] for s in stance])
+        acc = np.zeros(3)
+        acc[:2], cop = dcm_com_acc(com, vel, h, xi_ref_xy, support, rc.dcm_gain, rc.cop_margin_m)
+        self.com_task.set_target(np.array([com[0], com[1], z_com]), np.array([vel[0], vel[1], 0.0]), acc)
+        return cop
+
+    def _adapt_landing(self, t_clock: float, cop_xy: np.ndarray) -> None:
+        """Move the swinging foot's landing to where the capture point now heads: the step
+        planned at lift-off assumed the pendulum, and the swing leg's own motion and the kick's
+        rotation move the CoM differently."""
+        rc, step = self.cfg.recovery, self._step
+        stance = 1 - step.side
+        com, vel, _ = self.dyn.com()
+        p_s = self.dyn.site(self.info.sole_site_ids[stance, 4])
+        h = com[2] - p_s[2]
+        xi_T = predicted_capture_point(capture_point(com, vel, h), cop_xy, h, step.t0_s + rc.swing_s - t_clock)
+        R = np.array([self.dyn.pose(self.foot_body[s])[1] for s in SIDES])
+        R[step.side] = step.R_W
+        step.p1_W, step.R_W = step_landing(xi_T, step.side, p_s[:2], R, self.sole_centre_B, rc,
+                                           lambda xy: float(self.roof.surface_height(xy)), self.roof.surface_normal,
+                                           self._on_roof_xy)
+
     def _check_recovery(self, t_ref: float, t_clock: float, last_forces: dict) -> None:
         """Start a recovery step when both feet stand and the capture point has left them."""
         rc = self.cfg.recovery
@@ -464,6 +530,11 @@ class WholeBodyExecutor:
         frame = self.track.frame(t_ref)
         if self.schedule.knees[frame].any() or self.schedule.toes[frame].any():
             return  # kneeling: the knee and the toes are part of the support, and no step is planned from it
+        if self._follow is not None and self._ready_to_follow(t_clock):
+            self._start_follow_step(t_ref, t_clock)
+            if self._step is not None:
+                return
+        self._schedule_return(t_ref, t_clock)
         # only where the plan stands on both feet for longer than a step takes: a walking
         # double support hands over to the next stance by itself
         horizon = rc.swing_s + rc.standing_margin_s
@@ -483,17 +554,114 @@ class WholeBodyExecutor:
         R = np.array([self.dyn.pose(self.foot_body[s])[1] for s in SIDES])
         loads = np.array([last_forces.get(f"{s}_foot", np.zeros((1, 3)))[:, 2].sum() for s in SIDES])
         self._step = plan_step(xi, h, centres, origins, R, self.sole_centre_B, loads, rc,
-                               lambda xy: float(self.roof.surface_height(xy)), self.roof.surface_normal, t_clock)
+                               lambda xy: float(self.roof.surface_height(xy)), self.roof.surface_normal, t_clock,
+                               self._on_roof_xy)
+        self._follow = None
         self._steps_taken.append({"t_s": round(t_ref, 3), "side": SIDES[self._step.side],
                                   "to_W": [round(float(x), 3) for x in self._step.p1_W]})
         self._active[f"{SIDES[self._step.side]}_foot"] = False
 
     def _land(self, t_clock: float) -> None:
-        """The recovery step touched down: bring the CoM to the new stance's middle."""
+        """The recovery step touched down: bring the CoM to the new stance's middle; after an
+        outward step, the trailing foot follows once the landed one carries its load."""
+        rc, landed = self.cfg.recovery, self._step.side
+        if self._steps_taken:
+            self._steps_taken[-1]["landed_W"] = [round(float(x), 3) for x in self.dyn.pose(self.foot_body[SIDES[landed]])[0]]
         com, _, _ = self.dyn.com()
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
-        self._com_hold = (com[:2].copy(), centres[:, :2].mean(axis=0), t_clock)
+        target = centres[:, :2].mean(axis=0)
+        _, R = self.dyn.pose(self.foot_body[SIDES[landed]])
+        width = abs((centres[1 - landed] - centres[landed]) @ R[:, 1])
+        if rc.follow_step and not self._step.follow and width > rc.follow_width_m:
+            # too wide to stand in (the ankles' roll range): shift onto the landed foot, then
+            # bring the trailing one beside it
+            target = centres[landed, :2]
+            self._follow = (1 - landed, t_clock + self.cfg.contact_ramp_s, "follow")
+            # straight onto it: the capture point is on its way there already
+            self._com_hold = (target, target, t_clock)
+        else:
+            self._com_hold = (com[:2].copy(), target, t_clock)
         self._step = None
+
+    def _on_roof_xy(self, xy: np.ndarray) -> np.ndarray:
+        """``xy`` moved inside the roof's footprint, ``roof_margin_m`` from its edges."""
+        poly = hull_xy(np.asarray(self.roof.footprint_polygon())[:, :2])
+        return project_into_polygon(np.asarray(xy, float), poly, self.cfg.recovery.roof_margin_m)
+
+    def _ready_to_follow(self, t_clock: float) -> bool:
+        """A follow step lifts once the landed foot's load has ramped in: the capture point
+        cannot come over it first, the trailing leg's ankle roll stops the CoM on the way in a
+        stance this wide. A return step lifts once the capture point is over the stance foot,
+        or is dropped after ``return_wait_s``."""
+        side, t0, kind = self._follow
+        if t_clock < t0:
+            return False
+        if kind == "follow":
+            return True
+        rc, stance = self.cfg.recovery, 1 - side
+        if t_clock > t0 + rc.return_wait_s:
+            self._follow = None
+            self._com_hold = self._hold_middle(t_clock)
+            return False
+        com, vel, _ = self.dyn.com()
+        p_s = self.dyn.site(self.info.sole_site_ids[stance, 4])
+        xi = capture_point(com, vel, com[2] - p_s[2])
+        poly = hull_xy(self.foot_contact[SIDES[stance]].corners_W(self.dyn)[:, :2])
+        return outside_distance(xi, poly) <= rc.return_xi_margin_m
+
+    def _hold_middle(self, t_clock: float) -> tuple:
+        centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4])[:2] for k in range(2)])
+        com, _, _ = self.dyn.com()
+        return com[:2].copy(), centres.mean(axis=0), t_clock
+
+    def _schedule_return(self, t_ref: float, t_clock: float) -> None:
+        """Settled after a recovery away from the reference's stance: shift onto the foot nearer
+        its place, then step the other back toward its own (:func:`recovery.plan_return_step`)."""
+        rc = self.cfg.recovery
+        if not rc.return_step or self._com_hold is None or self._follow is not None:
+            return
+        if t_clock - self._com_hold[2] < rc.settle_s:
+            return
+        com, vel, _ = self.dyn.com()
+        centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
+        xi = capture_point(com, vel, com[2] - centres[:, 2].mean())
+        corners = np.concatenate([self.foot_contact[s].corners_W(self.dyn)[:, :2] for s in SIDES])
+        if np.linalg.norm(vel[:2]) > rc.settled_mps or outside_distance(xi, hull_xy(corners)) > 0.0:
+            return
+        ref = [self.track.link_pose(self.foot_link[s], t_ref) for s in SIDES]
+        ref_c = np.array([p + R @ self.sole_centre_B for p, R in ref])
+        off = np.linalg.norm((centres - ref_c)[:, :2], axis=1)
+        if off.max() < rc.return_min_m:
+            return
+        side = int(np.argmax(off))
+        self._follow = (side, t_clock, "return")
+        self._com_hold = (com[:2].copy(), centres[1 - side, :2], t_clock)
+
+    def _start_follow_step(self, t_ref: float, t_clock: float) -> None:
+        """Step the trailing foot to where the reference places it beside the stance foot (a
+        follow step), or the foot off its place back toward it (a return step), if it is more
+        than ``follow_min_m`` / ``return_min_m`` off."""
+        side, _, kind = self._follow
+        self._follow = None
+        stance, tr, rc = 1 - side, self.track, self.cfg.recovery
+        p_ref = [tr.link_pose(self.foot_link[s], t_ref) for s in SIDES]
+        origins = np.array([self.dyn.pose(self.foot_body[s])[0] for s in SIDES])
+        R = np.array([self.dyn.pose(self.foot_body[s])[1] for s in SIDES])
+        height, normal = (lambda xy: float(self.roof.surface_height(xy))), self.roof.surface_normal
+        if kind == "return":
+            self._step = plan_return_step(side, origins, R, self.sole_centre_B, p_ref[side][0], p_ref[side][1], rc,
+                                          height, normal, t_clock, self._on_roof_xy)
+        else:
+            R_ref_st = p_ref[stance][1]
+            p_rel = R_ref_st.T @ (p_ref[side][0] - p_ref[stance][0])
+            R_rel = R_ref_st.T @ p_ref[side][1]
+            if np.linalg.norm(R[stance].T @ (origins[side] - origins[stance]) - p_rel) < rc.follow_min_m:
+                return
+            self._step = plan_follow_step(side, origins, R, self.sole_centre_B, p_rel, R_rel, height, normal,
+                                          t_clock, self._on_roof_xy)
+        self._steps_taken.append({"t_s": round(t_ref, 3), "side": SIDES[side], kind: True,
+                                  "to_W": [round(float(x), 3) for x in self._step.p1_W]})
+        self._active[f"{SIDES[side]}_foot"] = False
 
     # ------------------------------------------------------------------ the loop
     def run(self, max_s: float | None = None) -> ExecutionResult:
