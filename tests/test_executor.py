@@ -12,7 +12,7 @@ import pytest
 
 from roofopt.geometry import Roof
 from roofopt_rl.control.executor import (CONTACT_NAMES, ExecutionResult, ExecutorConfig, Push,
-                                         WholeBodyExecutor, task_hand_weights)
+                                         WholeBodyExecutor, env_pushes, task_hand_weights)
 from roofopt_rl.control.planner import desired_zmp, project_into_polygon
 from roofopt_rl.control.plant import Dynamics, torque_plant
 from roofopt_rl.tasks.tracking.reference import standing_reference
@@ -78,15 +78,42 @@ def test_planner_puts_the_zmp_on_the_stance_foot(nailgun_refined):
     assert np.median(err) < 0.02
 
 
-def test_stands_on_the_17deg_roof_under_kicks(nailgun_refined):
-    """10 s on the roof with kicks of the base (uphill, downhill, both sides) at 1.5 s intervals."""
+def _feet_on_the_roof(ex, r) -> np.ndarray:
+    """(2,) signed gaps of the sole centres to the roof at the last executed frame, m; NaN
+    where a sole centre is off the roof's footprint."""
+    d = mujoco.MjData(ex.dyn.model)
+    d.qpos[:] = r.qpos[-1]
+    mujoco.mj_kinematics(ex.dyn.model, d)
+    soles = d.site_xpos[ex.info.sole_site_ids[:, 4]]
+    return np.where(ex.roof.in_footprint(soles), ex.roof.signed_gap(soles), np.nan)
+
+
+def _stands_10s_mid_roof(nailgun_refined, pushes):
+    """Frame 260 held 10 s, moved 0.8 m up the roof plane (the clip stands 0.2 m above the
+    eave, where a step downhill lands on the ground): no fall, both soles on the roof."""
     ref = standing_reference(nailgun_refined, 10.0, frame=260)
-    kicks = (Push(1.0, (0.25, 0.0, 0.0)), Push(2.5, (-0.2, 0.0, 0.0)), Push(4.0, (0.0, 0.3, 0.0)),
-             Push(5.5, (0.0, -0.3, 0.0)), Push(7.0, (0.0, 0.0, 0.0), (0.3, 0.3, 0.5)))
-    r = WholeBodyExecutor(ref, pushes=kicks).run()
-    assert r.completed, r.failure
+    ref = replace(ref, body_pos_w=ref.body_pos_w + 0.8 * Roof.from_spec(ref.roof_spec).basis()[:, 0])
+    ex = WholeBodyExecutor(ref, pushes=pushes)
+    r = ex.run()
+    assert r.completed, (r.failure, r.meta["recovery_steps"])
     assert r.frames == ref.num_frames
-    assert r.metrics["e_foot_cm"] < 2.0
+    gaps = _feet_on_the_roof(ex, r)
+    assert np.all(np.abs(gaps) < 0.01), gaps
+    return r
+
+
+def test_stands_on_the_17deg_roof_under_the_papers_push_magnitudes(nailgun_refined):
+    """Kicks at the tracking env's full push magnitudes (0.5 m/s across and down the slope,
+    0.2 m/s down, 0.52 / 0.52 / 0.78 rad/s), each of which needs recovery steps."""
+    kicks = (Push(1.0, (0.0, 0.5, 0.0)), Push(4.0, (-0.5, 0.0, 0.0)),
+             Push(7.0, (0.0, -0.45, -0.2), (-0.52, 0.52, -0.78)))
+    r = _stands_10s_mid_roof(nailgun_refined, kicks)
+    assert len(r.meta["recovery_steps"]) >= len(kicks)
+
+
+def test_stands_on_the_17deg_roof_under_the_envs_training_pushes(nailgun_refined):
+    """The env's own push sampler (env_pushes) with a fixed seed."""
+    _stands_10s_mid_roof(nailgun_refined, env_pushes(10.0, 0))
 
 
 def test_a_foot_lifts_and_relands_when_its_contact_is_released(standing):

@@ -589,15 +589,13 @@ class WholeBodyExecutor:
         return project_into_polygon(np.asarray(xy, float), poly, self.cfg.recovery.roof_margin_m)
 
     def _ready_to_follow(self, t_clock: float) -> bool:
-        """A follow step lifts once the landed foot's load has ramped in: the capture point
-        cannot come over it first, the trailing leg's ankle roll stops the CoM on the way in a
-        stance this wide. A return step lifts once the capture point is over the stance foot,
-        or is dropped after ``return_wait_s``."""
+        """A follow step lifts once the landed foot's load has ramped in and the capture point
+        is level with it along the foot (not sideways: in a stance this wide the trailing leg's
+        ankle roll stops the CoM on its way over). A return step lifts once the capture point
+        is over the stance foot. Either is dropped after ``return_wait_s``."""
         side, t0, kind = self._follow
         if t_clock < t0:
             return False
-        if kind == "follow":
-            return True
         rc, stance = self.cfg.recovery, 1 - side
         if t_clock > t0 + rc.return_wait_s:
             self._follow = None
@@ -606,8 +604,15 @@ class WholeBodyExecutor:
         com, vel, _ = self.dyn.com()
         p_s = self.dyn.site(self.info.sole_site_ids[stance, 4])
         xi = capture_point(com, vel, com[2] - p_s[2])
-        poly = hull_xy(self.foot_contact[SIDES[stance]].corners_W(self.dyn)[:, :2])
-        return outside_distance(xi, poly) <= rc.return_xi_margin_m
+        corners = self.foot_contact[SIDES[stance]].corners_W(self.dyn)[:, :2]
+        if kind == "follow":
+            # along the foot only: an uphill or downhill step's capture point short of the
+            # landed foot falls back over the lifted one
+            _, R = self.dyn.pose(self.foot_body[SIDES[stance]])
+            x = R[:2, 0] / max(np.linalg.norm(R[:2, 0]), 1e-9)
+            half = 0.5 * np.ptp(corners @ x)
+            return abs((xi - p_s[:2]) @ x) <= half + rc.follow_xi_margin_m
+        return outside_distance(xi, hull_xy(corners)) <= rc.return_xi_margin_m
 
     def _hold_middle(self, t_clock: float) -> tuple:
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4])[:2] for k in range(2)])
