@@ -7,9 +7,8 @@ and (0.52, 0.52, 0.78) rad/s). ``completed``: no failure by the env's terminatio
 both soles on the roof at the end. One JSON object per run, then a summary on the last line
 (``--json``: only that line); the table goes to ``<out>/standing_pushes.{md,csv}``.
 
-``--before``: also the recovery as it was before capture-point (DCM) control of the steps and
-the trailing foot's follow step (one step, CoM PD after it, 0.25 s swing, 0.45 m reach), on
-the same seeds.
+``--before``: also the recovery as it was at commit 55d2b59 (one step, CoM PD after it, 0.25 s
+swing, 0.45 m reach; no capture-point control, follow or return steps), on the same seeds.
 
 Usage: python studies/standing_pushes.py [--seeds 0-19] [--mu 0.6] [--before] [--json] [--out paper_tables]
 """
@@ -31,8 +30,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 NAILGUN = ROOT / "data" / "synthetic" / "nailgun_17deg"
-BEFORE = {"dcm": False, "follow_step": False, "swing_s": 0.25, "max_step_m": 0.45, "overshoot_m": 0.04,
-          "w_hand": 0.05, "trailing_foot_forward": False}
+# the recovery of commit 55d2b59: no DCM, follow, return steps, landing adaptation, hand handling
+BEFORE = {"dcm": False, "follow_step": False, "return_step": False, "adapt_landing_until": 0.0,
+          "trailing_foot_forward": False, "w_hand": 0.0, "hand_follow": (0.0, 0.0, 0.0),
+          "swing_s": 0.25, "max_step_m": 0.45, "overshoot_m": 0.04, "stay_on_roof": False}
 COLUMNS = ("recovery", "seed", "completed", "no_fall", "feet_on_roof", "survived_s", "pushes", "steps",
            "failure_time_s", "failure_cause", "failure_term", "wall_s")
 
@@ -126,9 +127,11 @@ def write_table(rows: list[dict], args, mu: float, wall_s: float, out_dir: Path)
               "- `completed`: no failure by the env's termination rules (anchor height, anchor gravity, "
               "end-effector height) and both sole centres on the roof at the end. `failure_*`: the first sign "
               "of trouble in the second before the fall and the rule that ended the run.",
-              "- Recovery `current`: capture-point (DCM) CoM control while stepping and after, follow step of "
-              "the trailing foot after a wide outward step; `before`: one step, CoM PD after it, 0.25 s swing, "
-              f"0.45 m reach. Controller friction mu {mu:g}.",
+              "- Recovery `current` (roofopt_rl.control.recovery): capture-point (DCM) CoM control while stepping "
+              "and after, landing that follows the capture point during the swing, follow step of the trailing "
+              "foot after a wide sideways step, return steps toward the reference stance once settled, hands held "
+              "with the body; `before` (commit 55d2b59): one step, CoM PD after it, 0.25 s swing, 0.45 m reach. "
+              f"Controller friction mu {mu:g}.",
               f"- Machine: {platform.node()} ({os.cpu_count()} cores), commit {_commit()}, "
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; wall-clock {wall_s:.0f} s."]
     return write_md_csv(out_dir, "standing_pushes", header, pd.DataFrame(rows)[list(COLUMNS)])

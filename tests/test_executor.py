@@ -103,10 +103,10 @@ def _stands_10s_mid_roof(nailgun_refined, pushes):
 
 
 def test_stands_on_the_17deg_roof_under_the_papers_push_magnitudes(nailgun_refined):
-    """Kicks at the tracking env's full push magnitudes (0.5 m/s across and down the slope,
-    0.2 m/s down, 0.52 / 0.52 / 0.78 rad/s), each of which needs recovery steps."""
-    kicks = (Push(1.0, (0.0, 0.5, 0.0)), Push(4.0, (-0.5, 0.0, 0.0)),
-             Push(7.0, (0.0, -0.45, -0.2), (-0.52, 0.52, -0.78)))
+    """Kicks at the tracking env's full push magnitudes (0.5 m/s across, down and up the slope,
+    0.2 m/s down, 0.52 / 0.52 / 0.78 rad/s both ways), each of which needs recovery steps."""
+    kicks = (Push(1.0, (0.0, 0.5, 0.0)), Push(3.5, (-0.5, 0.0, 0.0)),
+             Push(6.0, (0.0, -0.45, -0.2), (-0.52, 0.52, -0.78)), Push(8.5, (0.5, 0.0, 0.0), (0.52, -0.52, 0.78)))
     r = _stands_10s_mid_roof(nailgun_refined, kicks)
     assert len(r.meta["recovery_steps"]) >= len(kicks)
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roofopt_rl.control.recovery import GRAVITY_MPS2, clamp_toward_centre, dcm_com_acc, plan_follow_step
+from roofopt_rl.control.recovery import (GRAVITY_MPS2, RecoveryConfig, clamp_toward_centre, dcm_com_acc,
+                                        plan_follow_step, plan_return_step)
 
 SQUARE = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
 H_OMEGA4 = GRAVITY_MPS2 / 16.0  # the pendulum height with omega = 4 / s
@@ -61,3 +62,22 @@ def test_follow_step_puts_the_trailing_foot_where_the_reference_has_it():
     np.testing.assert_allclose(step.R_W[:, 2], n, atol=1e-12)
     centre = step.p1_W + step.R_W @ sole_B
     assert centre[2] == pytest.approx(0.2 + np.tan(0.3) * centre[0], abs=1e-12)
+
+
+def test_return_step_goes_toward_the_reference_place_at_most_one_step_and_beside_the_stance():
+    """Left foot 0.6 m downhill of its reference place: it steps 0.25 m back toward it (the
+    right foot stands); a target across the stance foot is held min_width_m to its side."""
+    cfg = RecoveryConfig(return_step_m=0.25, min_width_m=0.16)
+    flat, up = (lambda xy: 0.0), (lambda xy: np.array([0.0, 0.0, 1.0]))
+    sole_B = np.zeros(3)
+    origins = np.array([[-0.6, 0.1, 0.0], [0.0, -0.1, 0.0]])
+    R = np.stack([np.eye(3), np.eye(3)])
+    step = plan_return_step(0, origins, R, sole_B, np.array([0.0, 0.1, 0.0]), np.eye(3), cfg, flat, up, 1.0)
+    assert step.side == 0 and step.follow
+    np.testing.assert_allclose(step.p1_W, [-0.35, 0.1, 0.0], atol=1e-12)
+    step = plan_return_step(0, origins, R, sole_B, np.array([-0.6, -0.1, 0.0]), np.eye(3), cfg, flat, up, 1.0)
+    np.testing.assert_allclose(step.p1_W, [-0.6, 0.06, 0.0], atol=1e-12)
+    # and onto the roof when a clamp is given
+    step = plan_return_step(0, origins, R, sole_B, np.array([0.0, 0.1, 0.0]), np.eye(3), cfg, flat, up, 1.0,
+                            clamp_xy=lambda xy: np.minimum(xy, [-0.4, 1.0]))
+    np.testing.assert_allclose(step.p1_W, [-0.4, 0.1, 0.0], atol=1e-12)

@@ -444,8 +444,8 @@ class WholeBodyExecutor:
                 # the hands go along with the CoM: held still relative to the body, not swung
                 # for momentum (a wrist 0.25 m off its height ends the run) nor held in the world
                 com, vel, _ = self.dyn.com()
-                p = p + com - tr.sample(self.plan.com, t_ref)
-                v, acc = vel.copy(), z3
+                p = p + np.asarray(c.recovery.hand_follow) * (com - tr.sample(self.plan.com, t_ref))
+                v, acc = np.asarray(c.recovery.hand_follow) * vel, z3
                 w_hand = max(w_hand, c.recovery.w_hand)
             self.hand_task[s].set_target(p, z3 if frozen else v, z3 if frozen else acc)
             self.hand_task[s].weight = w_hand
@@ -584,7 +584,9 @@ class WholeBodyExecutor:
         self._step = None
 
     def _on_roof_xy(self, xy: np.ndarray) -> np.ndarray:
-        """``xy`` moved inside the roof's footprint, ``roof_margin_m`` from its edges."""
+        """``xy`` moved inside the roof's footprint, at least ``roof_margin_m`` from its edges."""
+        if not self.cfg.recovery.stay_on_roof:
+            return np.asarray(xy, float)
         poly = hull_xy(np.asarray(self.roof.footprint_polygon())[:, :2])
         return project_into_polygon(np.asarray(xy, float), poly, self.cfg.recovery.roof_margin_m)
 

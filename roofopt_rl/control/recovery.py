@@ -8,7 +8,9 @@ it leaves (a kick of more than ~0.3 m/s to a standing G1), no force the feet can
 brings it back, and a person steps. :class:`StepRecovery` decides the step:
 
 - swing foot: the one lying further along the capture point's excursion (a push to the
-  left steps the left foot outward); the other stays as the stance foot;
+  left steps the left foot outward), but along the feet from a split stance the one behind
+  (the one ahead stepping again leaves the stance foot further behind); the other stays as
+  the stance foot;
 - landing point: where the capture point will be after the swing with the centre of
   pressure held on the stance foot, xi_T = p + (xi_0 - p) exp(omega T), clamped to a
   reachable step (at most ``max_step_m`` from the stance foot, at least ``min_width_m``
@@ -17,14 +19,21 @@ brings it back, and a person steps. :class:`StepRecovery` decides the step:
 
 While stepping and after touch-down the CoM is driven by capture-point (DCM) feedback
 (:func:`dcm_com_acc`): the centre of pressure that brings xi to its target, held inside
-the stance feet, gives the CoM's acceleration, so the CoM task asks only for what the
-stance feet can give (a CoM PD toward the stance's middle asks for a centre of pressure
-past the foot's edge right after a sideways step). A step that leaves the feet wider apart sideways
-than the ankles' roll range lets the robot stand (the G1's +-0.26 rad) is followed by the
-trailing foot (:func:`plan_follow_step`): it steps back beside the landed one where the
-reference stands it, and a capture point still outside takes the next step from there.
-After the last step the CoM is brought to the middle of the new stance; the reference's
-contact plan resumes at its next lift-off.
+the stance feet (:func:`clamp_toward_centre`), gives the CoM's acceleration, so the CoM task
+asks only for what the stance feet can give (a CoM PD toward the stance's middle asks for a
+centre of pressure past the foot's edge right after a sideways step). The landing point
+follows the capture point predicted for touch-down during the first part of the swing
+(:func:`step_landing`): the swing leg's own motion and a kick's rotation move the CoM
+otherwise than the pendulum planned at lift-off says.
+
+A step that leaves the feet wider apart sideways than the ankles' roll range lets the robot
+stand (the G1's +-0.26 rad) is followed by the trailing foot (:func:`plan_follow_step`): it
+steps back beside the landed one where the reference stands it. Once settled, a stance off
+the reference's place is walked back toward it (:func:`plan_return_step`): the env's
+termination rules measure heights against the reference, and a few pushes walk a robot
+0.25 m down a roof. While recovering, the hands are held still relative to the body. After
+the last step the CoM is brought to the middle of the new stance; the reference's contact
+plan resumes at its next lift-off.
 """
 
 from __future__ import annotations
@@ -54,7 +63,8 @@ class RecoveryConfig:
     reach_mps: float = 1.0           # ...and reaches further down at this speed once late
     w_swing_foot: float = 10.0       # the stepping foot's task weight (the CoM is left to fall)
     adapt_landing_until: float = 0.6  # the landing follows the capture point until this far into the swing
-    w_hand: float = 1.0              # the hands' weight while recovering (targets moved with the CoM)
+    w_hand: float = 1.0              # the hands' weight while recovering, their targets moved with the CoM...
+    hand_follow: tuple = (1.0, 1.0, 0.0)  # ...across only: the wrists keep their height (0.25 m off ends a run)
     trailing_foot_forward: bool = True  # a push along the feet steps the foot behind, not the one ahead,
     split_stance_m: float = 0.1      # ...when the feet stand this far apart along their heading
     dcm: bool = True                 # CoM by capture-point feedback with the CoP inside the support
@@ -70,7 +80,8 @@ class RecoveryConfig:
     return_xi_margin_m: float = 0.01  # ...once the capture point is over the stance foot...
     return_wait_s: float = 1.0       # ...or not at all when it has not come there by then
     settled_mps: float = 0.1         # settled: the CoM slower than this, the capture point inside the feet
-    roof_margin_m: float = 0.1       # steps land with the sole centre this far inside the roof's edges
+    stay_on_roof: bool = True        # steps land with the sole centre inside the roof's footprint,
+    roof_margin_m: float = 0.1       # ...at least this far from its edges
 
 
 @dataclass
