@@ -489,9 +489,10 @@ class WholeBodyExecutor:
         b = b * b * (3 - 2 * b)
         return (1 - b) * xy0 + b * xy1
 
-    def _set_dcm_target(self, z_com: float, xi_ref_xy: np.ndarray, stance: list) -> None:
+    def _set_dcm_target(self, z_com: float, xi_ref_xy: np.ndarray, stance: list) -> np.ndarray:
         """CoM task by capture-point feedback: horizontal acceleration from the centre of
-        pressure the stance feet can hold (:func:`recovery.dcm_com_acc`), height by PD."""
+        pressure the stance feet can hold (:func:`recovery.dcm_com_acc`), height by PD.
+        Returns that centre of pressure (xy, W)."""
         rc = self.cfg.recovery
         com, vel, _ = self.dyn.com()
         soles = [self.dyn.site(self.info.sole_site_ids[SIDES.index(s), 4]) for s in stance]
@@ -530,16 +531,16 @@ class WholeBodyExecutor:
         frame = self.track.frame(t_ref)
         if self.schedule.knees[frame].any() or self.schedule.toes[frame].any():
             return  # kneeling: the knee and the toes are part of the support, and no step is planned from it
-        if self._follow is not None and self._ready_to_follow(t_clock):
-            self._start_follow_step(t_ref, t_clock)
-            if self._step is not None:
-                return
-        self._schedule_return(t_ref, t_clock)
         # only where the plan stands on both feet for longer than a step takes: a walking
         # double support hands over to the next stance by itself
         horizon = rc.swing_s + rc.standing_margin_s
         if min(self.schedule.time_to_liftoff("foot", k, t_ref) for k in range(2)) < horizon:
             return
+        if self._follow is not None and self._ready_to_follow(t_clock):
+            self._start_follow_step(t_ref, t_clock)
+            if self._step is not None:
+                return
+        self._schedule_return(t_ref, t_clock)
         com, vel, _ = self.dyn.com()
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
         h = com[2] - centres[:, 2].mean()
@@ -562,11 +563,13 @@ class WholeBodyExecutor:
         self._active[f"{SIDES[self._step.side]}_foot"] = False
 
     def _land(self, t_clock: float) -> None:
-        """The recovery step touched down: bring the CoM to the new stance's middle; after an
-        outward step, the trailing foot follows once the landed one carries its load."""
+        """The recovery step touched down: bring the CoM to the new stance's middle; after a
+        wide sideways step, onto the landed foot, and the trailing foot follows
+        (:meth:`_ready_to_follow`)."""
         rc, landed = self.cfg.recovery, self._step.side
         if self._steps_taken:
-            self._steps_taken[-1]["landed_W"] = [round(float(x), 3) for x in self.dyn.pose(self.foot_body[SIDES[landed]])[0]]
+            p_land = self.dyn.pose(self.foot_body[SIDES[landed]])[0]
+            self._steps_taken[-1]["landed_W"] = [round(float(x), 3) for x in p_land]
         com, _, _ = self.dyn.com()
         centres = np.array([self.dyn.site(self.info.sole_site_ids[k, 4]) for k in range(2)])
         target = centres[:, :2].mean(axis=0)
