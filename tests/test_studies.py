@@ -232,7 +232,7 @@ def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
 
 
 BUDGETED = ("motion_coverage", "nailgun_ablation", "cross_task", "baselines", "nailgun_policy")
-UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials", "work_phases", "mesh_scenes")
+UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials", "work_phases", "mesh_scenes", "distill_policy")
 
 
 @pytest.mark.parametrize("script", BUDGETED + UNBUDGETED)
@@ -245,3 +245,26 @@ def test_readme_says_which_studies_take_a_budget(script, capsys):
     assert takes == (script in BUDGETED), script
     readme = (ROOT / "README.md").read_text()
     assert f"`{script}`" in readme.split("## Studies")[1].split("| table |")[0]
+
+
+def test_distillation_table_counts_rounds_and_says_when_none_completed(tmp_path):
+    import distill_policy
+
+    ev = {"clip": "c", "completed": False, "success": False, "frames": 100, "of_frames": 500, "e_foot_cm": 0.1,
+          "e_work_cm": None, "d_handmesh_cm": None, "mpjpe_b_mm": None}
+    rnd = {"round": 0, "beta": 1.0, "dataset": 1000, "falls": 3, "mse": 0.01, "validation_mse": 0.02, "wall_s": 60.0,
+           "student_evaluation": [ev]}
+    report = {"clips": ["c"], "seed": 1, "synthetic": True, "settings": {"rounds": 2},
+              "teacher_evaluation": [{**ev, "completed": True, "success": True, "frames": 500}],
+              "rounds": [rnd, {**rnd, "round": 1, "beta": 0.5, "dataset": 2000, "wall_s": 120.0,
+                                "student_evaluation": [{**ev, "completed": True, "frames": 500, "e_work_cm": 3.5}]}],
+              "selected_round": 1}
+    s = distill_policy.write_table(report, {"first_frame_share": 1.0}, "t", "test", tmp_path)
+    assert s["completed_rounds"] == [1] and s["success_rounds"] == []
+    assert s["first_completion"] == {"round": 1, "samples": 2000, "wall_s": 120.0}
+    text = (tmp_path / "t.md").read_text()
+    assert text.splitlines()[2].startswith("SYNTHETIC") and "1/2 rounds' students completed" in text
+    assert "0/2 also met the success criterion" in text
+    report["rounds"] = report["rounds"][:1]
+    s = distill_policy.write_table(report, {}, "t", "test", tmp_path)
+    assert s["first_completion"] is None and "No round completed the clip." in (tmp_path / "t.md").read_text()
