@@ -122,9 +122,10 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         f"{_fmt(teacher['completed'])}, success {_fmt(teacher['success'])}, E_foot {_fmt(teacher['e_foot_cm'])} cm, "
         f"E_work {_fmt(teacher['e_work_cm'])} cm, d_handmesh {_fmt(teacher['d_handmesh_cm'])} cm, "
         f"MPJPE_b {_fmt(teacher['mpjpe_b_mm'])} mm.",
-        f"- Budget: {summary['teacher_samples']} teacher-labelled samples in {summary['wall_s']:.0f} s wall-clock "
+        f"- Budget: {summary['teacher_samples']} teacher-labelled samples (held-out envs' included) in "
+        f"{summary['wall_s']:.0f} s wall-clock, evaluations included "
         f"(no PPO samples), against the paper's {PAPER_STEPS:.2e} PPO steps per clip. "
-        + (f"First completion after round {fc['round']}: {fc['samples']} samples, {fc['wall_s']:.0f} s."
+        + (f"First completion after round {fc['round']}: {fc['samples']} training samples, {fc['wall_s']:.0f} s."
            if fc else "No round completed the clip."),
         f"- Kept student (DAgger's best of the sequence): "
         + (f"round {sel}." if sel is not None else "not chosen yet (the run had not ended when tabulated)."),
