@@ -19,7 +19,7 @@ on it, and is an unmet support only when it is off every surface. All thresholds
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -75,11 +75,16 @@ class SemanticsConfig:
     work_hold_window_s: float = 0.5     # over this window (the bob of side-steps averages out,
                                         # standing up does not)
     work_strike_swing_m: float = 0.05   # repeated work (hammering): gap minima this deep
-    work_strike_tol_m: float = 0.02     # a strike's rest level: the median gap of the frames within this
-                                        # of its minimum (a retargeted palm still settles 1-2 cm while
-                                        # the hand rests on the nail)
-    work_strike_band_m: float = 0.005   # a strike lasts while the gap is within this of its rest level
-                                        # (the tracked hand's jitter)
+    # A strike's rest lies between the end of the drop and the start of the lift, each where the
+    # palm's speed along n, extrapolated linearly through the times it crosses these two fractions
+    # of the movement's peak speed, reaches zero. Both fractions lie well above the tracking noise
+    # (a 5 mm jitter is ~0.15 m/s in one frame's difference, 10-20 % of a swing's peak): a level
+    # band at the rest (the palm within a few mm of its lowest) is entered and left where the
+    # speed is lowest and the noise largest, and a retargeted palm settles 1-2 cm and drifts
+    # ~1 cm while the hand rests on the nail.
+    work_strike_speed_lo: float = 0.3
+    work_strike_speed_hi: float = 0.8
+    work_strike_speed_window_s: float = 1.0 / 30.0   # speed: gap difference over this (one frame at 30 Hz)
     work_min_travel_m: float = 0.05     # a held phase ends this far along the roof from where it began (a
                                         # still stoop sways the hands back and forth by 1-3 cm; a tool
                                         # moved between spots ends a hand's width, 6 cm or more, away)
@@ -252,18 +257,50 @@ def _travel_m(p_W: np.ndarray, roof, end_frames: int) -> float:
     return float(np.linalg.norm(np.median(q[-w:], axis=0) - np.median(q[:w], axis=0)))
 
 
-def _hand_work(g: np.ndarray, p_W: np.ndarray, near: np.ndarray, footprint: np.ndarray, still: np.ndarray,
-               held: np.ndarray, speed_z: np.ndarray, fps: float, roof, cfg: SemanticsConfig):
+def _zero_speed_time(v: np.ndarray, j: int, peak: float, step: int, cfg: SemanticsConfig) -> float:
+    """Sub-sample index, walking from the movement's fastest sample j (speed ``peak``) in
+    direction step, where its speed ``|v|`` extrapolated linearly through its crossings of the
+    two fractions of ``peak`` (cfg.work_strike_speed_lo/hi) reaches zero."""
+    lo, hi = cfg.work_strike_speed_lo, cfg.work_strike_speed_hi
+    s = np.abs(v)
+    # -|v| walked from its minimum at j: the first sample where the speed falls below f * peak
+    at_lo, at_hi = _crossing(-s, j, -lo * peak, step), _crossing(-s, j, -hi * peak, step)
+    return at_lo + (at_lo - at_hi) * lo / (hi - lo)
+
+
+def _strike_rest(g: np.ndarray, i: int, lo: int, hi: int, fps: float, cfg: SemanticsConfig) -> tuple[float, float]:
+    """[start, end] in fractional frames of the rest at the gap minimum i: from where the drop
+    before it (within frames lo..i) comes to rest to where the lift after it (i..hi) leaves,
+    each where the movement's speed extrapolates to zero (:func:`_zero_speed_time`). A swing
+    with no rest (its drop runs straight into its lift) touches at its minimum."""
+    k = max(1, int(round(cfg.work_strike_speed_window_s * fps)))
+    v = (g[k:] - g[:-k]) * (fps / k)               # sample j: the speed at frame j + k / 2
+    half = 0.5 * k
+    iv = int(np.clip(round(i - half), 0, len(v) - 1))
+    lo_v, hi_v = int(np.clip(round(lo - half), 0, iv)), int(np.clip(round(hi - half), iv, len(v) - 1))
+    jd = lo_v + int(np.argmin(v[lo_v:iv + 1]))     # the fastest drop
+    ju = iv + int(np.argmax(v[iv:hi_v + 1]))       # the fastest lift
+    if v[jd] >= 0.0 or v[ju] <= 0.0:
+        return float(i), float(i)
+    a = _zero_speed_time(v[:ju + 1], jd, -float(v[jd]), +1, cfg) + half
+    b = _zero_speed_time(v[jd:], ju - jd, float(v[ju]), -1, cfg) + jd + half
+    if a > b:
+        return float(i), float(i)
+    return a, b
+
+
+def _hand_work(g: np.ndarray, g_raw: np.ndarray, p_W: np.ndarray, near: np.ndarray, footprint: np.ndarray,
+               still: np.ndarray, held: np.ndarray, speed_z: np.ndarray, fps: float, roof, cfg: SemanticsConfig):
     """(clearance level, work intervals in fractional frames, "strikes" | "hold") of one hand, or None.
 
     Strikes: repeated gap minima of a swing from one stance; each strike is the hand at rest on
-    the work piece: its rest level is the median gap of the frames within ``work_strike_tol_m``
-    of the minimum, and it lasts while the gap stays within ``work_strike_band_m`` of that level
-    (the edges where the gap crosses it, between frames). A short tap and a long press get the
-    same criterion. Hold: a continuous dwell entered at the hand's lowest steady clearance while
-    the pelvis holds its height, in which the hand moves along the roof (a tool moved from spot
-    to spot, an object pushed); a hand held motionless in a stoop, reaching or looking, has no
-    relation to the surface that a reference should keep."""
+    the work piece, from the end of the drop to the start of the lift (:func:`_strike_rest`, on
+    ``g_raw``, the gap of the unsmoothed palm: the smoothing window spans a whole 0.1 s rest).
+    A short tap and a long press get the same criterion. Hold: a continuous dwell entered at
+    the hand's lowest steady clearance while the pelvis holds its height, in which the hand
+    moves along the roof (a tool moved from spot to spot, an object pushed); a hand held
+    motionless in a stoop, reaching or looking, has no relation to the surface that a
+    reference should keep."""
     from scipy.signal import find_peaks
 
     T = len(g)
@@ -283,13 +320,12 @@ def _hand_work(g: np.ndarray, p_W: np.ndarray, near: np.ndarray, footprint: np.n
             bouts.append([i])
     mins = np.array([i for bout in bouts if len(bout) >= cfg.work_min_strikes for i in bout], int)
     if len(mins) >= cfg.work_min_strikes:
-        strikes = []
-        for i in mins:
-            a = int(np.floor(_crossing(g, i, g[i] + cfg.work_strike_tol_m, -1)))
-            b = int(np.ceil(_crossing(g, i, g[i] + cfg.work_strike_tol_m, +1)))
-            level = max(float(np.median(g[max(a, 0):min(b, T - 1) + 1])), float(g[i]))
-            thr = level + cfg.work_strike_band_m
-            strikes.append((_crossing(g, i, thr, -1), _crossing(g, i, thr, +1)))
+        spacing = int(np.median(np.diff(mins)))
+        bounds = np.r_[-spacing, mins, T - 1 + spacing]
+        # each strike's drop and lift lie between its neighbours' minima, at most a spacing away
+        strikes = [_strike_rest(g_raw, int(i), max(0, int(lo), int(i) - spacing),
+                                min(T - 1, int(hi), int(i) + spacing), fps, cfg)
+                   for lo, i, hi in zip(bounds[:-2], bounds[1:-1], bounds[2:])]
         return float(np.median(g[mins])), _merge(strikes), "strikes"
     dwell = near & still
     if dwell.sum() < 3:
@@ -354,10 +390,11 @@ def infer_work_phases(palm_W: dict[str, np.ndarray], pelvis_z_m: np.ndarray, fps
     for side in FEET:
         p = moving_average(palm_W[side], frames(cfg.work_palm_smooth_s))
         g = roof.signed_gap(p)
+        g_raw = roof.signed_gap(np.asarray(palm_W[side], float))
         footprint = roof.in_footprint(p)
         near = footprint & (g < cfg.work_max_gap_m)
         gaps[side] = g
-        got = _hand_work(g, p, near, footprint, still, held, speed_z, fps, roof, cfg)
+        got = _hand_work(g, g_raw, p, near, footprint, still, held, speed_z, fps, roof, cfg)
         if got is not None and got[1]:
             found[side] = got
     if not found:
@@ -623,9 +660,16 @@ class TaskSpec:
             return cls(m["task"], m["fps"], m["num_frames"], [SupportSegment(**s) for s in m["support"]],
                        {k: [tuple(iv) for iv in v] for k, v in m["knee_contact"].items()},
                        z["work_mask"], z["safety_mask"], m["d_w_m"], tuple(m["task_hands"]),
-                       tuple(m["safe_hands"]), SemanticsConfig(**m["config"]),
+                       tuple(m["safe_hands"]), _config_from_meta(m["config"]),
                        {k: [tuple(iv) for iv in v] for k, v in m.get("hand_contact", {}).items()},
                        m.get("work_source", "annotation"))
+
+
+def _config_from_meta(config: dict) -> SemanticsConfig:
+    """The saved thresholds; those a later version no longer has are left out (a spec saved
+    with them still loads), those it added keep their defaults."""
+    known = {f.name for f in fields(SemanticsConfig)}
+    return SemanticsConfig(**{k: v for k, v in config.items() if k in known})
 
 
 def _heel_rise_m(sole_W: np.ndarray, roof) -> np.ndarray:

@@ -90,14 +90,31 @@ def test_hammering_strikes_are_found_with_the_striking_hand(clips):
     assert got.task_hands == ("right",)              # not the hand holding the nail
     annotated = ann["work_phases_s"]
     assert len(got.intervals_s) == len(annotated) == len(mask_to_intervals(got.work_mask))
-    # Each strike starts within a frame of its annotated start and covers the annotated dwell.
-    # Its end comes 2-3 frames late: the keyed lift eases out of the dwell and the retargeted
-    # palm stays within the rest band while the annotation has it rising, so the strikes'
-    # IoU in seconds stays far below the hold phases' (0.56 on this clip, see work_phases.md).
+    # Each strike overlaps its annotated dwell, its edges within 2.5 frames of the annotated
+    # ones. The dwell (0.12 s here) is not reached: the retargeted palm follows the captured
+    # hand 10-16 ms late and settles onto the nail after it, so the strikes start ~0.8 frame
+    # late (IoU in seconds 0.60 on this clip, was 0.56 with a rest-level band; see work_phases.md).
     dt = 1.0 / motion.fps
     for (a, b), (c, d) in zip(got.intervals_s, annotated):
-        assert abs(a - c) <= dt
-        assert d - dt <= b <= d + 3 * dt
+        assert a < d and c < b
+        assert abs(a - c) <= 2.5 * dt and abs(b - d) <= 2.5 * dt
+    assert interval_iou_s(got.intervals_s, annotated) >= 0.58
+
+
+def test_hammering_strikes_are_the_same_at_a_capture_rate_of_120_hz(clips):
+    motion, _, ann = clips["hammering"]
+    palm, pelvis_z, roof = _palms(motion), motion.root_pos[:, 2], roof_of(motion)
+    t = np.arange(motion.num_frames) / motion.fps
+    t_120 = np.arange(0.0, t[-1], 1.0 / 120.0)
+
+    def up(x):
+        return np.stack([np.interp(t_120, t, x[:, k]) for k in range(x.shape[1])], axis=1)
+
+    got = infer_work_phases({s: up(p) for s, p in palm.items()}, np.interp(t_120, t, pelvis_z), 120.0, roof)
+    at_30 = _inferred(motion)
+    assert got.task_hands == ("right",) and len(got.intervals_s) == len(ann["work_phases_s"])
+    # the speeds are differences over 1/30 s at either rate: the same edges
+    assert interval_iou_s(got.intervals_s, at_30.intervals_s) >= 0.97
 
 
 def test_an_unannotated_clip_gets_the_inferred_phases_in_its_task_spec(clips):
@@ -200,6 +217,33 @@ def test_a_striking_hand_is_the_task_hand_not_the_hand_holding_beside_it():
     for a, b in strikes:
         assert (strike[a:b] <= 0.08 + 0.02 + 1e-9).all()
     assert got.clearance_m == pytest.approx(0.08, abs=0.005)
+
+
+@pytest.mark.parametrize("fps", [30.0, 120.0])
+def test_a_strike_rests_from_where_the_drop_stops_to_where_the_lift_starts(fps):
+    """Crafted: six strikes with cosine-eased drops (0.25 s) and lifts (0.35 s) from 30 cm to
+    8 cm and a 0.15 s rest each, 1 mm of white jitter: each rest's ends are found within 25 ms
+    (0.75 frame at 30 Hz; without jitter within 8 ms)."""
+    from roofopt.geometry import Roof
+
+    roof, T = Roof.platform(17.0), int(10 * fps)
+    t = np.arange(T) / fps
+    drop_s, rest_s, lift_s, top_s = 0.25, 0.15, 0.35, 0.15
+    cycle = drop_s + rest_s + lift_s + top_s
+    u = np.clip(t - 2.0, 0.0, None) % cycle
+    n = np.clip(t - 2.0, 0.0, None) // cycle
+    ease = lambda x: 0.5 - 0.5 * np.cos(np.pi * np.clip(x, 0.0, 1.0))
+    swing = np.where(u < drop_s, 1 - ease(u / drop_s), np.where(u < drop_s + rest_s, 0.0,
+                     ease((u - drop_s - rest_s) / lift_s)))
+    swing = np.where((t >= 2.0) & (n < 6), swing, 1.0)
+    jitter = 0.001 * np.random.default_rng(3).standard_normal(T)
+    gap = 0.08 + 0.22 * swing + jitter
+    palm = {"right": _over_roof(roof, gap, -0.1), "left": _over_roof(roof, np.full(T, 0.4), 0.1)}
+    got = infer_work_phases(palm, np.full(T, 0.55), fps, roof)
+    assert got.task_hands == ("right",) and len(got.intervals_s) == 6
+    for k, (a, b) in enumerate(got.intervals_s):
+        start = 2.0 + k * cycle + drop_s
+        assert a == pytest.approx(start, abs=0.025) and b == pytest.approx(start + rest_s, abs=0.025)
 
 
 def test_stooping_down_again_and_again_is_not_a_bout_of_strikes():
