@@ -205,7 +205,7 @@ def infer_hand_contact(p_palm_W: np.ndarray, fps: float, roof,
 
 @dataclass
 class WorkInference:
-    work_mask: np.ndarray            # (T,) bool: the frames whose time lies in a work phase
+    work_mask: np.ndarray            # (T,) bool: the frames a work phase touches (see _frames_to_mask)
     task_hands: tuple[str, ...]
     clearance_m: float | None        # the task hands' median palm clearance in the work frames
     # the work phases as [start_s, end_s] from the first frame, edges placed between frames
@@ -226,10 +226,12 @@ def _crossing(x: np.ndarray, i: int, thr: float, step: int) -> float:
 
 
 def _frames_to_mask(intervals_f, T: int) -> np.ndarray:
-    """Frames i with i inside a [start, end] interval given in (fractional) frames."""
+    """Frames a [start, end] interval given in (fractional) frames touches: those either side
+    of each edge and all between, as an annotated interval's mask takes them
+    (:func:`_seconds_to_mask`); a strike resting between two frames keeps both."""
     mask = np.zeros(T, bool)
     for a, b in intervals_f:
-        mask[max(0, int(np.ceil(a - 1e-9))):min(T, int(np.floor(b + 1e-9)) + 1)] = True
+        mask[max(0, int(np.floor(a + 1e-9))):min(T, int(np.ceil(b - 1e-9)) + 1)] = True
     return mask
 
 
