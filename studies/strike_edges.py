@@ -56,11 +56,12 @@ def _swing(p, t_s: np.ndarray) -> np.ndarray:
     return g
 
 
-def shape_fit_rest(t_s: np.ndarray, g: np.ndarray, i: int) -> tuple[float, float]:
-    """[t0, t1] of the swing shape fitted between the tops before and after the minimum i."""
+def shape_fit_rest(t_s: np.ndarray, g: np.ndarray, i: int, lo: int, hi: int) -> tuple[float, float]:
+    """[t0, t1] of the swing shape fitted between the tops before and after the minimum i (the
+    highest gaps between it and its neighbours' minima, frames lo and hi)."""
     from scipy.optimize import least_squares
 
-    sel = np.flatnonzero((t_s >= t_s[i] - 0.45) & (t_s <= t_s[i] + 0.55))
+    sel = np.arange(max(0, lo), min(len(g) - 1, hi) + 1)
     k = int(np.flatnonzero(sel == i)[0])
     a, b = int(np.argmax(g[sel][:k + 1])), k + int(np.argmax(g[sel][k:]))
     tt, gg = t_s[sel][a:b + 1], g[sel][a:b + 1]
@@ -109,7 +110,7 @@ def evaluate(demo, runs: Path) -> dict:
     from roofopt.semantics import infer_work_phases
 
     registered = runs / f"{demo.name}.registered.npz"
-    if not registered.exists():
+    if not (registered.exists() and (runs / f"{demo.name}.human.npz").exists()):
         log, ann = demo.write(runs)
         run_clip(log, runs, annotation_path=ann)
     motion = RobotMotion.load(registered)
@@ -133,8 +134,11 @@ def evaluate(demo, runs: Path) -> dict:
                                       (annotated[0][0], annotated[-1][1]))}
     for name, g in signals.items():
         mins = _minima(t_s, g, annotated)
+        spacing = int(np.median(np.diff(mins)))
+        bounds = np.r_[mins[0] - spacing, mins, mins[-1] + spacing]
         row[f"speed_{name}"] = interval_iou_s(speed_rests(g, mins, fps), annotated)
-        row[f"shape_{name}"] = interval_iou_s([shape_fit_rest(t_s, g, i) for i in mins], annotated)
+        row[f"shape_{name}"] = interval_iou_s([shape_fit_rest(t_s, g, i, int(lo), int(hi))
+                                               for lo, i, hi in zip(bounds[:-2], mins, bounds[2:])], annotated)
     got = infer_work_phases(palm, motion.root_pos[:, 2], fps, roof)
     row["inferred"] = interval_iou_s(got.intervals_s, annotated)
     return row

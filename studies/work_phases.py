@@ -5,8 +5,8 @@ ingested, retargeted and registered (cached under ``--runs``); the work phases a
 hands are inferred from the registered motion alone (``semantics.infer_work_phases``) and
 compared with the clip's annotation as an interval IoU in seconds (the inferred edges lie
 between frames, the annotated ones are times; 1.0 where neither has a work phase), and, for
-comparison with earlier tables, as the frame-mask IoU (frames touched by an annotated
-interval against the inferred phases' frames). For hammering, whose annotated strikes are
+comparison with earlier tables, as the frame-mask IoU (the frames an annotated interval
+touches against those an inferred phase touches). For hammering, whose annotated strikes are
 short dwells, the inferred strikes are also compared with the dwells the demonstrated hand
 actually makes (from the generator's ground truth: the times around each annotated strike
 where the clean hand stays within 1 mm of its lowest), and the annotation itself with
@@ -160,7 +160,7 @@ def main(argv=None) -> int:
     }
     header = ["# Work phases inferred without annotation (SYNTHETIC data, seed 0)", "",
               "Interval IoU in seconds (`iou`; `iou_frames`: the same on frame masks at 30 Hz, the annotation "
-              "taking every frame its interval touches) of the phases `roofopt.semantics.infer_work_phases` finds "
+              "and the inferred phases each taking every frame its interval touches) of the phases `roofopt.semantics.infer_work_phases` finds "
               "in each registered clip against the clip's annotation; hammering also against the dwells the "
               "demonstrated hand makes (the clean hand within 1 mm of its lowest, generator ground truth), and "
               "the annotation against those. Made by `python studies/work_phases.py`.", "",

@@ -232,7 +232,7 @@ def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
 
 
 BUDGETED = ("motion_coverage", "nailgun_ablation", "cross_task", "baselines", "nailgun_policy")
-UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials", "work_phases", "mesh_scenes")
+UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials", "work_phases", "strike_edges", "mesh_scenes")
 
 
 @pytest.mark.parametrize("script", BUDGETED + UNBUDGETED)
