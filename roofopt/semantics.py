@@ -322,7 +322,7 @@ def _hand_work(g: np.ndarray, g_raw: np.ndarray, p_W: np.ndarray, near: np.ndarr
             bouts.append([i])
     mins = np.array([i for bout in bouts if len(bout) >= cfg.work_min_strikes for i in bout], int)
     if len(mins) >= cfg.work_min_strikes:
-        spacing = int(np.median(np.diff(mins)))
+        spacing = int(np.median(np.diff(mins))) if len(mins) > 1 else T
         bounds = np.r_[-spacing, mins, T - 1 + spacing]
         # each strike's drop and lift lie between its neighbours' minima, at most a spacing away
         strikes = [_strike_rest(g_raw, int(i), max(0, int(lo), int(i) - spacing),
