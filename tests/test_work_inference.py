@@ -91,9 +91,9 @@ def test_hammering_strikes_are_found_with_the_striking_hand(clips):
     annotated = ann["work_phases_s"]
     assert len(got.intervals_s) == len(annotated) == len(mask_to_intervals(got.work_mask))
     # Each strike overlaps its annotated dwell, its edges within 2.5 frames of the annotated
-    # ones. The dwell (0.12 s here) is not reached: the retargeted palm follows the captured
-    # hand 10-16 ms late and settles onto the nail after it, so the strikes start ~0.8 frame
-    # late (IoU in seconds 0.60 on this clip, was 0.56 with a rest-level band; see work_phases.md).
+    # ones. The dwell (0.12 s here) is not reached: the retargeted palm follows the demonstrated
+    # hand 9-16 ms late and settles onto the nail after it, so the strikes start ~0.8 frame
+    # late (IoU in seconds 0.60 on this clip, was 0.56 with a rest-level band; see work_phases.md, strike_edges.md).
     dt = 1.0 / motion.fps
     for (a, b), (c, d) in zip(got.intervals_s, annotated):
         assert a < d and c < b
