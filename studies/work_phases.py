@@ -5,8 +5,8 @@ ingested, retargeted and registered (cached under ``--runs``); the work phases a
 hands are inferred from the registered motion alone (``semantics.infer_work_phases``) and
 compared with the clip's annotation as an interval IoU in seconds (the inferred edges lie
 between frames, the annotated ones are times; 1.0 where neither has a work phase), and, for
-comparison with earlier tables, as the frame-mask IoU (frames touched by an annotated
-interval against the inferred phases' frames). For hammering, whose annotated strikes are
+comparison with earlier tables, as the frame-mask IoU (the frames an annotated interval
+touches against those an inferred phase touches). For hammering, whose annotated strikes are
 short dwells, the inferred strikes are also compared with the dwells the demonstrated hand
 actually makes (from the generator's ground truth: the times around each annotated strike
 where the clean hand stays within 1 mm of its lowest), and the annotation itself with
@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -111,6 +114,14 @@ def evaluate(demo, runs: Path) -> dict:
     return row
 
 
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def main(argv=None) -> int:
     import pandas as pd
 
@@ -149,10 +160,13 @@ def main(argv=None) -> int:
     }
     header = ["# Work phases inferred without annotation (SYNTHETIC data, seed 0)", "",
               "Interval IoU in seconds (`iou`; `iou_frames`: the same on frame masks at 30 Hz, the annotation "
-              "taking every frame its interval touches) of the phases `roofopt.semantics.infer_work_phases` finds "
+              "and the inferred phases each taking every frame its interval touches) of the phases `roofopt.semantics.infer_work_phases` finds "
               "in each registered clip against the clip's annotation; hammering also against the dwells the "
               "demonstrated hand makes (the clean hand within 1 mm of its lowest, generator ground truth), and "
               "the annotation against those. Made by `python studies/work_phases.py`.", "",
+              f"Machine {platform.machine()}, {os.cpu_count()} CPU cores; commit {_commit()}; no training "
+              f"(budget: none); wall-clock of this script {summary['wall_s']:.0f} s (registered clips are "
+              "reused from `--runs`, not rerun).", "",
               f"Clips with annotated work: {summary['with_work']}, IoU median {summary['iou_with_work']['median']:.3f}, "
               f"min {summary['iou_with_work']['min']:.3f}, >= 0.9: {summary['iou_with_work']['at_least_0.9']} "
               f"(per motion: " + ", ".join(f"{m} {v:.3f}" for m, v in summary["iou_per_motion"].items()) + "); "
