@@ -29,7 +29,6 @@ import json
 import math
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,6 +36,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
+
+from grid import git_commit  # noqa: E402
 
 import pandas as pd  # noqa: E402
 
@@ -48,14 +49,6 @@ SETTINGS = {"steps_per_round": 1000, "updates_per_round": 2000, "input_noise": 0
             "beta_decay": 0.6, "student_noise": 0.05, "teacher_noise": 0.05, "teacher_blend": 0.5, "num_envs": 16}
 COLUMNS = ["round", "beta", "dataset", "falls", "mse", "validation_mse", "frames", "of_frames", "completed",
            "success", "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "wall_s"]
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run_config(task: str, variant: str, runs: Path) -> dict:
@@ -131,7 +124,7 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         + (f"round {sel}." if sel is not None else "not chosen yet (the run had not ended when tabulated)."),
         f"- Settings: {json.dumps(report['settings'], sort_keys=True)}; env options: {json.dumps(env, sort_keys=True)}.",
         f"- Source: {source}; machine {platform.node()} ({os.cpu_count()} cores, shared with other jobs: "
-        f"wall-clock is not comparable across runs), tabulated at commit {_commit()}, "
+        f"wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "- `mse`, `validation_mse`: torque-weighted squared error of the actor's mean against the teacher's labels "
         "(action units), on the training envs' data and on held-out envs' data.",
@@ -170,7 +163,7 @@ def main(argv=None) -> int:
         settings = dataclasses.replace(DistillSettings(), rounds=args.rounds, **SETTINGS)
         report = distill(config, "cpu", args.seed, runs / name, settings, progress=not args.json)
         env = config["env"]
-        source = f"studies/distill_policy.py at commit {_commit()}"
+        source = f"studies/distill_policy.py at commit {git_commit()}"
     summary = write_table(report, env, name, source)
     if args.json:
         print(json.dumps(summary))

@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -33,6 +32,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
+
+from grid import git_commit  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
@@ -85,14 +86,6 @@ def execute_clip(clip, variant: str, runs: Path, force: bool = False, condition:
     return row
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_dir: Path,
                 columns=COLUMNS) -> tuple[Path, Path]:
     from grid import write_table as write_md_csv
@@ -124,7 +117,7 @@ def _provenance(rows, wall_s: float) -> list[str]:
         "the net contact force through the CoM, outside the support polygon); it ignores angular momentum, "
         "the load split between feet, torque limits and contact switches. The executor's balance planner moves "
         "the CoM where the reference's own would need that (com_departure_*).",
-        f"Machine: {platform.node()} ({os.cpu_count()} cores), commit {_commit()}, "
+        f"Machine: {platform.node()} ({os.cpu_count()} cores), commit {git_commit()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; jobs' wall-clock {wall_s:.0f} s, "
         f"real-time factor {min(rtf):.2f}-{max(rtf):.2f} (jobs not pinned to a core; benchmarks/bench_execute.py "
         f"measures it on one).",

@@ -74,6 +74,17 @@ class Job:
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
+def git_commit() -> str:
+    """The checkout's short commit hash, for table headers ("unknown" outside a git checkout)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def job_dir(runs: Path, job: Job) -> Path:
     return Path(runs) / job.table / job.name
 

@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,6 +27,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+
+from grid import git_commit  # noqa: E402
 
 NAILGUN = ROOT / "data" / "synthetic" / "nailgun_17deg"
 # the recovery of commit 55d2b59: no DCM, follow, return steps, landing adaptation, hand handling
@@ -73,14 +75,6 @@ def seeds_arg(text: str) -> list[int]:
         a, b = text.split("-")
         return list(range(int(a), int(b) + 1))
     return [int(s) for s in text.split(",")]
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def run_seed(ref, cfg, seed: int, duration_s: float, recovery: str) -> dict:
@@ -132,7 +126,7 @@ def write_table(rows: list[dict], args, mu: float, wall_s: float, out_dir: Path)
               "foot after a wide sideways step, return steps toward the reference stance once settled, hands held "
               "with the body; `before` (commit 55d2b59): one step, CoM PD after it, 0.25 s swing, 0.45 m reach. "
               f"Controller friction mu {mu:g}.",
-              f"- Machine: {platform.node()} ({os.cpu_count()} cores), commit {_commit()}, "
+              f"- Machine: {platform.node()} ({os.cpu_count()} cores), commit {git_commit()}, "
               f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; wall-clock {wall_s:.0f} s."]
     return write_md_csv(out_dir, "standing_pushes", header, pd.DataFrame(rows)[list(COLUMNS)])
 

@@ -34,7 +34,8 @@ import time
 from pathlib import Path
 
 from grid import ROOT, write_table
-from work_phases import _commit, interval_iou_s
+from grid import git_commit
+from work_phases import interval_iou_s
 
 import numpy as np
 
@@ -173,7 +174,7 @@ def main(argv=None) -> int:
               "`palm` the retargeted G1 palm centre. Each strike is located at the signal's lowest gap within its "
               "annotated dwell. `palm_lag_ms`: the delay of the palm's gap behind the clean hand's; `inferred`: "
               "`infer_work_phases` (the work-phase table). Made by `python studies/strike_edges.py`.", "",
-              f"Machine {platform.machine()}, {os.cpu_count()} CPU cores; commit {_commit()}; no training "
+              f"Machine {platform.machine()}, {os.cpu_count()} CPU cores; commit {git_commit()}; no training "
               f"(budget: none); wall-clock {summary['wall_s']:.0f} s.", "",
               f"Medians over {len(df)} clips: speed clean {med['speed_clean']:.3f}, captured "
               f"{med['speed_captured']:.3f}, palm {med['speed_palm']:.3f}; shape clean {med['shape_clean']:.3f}, "

@@ -23,11 +23,10 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
-from grid import ROOT, write_table
+from grid import ROOT, git_commit, write_table
 
 import numpy as np
 
@@ -114,14 +113,6 @@ def evaluate(demo, runs: Path) -> dict:
     return row
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv=None) -> int:
     import pandas as pd
 
@@ -164,7 +155,7 @@ def main(argv=None) -> int:
               "in each registered clip against the clip's annotation; hammering also against the dwells the "
               "demonstrated hand makes (the clean hand within 1 mm of its lowest, generator ground truth), and "
               "the annotation against those. Made by `python studies/work_phases.py`.", "",
-              f"Machine {platform.machine()}, {os.cpu_count()} CPU cores; commit {_commit()}; no training "
+              f"Machine {platform.machine()}, {os.cpu_count()} CPU cores; commit {git_commit()}; no training "
               f"(budget: none); wall-clock of this script {summary['wall_s']:.0f} s (registered clips are "
               "reused from `--runs`, not rerun).", "",
               f"Clips with annotated work: {summary['with_work']}, IoU median {summary['iou_with_work']['median']:.3f}, "
