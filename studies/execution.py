@@ -43,6 +43,10 @@ TASKS = ("nailgun", "hammering", "pushing", "bending", "kneeling")
 COLUMNS = ["clip", "task", "variant", "completed", "survived_s", "duration_s", "e_foot_cm", "e_work_cm",
            "d_handmesh_cm", "success", "mpjpe_b_mm", "failure_frame", "failure_cause", "failure_term",
            "com_departure_mean_cm", "com_departure_max_cm", "force_line_outside_pct", "realtime_factor"]
+LIBRARY_COLUMNS = COLUMNS + ["support_gap_max_cm"]
+# a planned flat support whose sole lies this far above its surface is not on it (the sole
+# corners' own spread on a flat foot stays under 1.5 cm on the library's references)
+OFF_SURFACE_CM = 2.0
 
 
 def execute_clip(clip, variant: str, runs: Path, force: bool = False, condition: str = "nominal",
@@ -79,9 +83,34 @@ def execute_clip(clip, variant: str, runs: Path, force: bool = False, condition:
            "com_departure_mean_cm": 100 * r.meta["com_departure_m"].get("mean", np.nan),
            "com_departure_max_cm": 100 * r.meta["com_departure_m"].get("max", np.nan),
            "force_line_outside_pct": fl["force_line_outside_pct"], "realtime_factor": r.meta["realtime_factor"],
+           "support_gap_max_cm": round(100 * r.meta["support_gap_max_m"], 1),
            "wall_s": time.perf_counter() - t0, "synthetic": r.meta["synthetic"]}
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json.dumps(row))
+    return row
+
+
+def support_gap_cm(clip) -> float:
+    """The reference's largest gap between a planned flat support sole and its surface, cm
+    (WholeBodyExecutor.support_gap_max_m; kinematic, no simulation)."""
+    from roofopt.artifacts import stem_of
+    from roofopt.motion import RobotMotion
+    from roofopt.semantics import TaskSpec
+    from roofopt_rl.control.executor import WholeBodyExecutor
+    from roofopt_rl.tasks.tracking.reference import build_reference
+
+    ref = build_reference(RobotMotion.load(clip.motion), TaskSpec.load(clip.spec), name=stem_of(clip.motion))
+    return round(100 * WholeBodyExecutor(ref).support_gap_max_m(), 1)
+
+
+def with_support_gap(row: dict, clip, runs: Path) -> dict:
+    """``row`` with its reference's support gap, added to its cached job if that predates it."""
+    if "support_gap_max_cm" in row:
+        return row
+    row = {**row, "support_gap_max_cm": support_gap_cm(clip)}
+    out = Path(runs) / "execution" / f"{row['clip']}_{row['variant']}.json"
+    if out.exists():
+        atomic_write_text(out, json.dumps(row))
     return row
 
 
@@ -180,7 +209,7 @@ def run_library(runs: Path, force: bool, limit: int | None = None, variants=("C"
     rows, skipped = [], {}
     for v in variants:
         clips, skip = try_clips(names, lambda n, v=v: library_clip(n, runs, v))
-        rows += [execute_clip(c, v, runs, force) for c in clips]
+        rows += [with_support_gap(execute_clip(c, v, runs, force), c, runs) for c in clips]
         skipped.update({f"{k} ({v})": m for k, m in skip.items()})
     return rows, skipped
 
@@ -235,12 +264,17 @@ def main(argv=None) -> int:
         for v in reversed(variants):
             mine = [r for r in rows if r["variant"] == v]
             done = sum(r["completed"] for r in mine)
+            off = [r for r in mine if r["support_gap_max_cm"] > OFF_SURFACE_CM]
+            notes.insert(0, f"{v}: {len(off)} references plan a flat support more than {OFF_SURFACE_CM:g} cm above "
+                            f"its surface (`support_gap_max_cm`: the reference's own sole, e.g. beyond the roof's "
+                            f"edge), {sum(r['completed'] for r in off)} of them completed; of the other "
+                            f"{len(mine) - len(off)}, {done - sum(r['completed'] for r in off)} completed.")
             ours = " (ours, not the paper's: C plus the dynamic-consistency term)" if v == "E" else ""
             notes.insert(0, f"{done}/{len(mine)} library {v} references completed{ours} "
                             f"({100.0 * done / max(len(mine), 1):.1f} %).")
         md, csv = write_table(rows, "execution_library",
                               f"Executing the 81-clip library's {'/'.join(variants)} references in physics",
-                              notes, Path(args.out))
+                              notes, Path(args.out), columns=LIBRARY_COLUMNS)
     fig = {"table": args.table, "rows": len(rows), "completed": int(sum(r["completed"] for r in rows)),
            "success": int(sum(r["success"] for r in rows)), "md": str(md), "csv": str(csv),
            "wall_s": round(time.perf_counter() - t0, 1)}

@@ -13,7 +13,7 @@ import pytest
 from roofopt.geometry import Roof
 from roofopt_rl.control.executor import (CONTACT_NAMES, ExecutionResult, ExecutorConfig, Push,
                                          WholeBodyExecutor, task_hand_weights)
-from roofopt_rl.control.planner import desired_zmp, project_into_polygon
+from roofopt_rl.control.planner import desired_zmp, project_into_polygon, support_gap_m
 from roofopt_rl.control.plant import Dynamics, torque_plant
 from roofopt_rl.tasks.tracking.reference import standing_reference
 from roofopt_rl.sim.scene import build_model
@@ -54,6 +54,25 @@ def test_controller_dynamics_agree_with_the_simulated_model():
         com, _, _ = dyn.com()
         np.testing.assert_allclose(com, d.subtree_com[1], rtol=0, atol=1e-6 * np.linalg.norm(com))
         assert dyn.mass_kg == pytest.approx(float(env_model.body_subtreemass[1]), rel=1e-9)
+
+
+def test_support_gap_is_the_lowest_corner_above_the_surface_where_a_foot_is_planned():
+    """A 17 deg roof's gap to a sole lifted along the normal, a tilted one on its lowest corner,
+    nothing where no support is planned."""
+    roof = Roof.platform(17.0)
+    n = roof.surface_normal(np.array([1.0, 0.0]))
+    sole_B = np.array([[0.12, 0.03, 0.0], [0.12, -0.03, 0.0], [-0.05, 0.03, 0.0], [-0.05, -0.03, 0.0]])
+    on = roof.closest_point(np.array([[1.0, 0.2, 2.0]]))[0]
+    x = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    x /= np.linalg.norm(x)
+    R = np.column_stack([x, np.cross(n, x), n])
+    flat = on + sole_B @ R.T
+    heel_up = flat + np.outer([0.0, 0.0, 0.05, 0.05], n)   # corners 2, 3: the heel
+    soles = np.stack([np.stack([flat + 0.04 * n, heel_up + 0.01 * n]), np.stack([flat, flat + 0.3 * n])])
+    feet = np.array([[True, True], [True, False]])
+    g = support_gap_m(soles, feet, roof.signed_gap)
+    np.testing.assert_allclose(g[0], [0.04, 0.01], atol=1e-9)
+    assert g[1, 0] == pytest.approx(0.0, abs=1e-9) and np.isnan(g[1, 1])
 
 
 def test_zmp_projection_onto_a_shrunk_polygon():

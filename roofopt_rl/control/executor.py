@@ -42,7 +42,8 @@ from roofopt_rl.tasks.tracking.reference import PolicyReference
 from roofopt_rl.tasks.tracking.terminations import TerminationConfig, terminations
 
 from .contacts import Contact, PlanarContact, PointContact, ToeContact
-from .planner import ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com
+from .planner import (ComPlan, ContactSchedule, ReferenceTrack, hull_xy, outside_distance, plan_com,
+                      support_gap_m)
 from .plant import CONTROL_DT_S, Dynamics, MotorCommand, motor_ctrl, torque_plant
 from .recovery import RecoveryConfig, capture_point, plan_step
 from .qp import STATUS_INFEASIBLE, STATUS_OK, STATUS_SOFT_CONTACTS, QPSolution, WholeBodyQP
@@ -220,6 +221,12 @@ class WholeBodyExecutor:
                                            self.track.com[:, :2], self.track.com[:, :2]))
         self._build_tasks()
         self.reset_state()
+
+    def support_gap_max_m(self) -> float:
+        """The reference's largest gap between a planned flat support sole and its surface
+        (:func:`~roofopt_rl.control.planner.support_gap_m`); 0 without planned feet."""
+        g = support_gap_m(self.track.soles, self.schedule.feet, self.roof.signed_gap)
+        return float(np.nanmax(g)) if np.isfinite(g).any() else 0.0
 
     def reset_state(self) -> None:
         """Forget the contacts, recovery steps and CoM holds of a previous run."""
@@ -586,6 +593,7 @@ class WholeBodyExecutor:
                   "realtime_factor": k_done * dt / max(wall, 1e-9), "settle_s": cfg.settle_s,
                   "perturbation": asdict(self.perturbation), "pushes": [asdict(p) for p in self.pushes],
                   "balance_planner": cfg.balance_planner, "recovery_steps": self._steps_taken,
+                  "support_gap_max_m": self.support_gap_max_m(),
                   "com_departure_m": _departure(np.array(frames_com), self.track.com[:n_frames])})
         result.metrics = self.score(result)
         return result

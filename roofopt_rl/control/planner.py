@@ -206,6 +206,17 @@ class ContactSchedule:
         return float(np.clip(self.time_to_liftoff(kind, side, t_s) / self.ramp_s, 0.0, 1.0))
 
 
+def support_gap_m(soles_W: np.ndarray, feet: np.ndarray, signed_gap) -> np.ndarray:
+    """(T, 2) how far the lowest corner of each sole lies above the surface where the schedule
+    plans that foot flat on it (NaN where it does not): soles_W (T, 2, 4, 3) the reference's
+    sole corners, feet (T, 2) the planned flat supports, ``signed_gap`` the roof's (points ->
+    gaps, m). Well above zero, the reference stands on a foot that is not on the surface (a
+    sole beyond a roof's edge, a foot still in the air), which no controller can follow there."""
+    soles_W = np.asarray(soles_W, float)
+    gaps = np.asarray(signed_gap(soles_W.reshape(-1, 3)), float).reshape(soles_W.shape[:3])
+    return np.where(np.asarray(feet, bool), gaps.min(axis=2), np.nan)
+
+
 # ----------------------------------------------------------------------------- balance planner
 
 def hull_xy(points_xy: np.ndarray) -> np.ndarray:
