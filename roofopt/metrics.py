@@ -117,7 +117,7 @@ def force_line_margin(p_com_W: np.ndarray, a_com_W: np.ndarray, support_W: np.nd
     This is the ZMP without the centroidal angular momentum term, and the horizontal plane
     approximates a pitched sole plane (on a 17 deg roof the five sole points of a foot span
     ~6 cm in height): a check of the CoM motion, not a full dynamics test."""
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
     support_W = np.asarray(support_W, float)
     f = np.asarray(a_com_W, float) - GRAVITY_W
@@ -125,8 +125,24 @@ def force_line_margin(p_com_W: np.ndarray, a_com_W: np.ndarray, support_W: np.nd
         return -np.inf                      # needs a downward pull: no unilateral contact can
     z0 = support_W[:, 2].mean()
     point = np.asarray(p_com_W, float) + (z0 - p_com_W[2]) / f[2] * f
-    hull = ConvexHull(support_W[:, :2])
+    try:
+        hull = ConvexHull(support_W[:, :2])
+    except QhullError:  # a point or a line (a kneeling leg's toes alone): no area to be inside of
+        return -_distance_to_segment_xy(point[:2], support_W[:, :2])
     return float(np.min(-(hull.equations[:, :2] @ point[:2] + hull.equations[:, 2])))
+
+
+def _distance_to_segment_xy(p_xy: np.ndarray, pts_xy: np.ndarray) -> float:
+    """Distance from ``p_xy`` to the segment spanned by collinear points (or to a point)."""
+    c = pts_xy.mean(axis=0)
+    d = pts_xy - c
+    if np.allclose(d, 0.0):
+        return float(np.linalg.norm(p_xy - c))
+    u = np.linalg.svd(d, full_matrices=False)[2][0]
+    s = d @ u
+    a, b = pts_xy[np.argmin(s)], pts_xy[np.argmax(s)]
+    t = np.clip((p_xy - a) @ (b - a) / max((b - a) @ (b - a), 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(p_xy - (a + t * (b - a))))
 
 
 def toe_masks(sole_W: dict[str, np.ndarray], spec: TaskSpec, roof) -> dict[str, np.ndarray]:

@@ -25,6 +25,15 @@ def test_acceleration_moves_the_point_against_it_by_height_over_g():
     assert force_line_margin(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -10.0]), SQUARE) == -np.inf
 
 
+def test_a_support_without_area_is_never_inside():
+    """Two toe corners alone (a line) or one point: minus the distance to them."""
+    toes = np.array([[0.1, -0.03, 0.0], [0.1, 0.03, 0.0]])
+    assert force_line_margin(np.array([0.0, 0.0, 1.0]), np.zeros(3), toes) == pytest.approx(-0.1)
+    assert force_line_margin(np.array([0.1, 0.07, 1.0]), np.zeros(3), toes) == pytest.approx(-0.04)
+    assert force_line_margin(np.array([0.1, 0.0, 1.0]), np.zeros(3), toes) == pytest.approx(0.0)
+    assert force_line_margin(np.array([0.03, 0.04, 1.0]), np.zeros(3), toes[:1]) == pytest.approx(-0.07 * np.sqrt(2))
+
+
 def test_com_is_mujocos_subtree_com():
     import mujoco
 
