@@ -135,7 +135,9 @@ class ExecutorConfig:
     touchdown_confirm: bool = True    # a planned contact starts when the sim reports contact
     touchdown_reach_m: float = 0.02   # a late foot reaches this far below its reference...
     touchdown_reach_mps: float = 0.3  # ...and further at this speed until it touches
-    w_knee: float = 1.0               # a knee going down onto its contact follows the reference's
+    # a knee going down onto its contact follows the reference's, at a tenth of the CoM task's
+    # weight as before the CoM was weighted up (at 1.0 against 30 it stops short of the surface)
+    w_knee: float = 3.0
     knee_kp: float = 200.0
     knee_kd: float = 30.0
     knee_reach_mps: float = 0.1       # a late knee reaches down at this speed until it touches
