@@ -83,10 +83,13 @@ def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_
     actor0 = [p.detach().clone() for p in model.policy.mlp_extractor.policy_net.parameters()]
     critic0 = [p.detach().clone() for p in model.policy.mlp_extractor.value_net.parameters()]
     # fine-tuning starts with the critic alone: the cloned actor and its std stay as they are
-    warm = replace(learning.PAPER_PPO, critic_warmup_iterations=learning.SMOKE.iterations)
+    warm = replace(learning.PAPER_PPO, critic_warmup_iterations=learning.SMOKE.iterations, freeze_normalizer=True)
+    _, norm0 = learning.load(tmp_path / "run")
     res = learning.train(config, learning.SMOKE, 3, tmp_path / "run", progress=False, settings=warm)
     assert res.resumed_from_iteration == 0 and res.iterations == learning.SMOKE.iterations
-    tuned, _ = learning.load(tmp_path / "run")
+    tuned, norm1 = learning.load(tmp_path / "run")
+    # the actor reads its inputs through the statistics it was cloned with
+    assert np.array_equal(norm0.obs_rms.mean, norm1.obs_rms.mean) and norm0.obs_rms.count == norm1.obs_rms.count
     for a, b in zip(actor0, tuned.policy.mlp_extractor.policy_net.parameters()):
         assert np.array_equal(a.numpy(), b.detach().numpy())
     assert np.allclose(tuned.policy.log_std.detach().numpy(), np.log(settings.action_std))

@@ -109,6 +109,9 @@ class PPOSettings:
     critic_warmup_iterations: int = 0     # first iterations train the critic only (actor and std frozen):
                                           # a policy that starts good (distilled) keeps its actions
                                           # while the value function learns what they are worth
+    freeze_normalizer: bool = False       # keep the observation statistics the policy was made with: a
+                                          # distilled actor reads its inputs through them, and PPO's own
+                                          # rollouts (noise, falls) move them under it
 
 
 PAPER_PPO = PPOSettings()
@@ -669,7 +672,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
 
     if state is not None:
         vecnorm = VecNormalize.load(str(ckpt / VECNORM_FILE), venv)
-        vecnorm.training, vecnorm.norm_reward = True, False
+        vecnorm.training, vecnorm.norm_reward = not settings.freeze_normalizer, False
         model = RslPPO.load(ckpt / MODEL_FILE, env=vecnorm, device=budget.device, custom_objects=POLICY_CLASS)
         model.set_lr(float(state["learning_rate"]))
         model.set_random_seed(seg_seed)
