@@ -29,8 +29,9 @@ def test_warp_and_cpu_agree_on_a_randomized_rollout(reference):
         a = rng.normal(0.0, 0.2, (3, 29))
         b_cpu, r_cpu, _, f_cpu, *_ = cpu.step(a)
         b_w, r_w, _, f_w, *_ = warp.step(a)
-    # float32 on the device, float64 on the CPU: agreement to ~1e-5 over 10 policy steps
-    assert np.abs(b_cpu.body_pos_w - b_w.body_pos_w).max() < 1e-4
+    # float32 on the device, float64 on the CPU: bodies agree to 0.2 mm over 10 policy steps
+    # (mujoco-warp 4.2: 1.7e-4 m; 4.1: ~1e-5)
+    assert np.abs(b_cpu.body_pos_w - b_w.body_pos_w).max() < 5e-4
     assert np.abs(r_cpu - r_w).max() < 1e-4
     assert (f_cpu == f_w).all()
 

@@ -84,7 +84,12 @@ class WarpPhysics:
     def poses(self) -> dict[str, np.ndarray]:
         """World poses of the last :meth:`step`'s final state: xpos (N, nbody, 3), xquat (N, nbody, 4)
         wxyz, xmat (N, nbody, 3, 3), site_xpos (N, nsite, 3)."""
+        from roofopt.spatial import quat_to_matrix
+
         d = self.d
-        return {"xpos": d.xpos.numpy().astype(np.float64), "xquat": d.xquat.numpy().astype(np.float64),
-                "xmat": d.xmat.numpy().astype(np.float64).reshape(self.nworld, self.nbody, 3, 3),
+        xquat = d.xquat.numpy().astype(np.float64)
+        # mujoco-warp 4.2 keeps body orientations as quaternions only (no Data.xmat)
+        xmat = (d.xmat.numpy().astype(np.float64).reshape(self.nworld, self.nbody, 3, 3) if hasattr(d, "xmat")
+                else quat_to_matrix(xquat / np.linalg.norm(xquat, axis=-1, keepdims=True)))
+        return {"xpos": d.xpos.numpy().astype(np.float64), "xquat": xquat, "xmat": xmat,
                 "site_xpos": d.site_xpos.numpy().astype(np.float64)}
