@@ -371,3 +371,54 @@ def test_cli_evaluate_forwards_its_arguments(monkeypatch):
     monkeypatch.setattr(evaluation, "main", lambda argv, prog: seen.update(argv=argv, prog=prog) or 0)
     assert main(["rl", "evaluate", "--run", "x", "--episodes", "2"]) == 0
     assert seen == {"argv": ["--run", "x", "--episodes", "2"], "prog": "roofopt rl evaluate"}
+
+
+# --------------------------------------------------------------------------- anchored fine-tuning
+def test_anchor_kl_is_the_gaussian_divergence(smoke_run):
+    """KL(pi || pi_anchor) for two Gaussians of one std whose means differ by delta in every
+    action dimension is n * delta^2 / (2 std^2)."""
+    model, _ = learning.load(smoke_run[0])
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(5, model.observation_space.shape[0])), dtype=th.float32)
+    model.set_anchor(1.0)
+    assert model.anchor_kl(obs).item() == pytest.approx(0.0, abs=1e-9)
+    delta, std = 0.03, float(th.exp(model.policy.log_std[0]).detach())
+    with th.no_grad():
+        model.policy.action_net.bias += delta
+    n = model.action_space.shape[0]
+    assert model.anchor_kl(obs).item() == pytest.approx(n * delta ** 2 / (2 * std ** 2), rel=2e-3)
+    model.set_anchor(0.0)
+    assert model.anchor is None
+
+
+def test_fine_tuning_starts_with_its_settings_and_keeps_its_anchor(tmp_path):
+    """A run started from an iteration-0 checkpoint takes the call's lr (not the saved one);
+    the anchor is the starting policy, saved with each checkpoint and the same after a resume;
+    a strong anchor keeps the actor nearer its start than none does."""
+    seed_ckpt = _train(tmp_path / "seed", 0).checkpoint    # a policy at iteration 0
+    model, _ = learning.load(tmp_path / "seed")
+    start_actor = [p.detach().clone() for p in model.policy.mlp_extractor.policy_net.parameters()]
+
+    def drift(run):
+        tuned, _ = learning.load(run)
+        return sum(float((a - b.detach()).pow(2).sum())
+                   for a, b in zip(start_actor, tuned.policy.mlp_extractor.policy_net.parameters()))
+
+    runs = {}
+    for coef in (0.0, 100.0):
+        run = tmp_path / f"anchor{coef:g}"
+        learning.start_from_checkpoint(run, seed_ckpt)
+        settings = dataclasses.replace(learning.PAPER_PPO, learning_rate=3e-3, adaptive_lr=False, anchor_coef=coef)
+        _train(run, 2, settings=settings)
+        rows = list(csv.DictReader(open(sorted((run / "logs").glob("progress_*.csv"))[-1])))
+        assert float(next(r["train/learning_rate"] for r in rows if r.get("train/learning_rate"))) == pytest.approx(3e-3)
+        runs[coef] = run
+    anchored = runs[100.0]
+    saved = th.load(learning.latest_checkpoint(anchored) / learning.ANCHOR_FILE, weights_only=True)
+    for a, (name, b) in zip(start_actor, ((k, v) for k, v in saved.items() if k.startswith("mlp_extractor.policy_net"))):
+        assert th.equal(a, b), name
+    assert not (learning.latest_checkpoint(runs[0.0]) / learning.ANCHOR_FILE).exists()
+    assert drift(anchored) < drift(runs[0.0])
+    # resumed, the anchor is still the starting policy, not the checkpoint's own
+    _train(anchored, 3, settings=dataclasses.replace(learning.PAPER_PPO, anchor_coef=100.0))
+    resumed = th.load(learning.latest_checkpoint(anchored) / learning.ANCHOR_FILE, weights_only=True)
+    assert all(th.equal(saved[k], resumed[k]) for k in saved)

@@ -46,6 +46,7 @@ state.json}``, ``checkpoints/latest.json`` (pointer), ``logs/tensorboard/`` (one
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -77,6 +78,7 @@ LATEST = "latest.json"
 MODEL_FILE = "model.zip"
 VECNORM_FILE = "vecnormalize.pkl"
 STATE_FILE = "state.json"
+ANCHOR_FILE = "anchor_policy.pt"
 # A checkpoint pickles its policy class by module path; naming it here keeps checkpoints
 # loadable when the module that defines it moves.
 POLICY_CLASS = {"policy_class": AsymmetricActorCriticPolicy}
@@ -112,6 +114,10 @@ class PPOSettings:
     freeze_normalizer: bool = False       # keep the observation statistics the policy was made with: a
                                           # distilled actor reads its inputs through them, and PPO's own
                                           # rollouts (noise, falls) move them under it
+    anchor_coef: float = 0.0              # weight of KL(pi || pi_anchor) in the actor's loss, pi_anchor the
+                                          # policy the run started from (kept in every checkpoint): keeps a
+                                          # distilled actor near the motion it copied while PPO's rewards
+                                          # move it (0: plain PPO)
 
 
 PAPER_PPO = PPOSettings()
@@ -222,6 +228,32 @@ class RslPPO(PPO):
         self.lr_min = lr_min
         self.lr_max = lr_max
         self.actor_frozen = False
+        self.anchor_coef = 0.0
+        self.anchor: AsymmetricActorCriticPolicy | None = None
+
+    def set_anchor(self, coef: float, state_dict: dict | None = None) -> None:
+        """Regularize toward a frozen copy of the current policy (or of ``state_dict``) with weight
+        ``coef``; 0 removes the anchor."""
+        self.anchor_coef = float(coef)
+        if coef <= 0:
+            self.anchor = None
+            return
+        self.anchor = copy.deepcopy(self.policy)
+        if state_dict is not None:
+            self.anchor.load_state_dict(state_dict)
+        self.anchor.set_training_mode(False)
+        for p in self.anchor.parameters():
+            p.requires_grad_(False)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "anchor"]   # saved beside the model (ANCHOR_FILE)
+
+    def anchor_kl(self, observations: th.Tensor) -> th.Tensor:
+        """Mean over the batch of KL(pi(.|s) || pi_anchor(.|s)), summed over action dimensions."""
+        dist = self.policy.get_distribution(observations).distribution
+        with th.no_grad():
+            ref = self.anchor.get_distribution(observations).distribution
+        return th.distributions.kl_divergence(dist, ref).sum(dim=-1).mean()
 
     # the lr lives in three places; keep them equal
     @property
@@ -258,7 +290,7 @@ class RslPPO(PPO):
             adv = self.rollout_buffer.advantages
             self.rollout_buffer.advantages = ((adv - adv.mean()) / (adv.std() + 1e-8)).astype(np.float32)
 
-        entropy_losses, pg_losses, value_losses, clip_fractions, all_kls = [], [], [], [], []
+        entropy_losses, pg_losses, value_losses, clip_fractions, all_kls, anchor_kls = [], [], [], [], [], []
         lr_start = self.current_lr
         lr_changes = 0
         for _epoch in range(self.n_epochs):
@@ -300,6 +332,10 @@ class RslPPO(PPO):
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
                 entropy_losses.append(entropy_loss.item())
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                if self.anchor is not None and not self.actor_frozen:
+                    anchor_kl = self.anchor_kl(rollout_data.observations)
+                    anchor_kls.append(anchor_kl.item())
+                    loss = loss + self.anchor_coef * anchor_kl
                 if self.actor_frozen:   # the critic's own parameters are the only ones with a gradient
                     loss = self.vf_coef * value_loss
 
@@ -319,6 +355,8 @@ class RslPPO(PPO):
         self.logger.record("train/loss", loss.item())
         self.logger.record("train/explained_variance", explained_var)
         self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        if anchor_kls:
+            self.logger.record("train/anchor_kl", np.mean(anchor_kls))
         self.logger.record("train/learning_rate_start", lr_start)
         self.logger.record("train/learning_rate_end", self.current_lr)
         self.logger.record("train/lr_changes", lr_changes)
@@ -441,6 +479,8 @@ def _save_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: Path, state:
     with atomic_dir(final, durable=True) as tmp:
         model.save(tmp / MODEL_FILE)
         vecnorm.save(str(tmp / VECNORM_FILE))
+        if model.anchor is not None:
+            th.save(model.anchor.state_dict(), tmp / ANCHOR_FILE)
         (tmp / STATE_FILE).write_text(json.dumps(state, indent=2))
     atomic_write_text(ck_root / LATEST, json.dumps({"checkpoint": name, **state}, indent=2), durable=True)
     # prune: keep the newest `keep` complete checkpoints (never the one just written)
@@ -625,6 +665,20 @@ def new_model(venv: VecEnv, budget: Budget, settings: PPOSettings, seed: int, ac
     return vecnorm, model
 
 
+def apply_settings(model: RslPPO, settings: PPOSettings) -> None:
+    """Give a loaded model ``settings``' update hyper-parameters and initial lr (the network
+    shapes and the std stay the checkpoint's)."""
+    model.gamma = model.rollout_buffer.gamma = settings.gamma
+    model.gae_lambda = model.rollout_buffer.gae_lambda = settings.gae_lambda
+    model.clip_range = FloatSchedule(settings.clip_range)
+    model.clip_range_vf = None if settings.clip_range_vf is None else FloatSchedule(settings.clip_range_vf)
+    model.ent_coef, model.vf_coef, model.max_grad_norm = settings.ent_coef, settings.vf_coef, settings.max_grad_norm
+    model.n_epochs = settings.n_epochs
+    model.adaptive_lr, model.desired_kl, model.lr_factor = settings.adaptive_lr, settings.desired_kl, settings.lr_factor
+    model.lr_min, model.lr_max = settings.lr_min, settings.lr_max
+    model.set_lr(settings.learning_rate)
+
+
 def initial_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: str | Path, config: dict, budget: Budget,
                        settings: PPOSettings, seed: int, wall_clock_s: float, extra: dict | None = None) -> Path:
     """Save a policy made outside PPO (e.g. distilled) as iteration 0 of a run in ``out_dir``,
@@ -674,13 +728,21 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
         vecnorm = VecNormalize.load(str(ckpt / VECNORM_FILE), venv)
         vecnorm.training, vecnorm.norm_reward = not settings.freeze_normalizer, False
         model = RslPPO.load(ckpt / MODEL_FILE, env=vecnorm, device=budget.device, custom_objects=POLICY_CLASS)
-        model.set_lr(float(state["learning_rate"]))
+        if it0 == 0:   # a policy made outside PPO (distilled): PPO starts with this call's settings
+            apply_settings(model, settings)
+        else:
+            model.set_lr(float(state["learning_rate"]))
         model.set_random_seed(seg_seed)
         if model.num_timesteps != int(state["num_timesteps"]):
             raise RuntimeError(f"checkpoint {ckpt}: model has {model.num_timesteps} steps, state {state['num_timesteps']}")
     else:
         vecnorm, model = new_model(venv, budget, settings, seed, actor_obs_dim, verbose)
     model.update_threads = budget.update_threads
+    anchor_file = ckpt / ANCHOR_FILE if ckpt is not None else None
+    if anchor_file is not None and anchor_file.exists():
+        model.set_anchor(settings.anchor_coef, th.load(anchor_file, map_location=budget.device, weights_only=True))
+    else:   # the policy this run starts from
+        model.set_anchor(settings.anchor_coef)
     model.set_logger(_make_logger(out_dir, segment))
     has_assist = config.get("env", {}).get("assist") is not None
     if has_assist and state is not None and state.get("assist_scale") is not None:
