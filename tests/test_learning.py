@@ -409,7 +409,7 @@ def test_fine_tuning_starts_with_its_settings_and_keeps_its_anchor(tmp_path):
         learning.start_from_checkpoint(run, seed_ckpt)
         settings = dataclasses.replace(learning.PAPER_PPO, learning_rate=3e-3, adaptive_lr=False, anchor_coef=coef)
         _train(run, 2, settings=settings)
-        rows = list(csv.DictReader(open(sorted((run / "logs").glob("progress_*.csv"))[-1])))
+        rows = list(csv.DictReader(max((run / "logs").glob("progress_*.csv")).read_text().splitlines()))
         assert float(next(r["train/learning_rate"] for r in rows if r.get("train/learning_rate"))) == pytest.approx(3e-3)
         runs[coef] = run
     anchored = runs[100.0]
