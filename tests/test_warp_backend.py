@@ -14,6 +14,18 @@ def reference(nailgun_clip):
     return nailgun_clip[0]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def fast_cpu_kernels():
+    """Warp compiles MuJoCo Warp's kernels for the CPU on a fresh machine: at LLVM's -O0 in
+    half the time (37 s against 70 s measured), which ten steps of three worlds do not miss."""
+    import warp as wp
+
+    before = (wp.config.optimization_level, wp.config.load_module_max_workers)
+    wp.config.optimization_level, wp.config.load_module_max_workers = 0, 2
+    yield
+    wp.config.optimization_level, wp.config.load_module_max_workers = before
+
+
 def test_warp_and_cpu_agree_on_a_randomized_rollout(reference):
     # MuJoCo Warp has no no-slip pass: both backends with soft friction only
     cfg = dict(action_mode="reference_residual", assist=AssistConfig(), noslip_iterations=0)
