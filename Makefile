@@ -20,8 +20,9 @@ setup: $(STAMP)
 demo: setup
 	$(PY) -m roofopt demo --out runs/demo
 
+# one worker per core; tests that share a DDS domain are one group on one worker
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadgroup
 
 bench: setup
 	$(PY) benchmarks/bench_retarget.py

@@ -30,6 +30,8 @@ from roofopt_rl.deploy.safety import Fault, Mode, SafetyConfig
 from roofopt_rl.deploy.sim_bridge import BridgeCore, LockstepIO
 
 REPO = Path(__file__).resolve().parents[1]
+# every DDS participant of the suite is on domain 1 over loopback: one pytest worker runs them all
+pytestmark = pytest.mark.xdist_group("dds")
 TABLE = REPO / "docs" / "safety_rules.md"
 G1 = SafetyConfig.for_g1()
 DT = contract.CONTROL_DT_S

@@ -24,6 +24,8 @@ from roofopt_rl.deploy import sim_bridge as sb                 # noqa: E402
 from roofopt_rl.deploy import unitree_msgs as um               # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
+# every DDS participant of the suite is on domain 1 over loopback: one pytest worker runs them all
+pytestmark = pytest.mark.xdist_group("dds")
 WRIST = 20   # left wrist pitch (SDK order), effort limit 5 N m: the latency marker joint
 
 

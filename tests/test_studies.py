@@ -60,6 +60,7 @@ def ablation_d_run(runs, tmp_path_factory):
     return run
 
 
+@pytest.mark.xdist_group("dds")   # DDS on domain 1, as test_runner and test_sim_bridge
 def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp_path):
     """A trained run (the smoke ablation's D, paper actions) through export, the sim bridge and
     the hardware runner's operator sequence; the table is labelled a simulation. The bridge runs
