@@ -270,3 +270,37 @@ def test_distillation_table_counts_rounds_and_says_when_none_completed(tmp_path)
     report["rounds"] = report["rounds"][:1]
     s = distill_policy.write_table(report, {}, "t", "test", tmp_path)
     assert s["first_completion"] is None and "No round completed the clip." in (tmp_path / "t.md").read_text()
+
+
+def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refined, nailgun_clip, tmp_path, capsys):
+    """A tiny distilled student, then two PPO iterations evaluated after each: rows at
+    iterations 0, 1, 2 with the PPO samples counted; inside the critic warm-up the actor and
+    so its deterministic evaluation stay the student's; a rerun adds nothing."""
+    import finetune_policy
+
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.distill import DistillSettings, distill
+
+    out_dir = nailgun_clip[3]
+    config = {"motions": [{"motion": str(out_dir / "nailgun_C.npz"), "spec": str(out_dir / "nailgun_C.taskspec.npz")}],
+              "condition": "C", "env": {"nthread": 1, "episode_s": 1.0}}
+    settings = DistillSettings(num_envs=2, rounds=1, steps_per_round=12, updates_per_round=20, batch_size=16)
+    distill(config, learning.SMOKE, 3, tmp_path / "student", settings)
+    args = ["--from-run", str(tmp_path / "student"), "--iterations", "2", "--every", "1",
+            "--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--json"]
+    assert finetune_policy.main(args) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    df = pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")
+    assert list(df.columns) == finetune_policy.COLUMNS
+    assert list(df["iteration"]) == [0, 1, 2]
+    assert list(df["ppo_samples"]) == [0, learning.SMOKE.steps_per_iteration, 2 * learning.SMOKE.steps_per_iteration]
+    assert df["frames"].nunique() == 1                       # the critic warms up alone
+    assert summary["ppo_samples"] == 2 * learning.SMOKE.steps_per_iteration
+    md = (tmp_path / "finetune_nailgun_D_seed3.md").read_text()
+    assert "SYNTHETIC" in md.splitlines()[2] and "KL weight 1" in md
+    run = tmp_path / "runs" / "finetune_nailgun_D_seed3"
+    assert (learning.latest_checkpoint(run) / learning.ANCHOR_FILE).exists()
+    assert finetune_policy.main(args) == 0
+    assert len(pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")) == 3
+    with pytest.raises(SystemExit):
+        finetune_policy.main(["--from-run", str(tmp_path / "runs")])

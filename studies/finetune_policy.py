@@ -1,0 +1,188 @@
+"""PPO with the paper's rewards from a distilled student: one row per evaluated segment.
+
+Starts from the kept student of a distillation run (``studies/distill_policy.py``'s run
+directory: its iteration-0 checkpoint), trains the paper's PPO (rsl_rl settings, SB3) with
+condition D (or C) in that run's env options, and evaluates the policy deterministically from
+frame 0 every ``--every`` iterations with the metrics of ``roofopt.metrics``. Writes
+``paper_tables/finetune_<task>_<condition>_seed<S>.{md,csv}``.
+
+What keeps the cloned actor what it is while PPO moves it (measured on the SYNTHETIC nailgun
+C student, see the README): the observation statistics it was cloned with stay frozen, the
+critic learns alone for the first iterations, the std starts at the student's 0.05, and the
+actor's loss carries KL(pi || pi_student) with weight ``--anchor``. Without the anchor, PPO
+from the same student fell at frame 73 (lr 1e-3) or 174 (lr 1e-5) of 571.
+
+Usage: python studies/finetune_policy.py --from-run runs/distill_policy/distill_nailgun_C_seed42
+       [--condition D] [--iterations 200] [--every 20] [--anchor 1.0] [--lr 1e-3]
+       [--runs runs/finetune_policy] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+
+from grid import git_commit  # noqa: E402
+
+import pandas as pd  # noqa: E402
+
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
+PAPER_STEPS = 2.95e9
+COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", "frames", "of_frames", "completed", "success",
+           "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm"]
+
+
+def finetune_settings(anchor: float, lr: float):
+    from roofopt_rl.learn import learning
+
+    return dataclasses.replace(learning.PAPER_PPO, freeze_normalizer=True, critic_warmup_iterations=20,
+                               anchor_coef=anchor, learning_rate=lr)
+
+
+def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: int, every: int, anchor: float,
+             lr: float, progress: bool = True) -> dict:
+    """Train from ``distilled``'s student into ``out`` (resumable), evaluating every ``every``
+    iterations; returns the record (also ``out/finetune.json``)."""
+    from roofopt_rl.learn import learning
+    from roofopt_rl.learn.distill import evaluate_student
+    from roofopt_rl.tasks.tracking.env import env_config_from_dict
+    from roofopt_rl.tasks.tracking.reference import load_reference
+
+    config = {**json.loads((distilled / "config.json").read_text()), "condition": condition}
+    student = learning.latest_checkpoint(distilled)
+    if student is None or learning.read_state(student)["iterations"] != 0:
+        raise ValueError(f"{distilled} holds no distilled student (an iteration-0 checkpoint)")
+    distill_report = json.loads((distilled / "distill.json").read_text())
+    learning.start_from_checkpoint(out, student)
+    settings = finetune_settings(anchor, lr)
+    refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
+    env_cfg = env_config_from_dict(config.get("env", {}), condition)
+    # PPO resumes the student's run: its env count and rollout length
+    budget = dataclasses.replace(learning.Budget(**learning.read_state(student)["budget"]), time_limit_s=None)
+    record_file = out / "finetune.json"
+    record = json.loads(record_file.read_text()) if record_file.exists() else {
+        "distilled_from": str(distilled), "condition": condition, "seed": seed, "anchor": anchor,
+        "learning_rate": lr, "settings": dataclasses.asdict(settings), "env": config.get("env", {}),
+        "teacher_samples": distill_report.get("teacher_samples"), "distill_wall_s": distill_report.get("wall_s"),
+        "synthetic": bool(distill_report.get("synthetic")), "clip": distill_report["clips"][0], "rows": []}
+    done = {r["iteration"] for r in record["rows"]}
+
+    def evaluate(it: int, samples: int, wall: float, lr_now: float) -> None:
+        model, vecnorm = learning.load(out)
+        ev = evaluate_student(model, vecnorm, refs, env_cfg)[0]
+        record["rows"].append({"iteration": it, "ppo_samples": samples, "wall_s": round(wall, 1),
+                               "learning_rate": lr_now, **{k: ev[k] for k in COLUMNS[4:]}})
+        atomic_write_text(record_file, json.dumps(record, indent=2))
+        if progress:
+            print(json.dumps(record["rows"][-1]), flush=True)
+
+    if 0 not in done:
+        evaluate(0, 0, 0.0, lr)
+    for it in range(every, iterations + 1, every):
+        if it in done:
+            continue
+        res = learning.train(config, dataclasses.replace(budget, iterations=it, checkpoint_every=every), seed, out,
+                             progress=False, settings=settings)
+        evaluate(it, res.num_timesteps, res.wall_clock_s, res.learning_rate)
+    return record
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.2e}" if 0 < abs(v) < 1e-3 else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
+    return str(v)
+
+
+def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") -> dict:
+    rows = record["rows"]
+    done = [r for r in rows if r["completed"]]
+    won = [r for r in rows if r["success"]]
+    last = rows[-1]
+    summary = {"clip": record["clip"], "condition": record["condition"], "seed": record["seed"],
+               "evaluations": len(rows), "completed_iterations": [r["iteration"] for r in done],
+               "success_iterations": [r["iteration"] for r in won], "final": last,
+               "teacher_samples": record["teacher_samples"], "ppo_samples": last["ppo_samples"],
+               "wall_s": round((record.get("distill_wall_s") or 0) + last["wall_s"], 1)}
+    lines = [f"# PPO ({record['condition']} rewards) from the distilled student: {record['clip']}, "
+             f"seed {record['seed']}", ""]
+    lines.append(("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
+                  if record["synthetic"] else "") +
+                 f"The final policy (iteration {last['iteration']}) "
+                 + ("completed" if last["completed"] else f"fell at frame {last['frames']} of") +
+                 " the clip from frame 0 (deterministic, nominal model, no hoist or assist)"
+                 + (", meeting the success criterion in execution (E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0)."
+                    if last["success"] else (", missing the success criterion." if last["completed"] else "."))
+                 + f" {len(done)}/{len(rows)} evaluated policies completed, {len(won)}/{len(rows)} succeeded.")
+    lines += [
+        "",
+        f"- Budget: {record['teacher_samples']} teacher-labelled samples ({_fmt(record.get('distill_wall_s'))} s "
+        f"distillation) + {last['ppo_samples']} PPO samples ({last['wall_s']:.0f} s, evaluations not counted): "
+        f"{summary['wall_s']:.0f} s in all, against the paper's {PAPER_STEPS:.2e} PPO steps per clip.",
+        f"- Start: the distilled student of `{Path(record['distilled_from']).name}` (row 0). PPO: the paper's "
+        f"settings with lr {record['learning_rate']:g} (KL-adaptive), observation statistics frozen, critic alone "
+        f"for the first {record['settings']['critic_warmup_iterations']} iterations, actor anchored to the student "
+        f"with KL weight {record['anchor']:g}.",
+        f"- Env options: {json.dumps(record['env'], sort_keys=True)}.",
+        f"- Source: studies/finetune_policy.py; machine {platform.node()} ({os.cpu_count()} cores, shared with other "
+        f"jobs: wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        "",
+        "| " + " | ".join(COLUMNS) + " |",
+        "|" + "---|" * len(COLUMNS),
+    ]
+    lines += ["| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
+    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=COLUMNS).to_csv(index=False))
+    return summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--from-run", required=True, help="a distillation run directory (studies/distill_policy.py's)")
+    ap.add_argument("--task", default="nailgun", help="the task name for the table's file name")
+    ap.add_argument("--condition", default="D", choices=("C", "D"))
+    ap.add_argument("--seed", type=int, help="PPO seed (default: the distillation's)")
+    ap.add_argument("--iterations", type=int, default=200)
+    ap.add_argument("--every", type=int, default=20, help="iterations between evaluations")
+    ap.add_argument("--anchor", type=float, default=1.0, help="KL weight toward the student")
+    ap.add_argument("--lr", type=float, default=1e-3, help="initial learning rate (then KL-adaptive)")
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
+    ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    distilled = Path(args.from_run)
+    if not (distilled / "distill.json").exists():
+        ap.error(f"{distilled} has no distill.json")
+    seed = args.seed if args.seed is not None else int(json.loads((distilled / "distill.json").read_text())["seed"])
+    name = f"finetune_{args.task}_{args.condition}_seed{seed}"
+    record = finetune(distilled, args.condition, seed, Path(args.runs) / name, args.iterations, args.every,
+                      args.anchor, args.lr, progress=not args.json)
+    summary = write_table(record, name, Path(args.out))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {Path(args.out) / name}.md: completed at iterations {summary['completed_iterations']}, "
+              f"success at {summary['success_iterations']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
