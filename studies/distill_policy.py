@@ -161,9 +161,9 @@ def main(argv=None) -> int:
         runs = Path(args.runs)
         config = run_config(args.task, args.variant, runs)
         settings = dataclasses.replace(DistillSettings(), rounds=args.rounds, **SETTINGS)
+        source = f"studies/distill_policy.py at commit {git_commit()}"   # the code that ran, not the tabulating one
         report = distill(config, "cpu", args.seed, runs / name, settings, progress=not args.json)
         env = config["env"]
-        source = f"studies/distill_policy.py at commit {git_commit()}"
     summary = write_table(report, env, name, source)
     if args.json:
         print(json.dumps(summary))

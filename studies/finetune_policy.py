@@ -66,6 +66,7 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
         raise ValueError(f"{distilled} holds no distilled student (an iteration-0 checkpoint)")
     distill_report = json.loads((distilled / "distill.json").read_text())
     learning.start_from_checkpoint(out, student)
+    distill_wall = float(learning.read_state(student)["wall_clock_s"])   # a run's wall-clock counts from distillation
     settings = finetune_settings(anchor, lr)
     refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
     env_cfg = env_config_from_dict(config.get("env", {}), condition)
@@ -95,7 +96,7 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
             continue
         res = learning.train(config, dataclasses.replace(budget, iterations=it, checkpoint_every=every), seed, out,
                              progress=False, settings=settings)
-        evaluate(it, res.num_timesteps, res.wall_clock_s, res.learning_rate)
+        evaluate(it, res.num_timesteps, res.wall_clock_s - distill_wall, res.learning_rate)
     return record
 
 
