@@ -186,3 +186,9 @@ def test_evaluation_score_ranks_success_then_completion_then_frames():
     assert evaluation_score(rows((True, True, 100), (False, False, 10))) > \
         evaluation_score(rows((False, True, 100), (False, True, 100)))
     assert evaluation_score(fell_late)[2] == 0.9
+    # two successes: the one with more margin to the criterion (E_work 2.1 of 3 cm, not 2.9)
+    near = [{**succeeded[0], "e_foot_cm": 0.07, "e_work_cm": 2.9}]
+    far = [{**succeeded[0], "e_foot_cm": 0.07, "e_work_cm": 2.1}]
+    assert evaluation_score(far) > evaluation_score(near)
+    assert evaluation_score(far)[3] == pytest.approx(-0.7)
+    assert evaluation_score([{**far[0], "e_foot_cm": 1.8}])[3] == pytest.approx(-0.9)   # E_foot 1.8 of 2 cm

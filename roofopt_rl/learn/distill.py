@@ -242,11 +242,25 @@ def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfi
     return rows
 
 
+def criterion_load(row: dict) -> float:
+    """How much of the success criterion's allowance an execution uses: the larger of
+    E_foot / 2 cm and E_work / 3 cm (1: at the limit); inf when there is nothing to measure."""
+    from roofopt.metrics import SUCCESS
+
+    ratios = [row[k] / SUCCESS[lim] for k, lim in (("e_foot_cm", "e_foot_max_cm"), ("e_work_cm", "e_work_max_cm"))
+              if row.get(k) is not None and np.isfinite(row[k])]
+    return max(ratios) if ratios else float("inf")
+
+
 def evaluation_score(rows: list[dict]) -> tuple:
     """A student's evaluation as a key comparable with ``>``: clips completed with success,
-    then clips completed, then the share of all clips' frames executed."""
+    then clips completed, then the share of all clips' frames executed, then (among equals)
+    the margin to the success criterion: minus the mean :func:`criterion_load` of the completed
+    clips, so that of two students that both succeed the one nearer the limit ranks lower."""
+    done = [criterion_load(r) for r in rows if r["completed"]]
     return (sum(r["success"] for r in rows), sum(r["completed"] for r in rows),
-            sum(r["frames"] for r in rows) / max(1, sum(r["of_frames"] for r in rows)))
+            sum(r["frames"] for r in rows) / max(1, sum(r["of_frames"] for r in rows)),
+            -float(np.mean(done)) if done else -float("inf"))
 
 
 def _row(ref, row: dict) -> dict:
