@@ -40,6 +40,8 @@ import pandas as pd  # noqa: E402
 from roofopt.atomic import atomic_write_text  # noqa: E402
 
 PAPER_STEPS = 2.95e9
+DEFAULT_ANCHOR = 1.0     # KL weight toward the student
+DEFAULT_LR = 1e-3        # the paper's initial lr (then KL-adaptive)
 COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", "frames", "of_frames", "completed", "success",
            "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm"]
 
@@ -162,8 +164,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, help="PPO seed (default: the distillation's)")
     ap.add_argument("--iterations", type=int, default=200)
     ap.add_argument("--every", type=int, default=20, help="iterations between evaluations")
-    ap.add_argument("--anchor", type=float, default=1.0, help="KL weight toward the student")
-    ap.add_argument("--lr", type=float, default=1e-3, help="initial learning rate (then KL-adaptive)")
+    ap.add_argument("--anchor", type=float, default=DEFAULT_ANCHOR, help="KL weight toward the student")
+    ap.add_argument("--lr", type=float, default=DEFAULT_LR, help="initial learning rate (then KL-adaptive)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
     ap.add_argument("--json", action="store_true")

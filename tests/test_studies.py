@@ -304,3 +304,31 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
     assert len(pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")) == 3
     with pytest.raises(SystemExit):
         finetune_policy.main(["--from-run", str(tmp_path / "runs")])
+
+
+def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path):
+    import nailgun_ablation_distilled as nad
+
+    def record(cond, seed, last_it, e_work):
+        d = nad.finetune_dir(tmp_path, cond, seed)
+        d.mkdir(parents=True)
+        row = {"iteration": last_it, "ppo_samples": 1536 * last_it, "wall_s": 300.0, "learning_rate": 1e-5,
+               "frames": 570, "of_frames": 571, "completed": True, "success": e_work <= 3.0, "e_foot_cm": 0.07,
+               "e_work_cm": e_work, "d_handmesh_cm": 12.0, "mpjpe_b_mm": 20.0}
+        (d / "finetune.json").write_text(json.dumps({"condition": nad.rewards_of(cond), "teacher_samples": 1000,
+                                                     "distill_wall_s": 800.0, "synthetic": True, "rows": [row]}))
+
+    record("D", 42, 200, 2.4)
+    record("D", 123, 200, 3.2)
+    record("C", 42, 100, 2.0)        # unfinished at 200 iterations: not a row
+    rows = nad.rows_of(tmp_path, ["D", "C"], [42, 123], 200)
+    assert [(r["condition"], r["seed"], r["success"]) for r in rows] == [("D", 42, True), ("D", 123, False)]
+    assert rows[0]["wall_s"] == 1100.0 and rows[0]["reference"] == "C" and rows[0]["rewards"] == "D"
+    s = nad.write_table(rows, ["D", "C"], [42, 123], tmp_path)
+    assert s["conditions"]["D"] == {"jobs": 2, "completed": 2, "success": 1}
+    assert s["missing"] == ["C seed 42", "C seed 123"]
+    md = (tmp_path / "nailgun_ablation_distilled_cpu.md").read_text()
+    assert md.splitlines()[2].startswith("SYNTHETIC") and "D: 1/2 seeds complete with success" in md
+    assert "Not run: C seed 42, C seed 123" in md
+    assert list(pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv").columns) == nad.COLUMNS
+    assert nad.variant_of("D") == "C" and nad.variant_of("B") == "B" and nad.rewards_of("A") == "C"

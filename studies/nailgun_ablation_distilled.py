@@ -1,0 +1,167 @@
+"""Table 3 with the distilled recipe: nailgun A/M/B/C/D x seeds, each policy distilled from the
+whole-body executor on its reference and then fine-tuned by the paper's PPO.
+
+A job (condition, seed) is the chain of two studies, each resumable: ``distill_policy.py``
+(the executor distilled into the actor on the reference variant: A, M, B or C; D uses C's)
+then ``finetune_policy.py`` (PPO with the condition's rewards: C for A/M/B/C, D for D, from that
+student, anchored to it). The row is the final PPO policy's deterministic evaluation from
+frame 0 (no hoist or assist) with the metrics of ``roofopt.metrics``; C and D of one seed
+share one student. Writes ``paper_tables/nailgun_ablation_distilled_cpu.{md,csv}`` from every
+finished job under ``--runs``; ``--run`` first runs the jobs asked for that are not finished.
+
+Usage: python studies/nailgun_ablation_distilled.py [--conditions D C] [--seeds 42 123 456]
+       [--run] [--iterations 200] [--runs runs] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "studies"))
+
+from grid import git_commit  # noqa: E402
+
+import pandas as pd  # noqa: E402
+
+from roofopt.atomic import atomic_write_text  # noqa: E402
+
+PAPER_STEPS = 2.95e9
+PAPER = {"A": "fails", "M": "fails", "B": "fails", "C": "misses E_work", "D": "succeeds"}
+COLUMNS = ["condition", "seed", "reference", "rewards", "completed", "success", "frames", "of_frames", "e_foot_cm",
+           "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "teacher_samples", "ppo_samples", "wall_s"]
+
+
+def variant_of(condition: str) -> str:
+    return "C" if condition == "D" else condition
+
+
+def rewards_of(condition: str) -> str:
+    return "D" if condition == "D" else "C"
+
+
+def distill_dir(runs: Path, condition: str, seed: int) -> Path:
+    return runs / "distill_policy" / f"distill_nailgun_{variant_of(condition)}_seed{seed}"
+
+
+def finetune_dir(runs: Path, condition: str, seed: int) -> Path:
+    return runs / "finetune_policy" / f"finetune_nailgun_{condition}_seed{seed}"
+
+
+def run_job(runs: Path, condition: str, seed: int, iterations: int, every: int) -> None:
+    import distill_policy
+    import finetune_policy
+
+    student = distill_dir(runs, condition, seed)
+    report = student / "distill.json"
+    if not (report.exists() and json.loads(report.read_text()).get("checkpoint")):
+        distill_policy.main(["--variant", variant_of(condition), "--seed", str(seed), "--runs",
+                             str(runs / "distill_policy"), "--json"])
+    record = finetune_policy.finetune(student, rewards_of(condition), seed, finetune_dir(runs, condition, seed),
+                                      iterations, every, finetune_policy.DEFAULT_ANCHOR, finetune_policy.DEFAULT_LR,
+                                      progress=False)
+    finetune_policy.write_table(record, f"finetune_nailgun_{condition}_seed{seed}")
+
+
+def rows_of(runs: Path, conditions, seeds, iterations: int) -> list[dict]:
+    """One row per job whose PPO reached ``iterations``."""
+    rows = []
+    for condition in conditions:
+        for seed in seeds:
+            f = finetune_dir(runs, condition, seed) / "finetune.json"
+            if not f.exists():
+                continue
+            record = json.loads(f.read_text())
+            last = record["rows"][-1]
+            if last["iteration"] < iterations:
+                continue
+            rows.append({"condition": condition, "seed": seed, "reference": variant_of(condition),
+                         "rewards": record["condition"],
+                         **{k: last[k] for k in ("completed", "success", "frames", "of_frames", "e_foot_cm",
+                                                 "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "ppo_samples")},
+                         "teacher_samples": record["teacher_samples"],
+                         "wall_s": round((record.get("distill_wall_s") or 0.0) + last["wall_s"], 1),
+                         "iterations": last["iteration"], "synthetic": record["synthetic"]})
+    return rows
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}"
+    return str(v)
+
+
+def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "paper_tables") -> dict:
+    name = "nailgun_ablation_distilled_cpu"
+    per = {c: [r for r in rows if r["condition"] == c] for c in conditions}
+    summary = {c: {"jobs": len(per[c]), "completed": sum(r["completed"] for r in per[c]),
+                   "success": sum(r["success"] for r in per[c])} for c in conditions}
+    missing = [f"{c} seed {s}" for c in conditions for s in seeds
+               if not any(r["condition"] == c and r["seed"] == s for r in rows)]
+    wall = [r["wall_s"] for r in rows]
+    lines = ["# Table 3 (nailgun ablation), distilled recipe at CPU budget", ""]
+    first = ("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
+             if rows and all(r["synthetic"] for r in rows) else "")
+    first += "; ".join(f"{c}: {summary[c]['success']}/{summary[c]['jobs']} seeds complete with success "
+                       f"({summary[c]['completed']}/{summary[c]['jobs']} complete)" for c in conditions if per[c])
+    lines.append((first or "No job has finished.") + ".")
+    lines += [
+        "",
+        "- Each row: the executor distilled into the paper's actor on the row's reference "
+        "(`studies/distill_policy.py`: cloning then DAgger, nominal model), then the paper's PPO with the row's "
+        "rewards from that student (`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to "
+        "the student); the final PPO policy evaluated once from frame 0, deterministic, no hoist or assist. "
+        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0.",
+        f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
+        f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), against "
+        f"the paper's {PAPER_STEPS:.2e} PPO steps per policy." if rows else "- Budget: no job has finished.",
+        "- Paper (Table 3, real data): " + ", ".join(f"{c} {PAPER[c]}" for c in "AMBCD") + ".",
+        ("- Not run: " + ", ".join(missing) + "." if missing else "- Every job asked for is here."),
+        f"- Source: studies/nailgun_ablation_distilled.py; machine {platform.node()} ({os.cpu_count()} cores), "
+        f"tabulated at commit {git_commit()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        "",
+        "| " + " | ".join(COLUMNS) + " |",
+        "|" + "---|" * len(COLUMNS),
+    ]
+    lines += ["| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
+    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=COLUMNS).to_csv(index=False))
+    return {"conditions": summary, "missing": missing}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--conditions", nargs="+", default=["D", "C"], choices=list("AMBCD"))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[42, 123, 456])
+    ap.add_argument("--run", action="store_true", help="run the jobs that have not finished first")
+    ap.add_argument("--iterations", type=int, default=200, help="PPO iterations per job")
+    ap.add_argument("--every", type=int, default=20, help="PPO iterations between evaluations")
+    ap.add_argument("--runs", default=str(ROOT / "runs"))
+    ap.add_argument("--out", default=str(ROOT / "paper_tables"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    runs = Path(args.runs)
+    if args.run:
+        for condition in args.conditions:
+            for seed in args.seeds:
+                run_job(runs, condition, seed, args.iterations, args.every)
+    summary = write_table(rows_of(runs, args.conditions, args.seeds, args.iterations), args.conditions, args.seeds, Path(args.out))
+    print(json.dumps(summary) if args.json else f"wrote {args.out}/nailgun_ablation_distilled_cpu.md: {summary}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
