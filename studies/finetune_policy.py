@@ -46,15 +46,15 @@ COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", "frames", "of_
            "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm"]
 
 
-def finetune_settings(anchor: float, lr: float):
+def finetune_settings(anchor: float, lr: float, std: float | None = None):
     from roofopt_rl.learn import learning
 
     return dataclasses.replace(learning.PAPER_PPO, freeze_normalizer=True, critic_warmup_iterations=20,
-                               anchor_coef=anchor, learning_rate=lr)
+                               anchor_coef=anchor, learning_rate=lr, restart_std=std)
 
 
 def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: int, every: int, anchor: float,
-             lr: float, progress: bool = True) -> dict:
+             lr: float, progress: bool = True, std: float | None = None) -> dict:
     """Train from ``distilled``'s student into ``out`` (resumable), evaluating every ``every``
     iterations; returns the record (also ``out/finetune.json``)."""
     from roofopt_rl.learn import learning
@@ -69,7 +69,7 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     distill_report = json.loads((distilled / "distill.json").read_text())
     learning.start_from_checkpoint(out, student)
     distill_wall = float(learning.read_state(student)["wall_clock_s"])   # a run's wall-clock counts from distillation
-    settings = finetune_settings(anchor, lr)
+    settings = finetune_settings(anchor, lr, std)
     refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
     env_cfg = env_config_from_dict(config.get("env", {}), condition)
     # PPO resumes the student's run: its env count and rollout length
@@ -77,7 +77,7 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     record_file = out / "finetune.json"
     record = json.loads(record_file.read_text()) if record_file.exists() else {
         "distilled_from": str(distilled), "condition": condition, "seed": seed, "anchor": anchor,
-        "learning_rate": lr, "settings": dataclasses.asdict(settings), "env": config.get("env", {}),
+        "learning_rate": lr, "std": std, "settings": dataclasses.asdict(settings), "env": config.get("env", {}),
         "teacher_samples": distill_report.get("teacher_samples"), "distill_wall_s": distill_report.get("wall_s"),
         "synthetic": bool(distill_report.get("synthetic")), "clip": distill_report["clips"][0], "rows": []}
     done = {r["iteration"] for r in record["rows"]}
@@ -140,7 +140,8 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
         f"- Start: the distilled student of `{Path(record['distilled_from']).name}` (row 0). PPO: the paper's "
         f"settings with lr {record['learning_rate']:g} (KL-adaptive), observation statistics frozen, critic alone "
         f"for the first {record['settings']['critic_warmup_iterations']} iterations, actor anchored to the student "
-        f"with KL weight {record['anchor']:g}.",
+        f"with KL weight {record['anchor']:g}, action std "
+        + (f"{record['std']:g}." if record.get("std") else "the student's."),
         f"- Env options: {json.dumps(record['env'], sort_keys=True)}.",
         f"- Source: studies/finetune_policy.py; machine {platform.node()} ({os.cpu_count()} cores, shared with other "
         f"jobs: wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
@@ -166,6 +167,7 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=20, help="iterations between evaluations")
     ap.add_argument("--anchor", type=float, default=DEFAULT_ANCHOR, help="KL weight toward the student")
     ap.add_argument("--lr", type=float, default=DEFAULT_LR, help="initial learning rate (then KL-adaptive)")
+    ap.add_argument("--std", type=float, help="action std PPO explores with (default: the student's)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
     ap.add_argument("--json", action="store_true")
@@ -177,7 +179,7 @@ def main(argv=None) -> int:
     seed = args.seed if args.seed is not None else int(json.loads((distilled / "distill.json").read_text())["seed"])
     name = f"finetune_{args.task}_{args.condition}_seed{seed}"
     record = finetune(distilled, args.condition, seed, Path(args.runs) / name, args.iterations, args.every,
-                      args.anchor, args.lr, progress=not args.json)
+                      args.anchor, args.lr, progress=not args.json, std=args.std)
     summary = write_table(record, name, Path(args.out))
     if args.json:
         print(json.dumps(summary))

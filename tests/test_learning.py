@@ -418,6 +418,13 @@ def test_fine_tuning_starts_with_its_settings_and_keeps_its_anchor(tmp_path):
         assert th.equal(a, b), name
     assert not (learning.latest_checkpoint(runs[0.0]) / learning.ANCHOR_FILE).exists()
     assert drift(anchored) < drift(runs[0.0])
+    # the std a restart explores with, where asked
+    run = tmp_path / "std"
+    learning.start_from_checkpoint(run, seed_ckpt)
+    frozen = dataclasses.replace(learning.PAPER_PPO, restart_std=0.02, critic_warmup_iterations=5)
+    _train(run, 1, settings=frozen)
+    tuned, _ = learning.load(run)
+    assert np.allclose(th.exp(tuned.policy.log_std).detach().numpy(), 0.02)
     # resumed, the anchor is still the starting policy, not the checkpoint's own
     _train(anchored, 3, settings=dataclasses.replace(learning.PAPER_PPO, anchor_coef=100.0))
     resumed = th.load(learning.latest_checkpoint(anchored) / learning.ANCHOR_FILE, weights_only=True)

@@ -114,6 +114,8 @@ class PPOSettings:
     freeze_normalizer: bool = False       # keep the observation statistics the policy was made with: a
                                           # distilled actor reads its inputs through them, and PPO's own
                                           # rollouts (noise, falls) move them under it
+    restart_std: float | None = None      # a run started from an iteration-0 checkpoint (distilled) explores
+                                          # with this action std (None: the checkpoint's own)
     anchor_coef: float = 0.0              # weight of KL(pi || pi_anchor) in the actor's loss, pi_anchor the
                                           # policy the run started from (kept in every checkpoint): keeps a
                                           # distilled actor near the motion it copied while PPO's rewards
@@ -666,8 +668,8 @@ def new_model(venv: VecEnv, budget: Budget, settings: PPOSettings, seed: int, ac
 
 
 def apply_settings(model: RslPPO, settings: PPOSettings) -> None:
-    """Give a loaded model ``settings``' update hyper-parameters and initial lr (the network
-    shapes and the std stay the checkpoint's)."""
+    """Give a loaded model ``settings``' update hyper-parameters, initial lr and, where
+    ``restart_std`` is set, its action std (the network shapes stay the checkpoint's)."""
     model.gamma = model.rollout_buffer.gamma = settings.gamma
     model.gae_lambda = model.rollout_buffer.gae_lambda = settings.gae_lambda
     model.clip_range = FloatSchedule(settings.clip_range)
@@ -677,6 +679,9 @@ def apply_settings(model: RslPPO, settings: PPOSettings) -> None:
     model.adaptive_lr, model.desired_kl, model.lr_factor = settings.adaptive_lr, settings.desired_kl, settings.lr_factor
     model.lr_min, model.lr_max = settings.lr_min, settings.lr_max
     model.set_lr(settings.learning_rate)
+    if settings.restart_std is not None:
+        with th.no_grad():
+            model.policy.log_std.fill_(float(np.log(settings.restart_std)))
 
 
 def initial_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: str | Path, config: dict, budget: Budget,
