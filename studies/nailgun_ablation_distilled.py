@@ -110,6 +110,7 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
                    "success": sum(r["success"] for r in per[c])} for c in conditions}
     missing = [f"{c} seed {s}" for c in conditions for s in seeds
                if not any(r["condition"] == c and r["seed"] == s for r in rows)]
+    missing += [f"{c} (every seed)" for c in "AMBCD" if c not in conditions]
     wall = [r["wall_s"] for r in rows]
     lines = ["# Table 3 (nailgun ablation), distilled recipe at CPU budget", ""]
     first = ("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "

@@ -326,9 +326,9 @@ def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path)
     assert rows[0]["wall_s"] == 1100.0 and rows[0]["reference"] == "C" and rows[0]["rewards"] == "D"
     s = nad.write_table(rows, ["D", "C"], [42, 123], tmp_path)
     assert s["conditions"]["D"] == {"jobs": 2, "completed": 2, "success": 1}
-    assert s["missing"] == ["C seed 42", "C seed 123"]
+    assert s["missing"] == ["C seed 42", "C seed 123", "A (every seed)", "M (every seed)", "B (every seed)"]
     md = (tmp_path / "nailgun_ablation_distilled_cpu.md").read_text()
     assert md.splitlines()[2].startswith("SYNTHETIC") and "D: 1/2 seeds complete with success" in md
-    assert "Not run: C seed 42, C seed 123" in md
+    assert "Not run: C seed 42, C seed 123, A (every seed)" in md
     assert list(pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv").columns) == nad.COLUMNS
     assert nad.variant_of("D") == "C" and nad.variant_of("B") == "B" and nad.rewards_of("A") == "C"
