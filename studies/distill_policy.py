@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import platform
 import sys
@@ -37,11 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
-from grid import git_commit  # noqa: E402
+from grid import fmt_cell, git_commit  # noqa: E402
+from grid import write_rows_table  # noqa: E402
 
-import pandas as pd  # noqa: E402
-
-from roofopt.atomic import atomic_write_text  # noqa: E402
 
 PAPER_STEPS = 2.95e9
 ENV = {"dr": {"enabled": False}, "obs": {"noise_scale": 0.0}, "first_frame_share": 1.0}
@@ -78,16 +75,6 @@ def rows_of(report: dict) -> list[dict]:
     return out
 
 
-def _fmt(v) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}"
-    return str(v)
-
-
 def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path = ROOT / "paper_tables") -> dict:
     rows = rows_of(report)
     done = [r for r in rows if r["completed"]]
@@ -112,9 +99,9 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
     fc = summary["first_completion"]
     lines += [
         f"- Teacher (the executor through the env's action space, its labels' blend): completed "
-        f"{_fmt(teacher['completed'])}, success {_fmt(teacher['success'])}, E_foot {_fmt(teacher['e_foot_cm'])} cm, "
-        f"E_work {_fmt(teacher['e_work_cm'])} cm, d_handmesh {_fmt(teacher['d_handmesh_cm'])} cm, "
-        f"MPJPE_b {_fmt(teacher['mpjpe_b_mm'])} mm.",
+        f"{fmt_cell(teacher['completed'])}, success {fmt_cell(teacher['success'])}, E_foot {fmt_cell(teacher['e_foot_cm'])} cm, "
+        f"E_work {fmt_cell(teacher['e_work_cm'])} cm, d_handmesh {fmt_cell(teacher['d_handmesh_cm'])} cm, "
+        f"MPJPE_b {fmt_cell(teacher['mpjpe_b_mm'])} mm.",
         f"- Budget: {summary['teacher_samples']} teacher-labelled samples (held-out envs' included) in "
         f"{summary['wall_s']:.0f} s wall-clock, evaluations included "
         f"(no PPO samples), against the paper's {PAPER_STEPS:.2e} PPO steps per clip. "
@@ -129,13 +116,8 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         "- `mse`, `validation_mse`: torque-weighted squared error of the actor's mean against the teacher's labels "
         "(action units), on the training envs' data and on held-out envs' data.",
         "",
-        "| " + " | ".join(COLUMNS) + " |",
-        "|" + "---|" * len(COLUMNS),
     ]
-    lines += ["| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
-    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=COLUMNS).to_csv(index=False))
+    write_rows_table(out_dir, name, lines, rows, COLUMNS)
     return summary
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import platform
 import sys
@@ -33,9 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
-from grid import git_commit  # noqa: E402
+from grid import fmt_cell, git_commit  # noqa: E402
+from grid import write_rows_table  # noqa: E402
 
-import pandas as pd  # noqa: E402
 
 from roofopt.atomic import atomic_write_text  # noqa: E402
 
@@ -102,16 +101,6 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     return record
 
 
-def _fmt(v) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.2e}" if 0 < abs(v) < 1e-3 else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
-    return str(v)
-
-
 def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") -> dict:
     rows = record["rows"]
     done = [r for r in rows if r["completed"]]
@@ -134,7 +123,7 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
                  + f" {len(done)}/{len(rows)} evaluated policies completed, {len(won)}/{len(rows)} succeeded.")
     lines += [
         "",
-        f"- Budget: {record['teacher_samples']} teacher-labelled samples ({_fmt(record.get('distill_wall_s'))} s "
+        f"- Budget: {record['teacher_samples']} teacher-labelled samples ({fmt_cell(record.get('distill_wall_s'))} s "
         f"distillation) + {last['ppo_samples']} PPO samples ({last['wall_s']:.0f} s, evaluations not counted): "
         f"{summary['wall_s']:.0f} s in all, against the paper's {PAPER_STEPS:.2e} PPO steps per clip.",
         f"- Start: the distilled student of `{Path(record['distilled_from']).name}` (row 0). PPO: the paper's "
@@ -147,13 +136,8 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
         f"jobs: wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "| " + " | ".join(COLUMNS) + " |",
-        "|" + "---|" * len(COLUMNS),
     ]
-    lines += ["| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
-    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=COLUMNS).to_csv(index=False))
+    write_rows_table(out_dir, name, lines, rows, COLUMNS)
     return summary
 
 

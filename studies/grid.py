@@ -302,3 +302,30 @@ def add_common_args(ap) -> None:
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
     ap.add_argument("--note", default=None, help="a line for the table's header (how the jobs were run)")
     ap.add_argument("--json", action="store_true")
+
+
+def fmt_cell(v) -> str:
+    """A table cell: '-' for missing, yes/no, 4 decimals below 1 (small values in e-notation), else 2."""
+    import math
+
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.2e}" if 0 < abs(v) < 1e-3 else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
+    return str(v)
+
+
+def write_rows_table(out_dir: Path, name: str, header: list[str], rows: list[dict], columns: list[str]) -> None:
+    """As :func:`write_table` for a list of row dicts, cells by :func:`fmt_cell` (the header
+    ends with its own blank line)."""
+    import pandas as pd
+
+    from roofopt.atomic import atomic_write_text
+
+    lines = [*header, "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(fmt_cell(r[c]) for c in columns) + " |" for r in rows]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
+    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=columns).to_csv(index=False))

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys
@@ -29,10 +28,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
 from grid import git_commit  # noqa: E402
+from grid import write_rows_table  # noqa: E402
 
-import pandas as pd  # noqa: E402
-
-from roofopt.atomic import atomic_write_text  # noqa: E402
 
 PAPER_STEPS = 2.95e9
 PAPER = {"A": "fails", "M": "fails", "B": "fails", "C": "misses E_work", "D": "succeeds"}
@@ -93,16 +90,6 @@ def rows_of(runs: Path, conditions, seeds, iterations: int) -> list[dict]:
     return rows
 
 
-def _fmt(v) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}"
-    return str(v)
-
-
 def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "paper_tables") -> dict:
     name = "nailgun_ablation_distilled_cpu"
     per = {c: [r for r in rows if r["condition"] == c] for c in conditions}
@@ -133,13 +120,8 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
         f"- Source: studies/nailgun_ablation_distilled.py; machine {platform.node()} ({os.cpu_count()} cores), "
         f"tabulated at commit {git_commit()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "",
-        "| " + " | ".join(COLUMNS) + " |",
-        "|" + "---|" * len(COLUMNS),
     ]
-    lines += ["| " + " | ".join(_fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
-    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=COLUMNS).to_csv(index=False))
+    write_rows_table(out_dir, name, lines, rows, COLUMNS)
     return {"conditions": summary, "missing": missing}
 
 
