@@ -37,7 +37,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
 from grid import fmt_cell, git_commit  # noqa: E402
-from grid import write_rows_table  # noqa: E402
+import grid  # noqa: E402
+
+import pandas as pd  # noqa: E402
 
 
 PAPER_STEPS = 2.95e9
@@ -115,9 +117,8 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "- `mse`, `validation_mse`: torque-weighted squared error of the actor's mean against the teacher's labels "
         "(action units), on the training envs' data and on held-out envs' data.",
-        "",
     ]
-    write_rows_table(out_dir, name, lines, rows, COLUMNS)
+    grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return summary
 
 

@@ -33,7 +33,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
 from grid import fmt_cell, git_commit  # noqa: E402
-from grid import write_rows_table  # noqa: E402
+import grid  # noqa: E402
+
+import pandas as pd  # noqa: E402
 
 
 from roofopt.atomic import atomic_write_text  # noqa: E402
@@ -135,9 +137,8 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
         f"- Source: studies/finetune_policy.py; machine {platform.node()} ({os.cpu_count()} cores, shared with other "
         f"jobs: wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-        "",
     ]
-    write_rows_table(out_dir, name, lines, rows, COLUMNS)
+    grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return summary
 
 

@@ -232,10 +232,11 @@ def fmt(v, digits: int = 3) -> str:
     return str(v)
 
 
-def write_table(out_dir: Path, stem: str, header: list[str], df) -> Path:
-    """``<stem>.md`` (header lines + the table) and ``<stem>.csv``, each written atomically."""
+def write_table(out_dir: Path, stem: str, header: list[str], df, cell=fmt) -> Path:
+    """``<stem>.md`` (header lines + the table, cells by ``cell``) and ``<stem>.csv``, each
+    written atomically."""
     lines = header + ["", "| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
-    lines += ["| " + " | ".join(fmt(r[c]) for c in df.columns) + " |" for _, r in df.iterrows()]
+    lines += ["| " + " | ".join(cell(r[c]) for c in df.columns) + " |" for _, r in df.iterrows()]
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / f"{stem}.md"
     for path, text in ((md, "\n".join(lines) + "\n"), (out_dir / f"{stem}.csv", df.to_csv(index=False))):
@@ -310,22 +311,9 @@ def fmt_cell(v) -> str:
 
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
-    if isinstance(v, bool):
+    if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
     if isinstance(v, float):
         return f"{v:.2e}" if 0 < abs(v) < 1e-3 else (f"{v:.4f}" if abs(v) < 1 else f"{v:.2f}")
     return str(v)
 
-
-def write_rows_table(out_dir: Path, name: str, header: list[str], rows: list[dict], columns: list[str]) -> None:
-    """As :func:`write_table` for a list of row dicts, cells by :func:`fmt_cell` (the header
-    ends with its own blank line)."""
-    import pandas as pd
-
-    from roofopt.atomic import atomic_write_text
-
-    lines = [*header, "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(fmt_cell(r[c]) for c in columns) + " |" for r in rows]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / f"{name}.md", "\n".join(lines) + "\n")
-    atomic_write_text(out_dir / f"{name}.csv", pd.DataFrame(rows, columns=columns).to_csv(index=False))

@@ -27,8 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
-from grid import git_commit  # noqa: E402
-from grid import write_rows_table  # noqa: E402
+from grid import fmt_cell, git_commit  # noqa: E402
+import grid  # noqa: E402
+
+import pandas as pd  # noqa: E402
 
 
 PAPER_STEPS = 2.95e9
@@ -119,9 +121,8 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
         ("- Not run: " + ", ".join(missing) + "." if missing else "- Every job asked for is here."),
         f"- Source: studies/nailgun_ablation_distilled.py; machine {platform.node()} ({os.cpu_count()} cores), "
         f"tabulated at commit {git_commit()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-        "",
     ]
-    write_rows_table(out_dir, name, lines, rows, COLUMNS)
+    grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return {"conditions": summary, "missing": missing}
 
 

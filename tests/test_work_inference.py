@@ -61,9 +61,8 @@ def test_continuous_work_phases_agree_with_the_annotation(clips, task):
     assert 0.08 < got.clearance_m < 0.2
 
 
-@pytest.mark.parametrize("task", ["nailgun", "pushing"])
-def test_the_same_phases_are_found_at_a_capture_rate_of_120_hz(clips, task):
-    motion, spec, ann = clips[task]
+def _inferred_at_120_hz(motion):
+    """The work phases inferred from the palms and pelvis resampled to a 120 Hz capture."""
     palm, pelvis_z, roof = _palms(motion), motion.root_pos[:, 2], roof_of(motion)
     t = np.arange(motion.num_frames) / motion.fps
     t_120 = np.arange(0.0, t[-1], 1.0 / 120.0)
@@ -71,7 +70,13 @@ def test_the_same_phases_are_found_at_a_capture_rate_of_120_hz(clips, task):
     def up(x):
         return np.stack([np.interp(t_120, t, x[:, k]) for k in range(x.shape[1])], axis=1)
 
-    got = infer_work_phases({s: up(p) for s, p in palm.items()}, np.interp(t_120, t, pelvis_z), 120.0, roof)
+    return infer_work_phases({s: up(p) for s, p in palm.items()}, np.interp(t_120, t, pelvis_z), 120.0, roof)
+
+
+@pytest.mark.parametrize("task", ["nailgun", "pushing"])
+def test_the_same_phases_are_found_at_a_capture_rate_of_120_hz(clips, task):
+    motion, spec, ann = clips[task]
+    got = _inferred_at_120_hz(motion)
     assert got.task_hands == spec.task_hands
     assert interval_iou_s(got.intervals_s, ann["work_phases_s"]) >= 0.9
 
@@ -103,14 +108,7 @@ def test_hammering_strikes_are_found_with_the_striking_hand(clips):
 
 def test_hammering_strikes_are_the_same_at_a_capture_rate_of_120_hz(clips):
     motion, _, ann = clips["hammering"]
-    palm, pelvis_z, roof = _palms(motion), motion.root_pos[:, 2], roof_of(motion)
-    t = np.arange(motion.num_frames) / motion.fps
-    t_120 = np.arange(0.0, t[-1], 1.0 / 120.0)
-
-    def up(x):
-        return np.stack([np.interp(t_120, t, x[:, k]) for k in range(x.shape[1])], axis=1)
-
-    got = infer_work_phases({s: up(p) for s, p in palm.items()}, np.interp(t_120, t, pelvis_z), 120.0, roof)
+    got = _inferred_at_120_hz(motion)
     at_30 = _inferred(motion)
     assert got.task_hands == ("right",) and len(got.intervals_s) == len(ann["work_phases_s"])
     # the speeds are differences over 1/30 s at either rate: the same edges
