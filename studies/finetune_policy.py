@@ -8,13 +8,15 @@ frame 0 every ``--every`` iterations with the metrics of ``roofopt.metrics``. Wr
 
 What keeps the cloned actor what it is while PPO moves it (measured on the SYNTHETIC nailgun
 C student, see the README): the observation statistics it was cloned with stay frozen, the
-critic learns alone for the first iterations, the std starts at the student's 0.05, and the
-actor's loss carries KL(pi || pi_student) with weight ``--anchor``. Without the anchor, PPO
-from the same student fell at frame 73 (lr 1e-3) or 174 (lr 1e-5) of 571.
+critic learns alone for the first iterations, and the actor's loss carries KL(pi || pi_student)
+with weight ``--anchor``. Without the anchor, PPO from the same student fell at frame 73
+(lr 1e-3) or 174 (lr 1e-5) of 571. PPO explores with action std ``--std`` 0.02, below the
+student's 0.05: at 0.05 the rollouts end near frame 200, before the work phase, and the
+deterministic policy fell in 6/11 evaluations of the seed 42 run; at 0.02 in 1/11.
 
 Usage: python studies/finetune_policy.py --from-run runs/distill_policy/distill_nailgun_C_seed42
-       [--condition D] [--iterations 200] [--every 20] [--anchor 1.0] [--lr 1e-3]
-       [--runs runs/finetune_policy] [--json]
+       [--condition D] [--iterations 200] [--every 20] [--anchor 1.0] [--lr 1e-3] [--std 0.02]
+       [--first-frame-share F] [--runs runs/finetune_policy] [--json]
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from roofopt.atomic import atomic_write_text  # noqa: E402
 PAPER_STEPS = 2.95e9
 DEFAULT_ANCHOR = 1.0     # KL weight toward the student
 DEFAULT_LR = 1e-3        # the paper's initial lr (then KL-adaptive)
+DEFAULT_STD = 0.02       # action std PPO explores with
 COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", "frames", "of_frames", "completed", "success",
            "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm"]
 
@@ -55,15 +58,17 @@ def finetune_settings(anchor: float, lr: float, std: float | None = None):
 
 
 def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: int, every: int, anchor: float,
-             lr: float, progress: bool = True, std: float | None = None) -> dict:
+             lr: float, progress: bool = True, std: float | None = None, env: dict | None = None) -> dict:
     """Train from ``distilled``'s student into ``out`` (resumable), evaluating every ``every``
-    iterations; returns the record (also ``out/finetune.json``)."""
+    iterations; returns the record (also ``out/finetune.json``). ``env``: env options laid over
+    the distillation run's (e.g. ``{"first_frame_share": 0.5}``)."""
     from roofopt_rl.learn import learning
     from roofopt_rl.learn.distill import evaluate_student
     from roofopt_rl.tasks.tracking.env import env_config_from_dict
     from roofopt_rl.tasks.tracking.reference import load_reference
 
     config = {**json.loads((distilled / "config.json").read_text()), "condition": condition}
+    config["env"] = {**config.get("env", {}), **(env or {})}
     student = learning.latest_checkpoint(distilled)
     if student is None or learning.read_state(student)["iterations"] != 0:
         raise ValueError(f"{distilled} holds no distilled student (an iteration-0 checkpoint)")
@@ -72,13 +77,13 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     distill_wall = float(learning.read_state(student)["wall_clock_s"])   # a run's wall-clock counts from distillation
     settings = finetune_settings(anchor, lr, std)
     refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
-    env_cfg = env_config_from_dict(config.get("env", {}), condition)
+    env_cfg = env_config_from_dict(config["env"], condition)
     # PPO resumes the student's run: its env count and rollout length
     budget = dataclasses.replace(learning.Budget(**learning.read_state(student)["budget"]), time_limit_s=None)
     record_file = out / "finetune.json"
     record = json.loads(record_file.read_text()) if record_file.exists() else {
         "distilled_from": str(distilled), "condition": condition, "seed": seed, "anchor": anchor,
-        "learning_rate": lr, "std": std, "settings": dataclasses.asdict(settings), "env": config.get("env", {}),
+        "learning_rate": lr, "std": std, "settings": dataclasses.asdict(settings), "env": config["env"],
         "teacher_samples": distill_report.get("teacher_samples"), "distill_wall_s": distill_report.get("wall_s"),
         "synthetic": bool(distill_report.get("synthetic")), "clip": distill_report["clips"][0], "rows": []}
     done = {r["iteration"] for r in record["rows"]}
@@ -152,7 +157,10 @@ def main(argv=None) -> int:
     ap.add_argument("--every", type=int, default=20, help="iterations between evaluations")
     ap.add_argument("--anchor", type=float, default=DEFAULT_ANCHOR, help="KL weight toward the student")
     ap.add_argument("--lr", type=float, default=DEFAULT_LR, help="initial learning rate (then KL-adaptive)")
-    ap.add_argument("--std", type=float, help="action std PPO explores with (default: the student's)")
+    ap.add_argument("--std", type=float, default=DEFAULT_STD, help="action std PPO explores with (0: the student's)")
+    ap.add_argument("--first-frame-share", type=float,
+                    help="share of PPO episodes started at frame 0 (default: the distillation's; the rest at "
+                         "random phases with reset noise)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
     ap.add_argument("--json", action="store_true")
@@ -164,7 +172,8 @@ def main(argv=None) -> int:
     seed = args.seed if args.seed is not None else int(json.loads((distilled / "distill.json").read_text())["seed"])
     name = f"finetune_{args.task}_{args.condition}_seed{seed}"
     record = finetune(distilled, args.condition, seed, Path(args.runs) / name, args.iterations, args.every,
-                      args.anchor, args.lr, progress=not args.json, std=args.std)
+                      args.anchor, args.lr, progress=not args.json, std=args.std or None,
+                      env=None if args.first_frame_share is None else {"first_frame_share": args.first_frame_share})
     summary = write_table(record, name, Path(args.out))
     if args.json:
         print(json.dumps(summary))

@@ -66,7 +66,7 @@ def run_job(runs: Path, condition: str, seed: int, iterations: int, every: int) 
                              str(runs / "distill_policy"), "--json"])
     record = finetune_policy.finetune(student, rewards_of(condition), seed, finetune_dir(runs, condition, seed),
                                       iterations, every, finetune_policy.DEFAULT_ANCHOR, finetune_policy.DEFAULT_LR,
-                                      progress=False)
+                                      progress=False, std=finetune_policy.DEFAULT_STD)
     finetune_policy.write_table(record, f"finetune_nailgun_{condition}_seed{seed}")
 
 
@@ -88,7 +88,8 @@ def rows_of(runs: Path, conditions, seeds, iterations: int) -> list[dict]:
                                                  "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "ppo_samples")},
                          "teacher_samples": record["teacher_samples"],
                          "wall_s": round((record.get("distill_wall_s") or 0.0) + last["wall_s"], 1),
-                         "iterations": last["iteration"], "synthetic": record["synthetic"]})
+                         "iterations": last["iteration"], "synthetic": record["synthetic"],
+                         "std": record.get("std")})
     return rows
 
 
@@ -101,6 +102,7 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
                if not any(r["condition"] == c and r["seed"] == s for r in rows)]
     missing += [f"{c} (every seed)" for c in "AMBCD" if c not in conditions]
     wall = [r["wall_s"] for r in rows]
+    stds = " / ".join(sorted({f"{r['std']:g}" if r.get("std") else "the student's" for r in rows})) or "-"
     lines = ["# Table 3 (nailgun ablation), distilled recipe at CPU budget", ""]
     first = ("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
              if rows and all(r["synthetic"] for r in rows) else "")
@@ -112,7 +114,8 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
         "- Each row: the executor distilled into the paper's actor on the row's reference "
         "(`studies/distill_policy.py`: cloning then DAgger, nominal model), then the paper's PPO with the row's "
         "rewards from that student (`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to "
-        "the student); the final PPO policy evaluated once from frame 0, deterministic, no hoist or assist. "
+        f"the student, exploring with action std {stds}); the final PPO policy evaluated once from frame 0, "
+        "deterministic, no hoist or assist. "
         "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0.",
         f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
         f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), against "

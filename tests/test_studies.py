@@ -5,6 +5,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -286,7 +287,7 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
               "condition": "C", "env": {"nthread": 1, "episode_s": 1.0}}
     settings = DistillSettings(num_envs=2, rounds=1, steps_per_round=12, updates_per_round=20, batch_size=16)
     distill(config, learning.SMOKE, 3, tmp_path / "student", settings)
-    args = ["--from-run", str(tmp_path / "student"), "--iterations", "2", "--every", "1",
+    args = ["--from-run", str(tmp_path / "student"), "--iterations", "2", "--every", "1", "--first-frame-share", "0.5",
             "--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--json"]
     assert finetune_policy.main(args) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -300,6 +301,12 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
     assert "SYNTHETIC" in md.splitlines()[2] and "KL weight 1" in md
     run = tmp_path / "runs" / "finetune_nailgun_D_seed3"
     assert (learning.latest_checkpoint(run) / learning.ANCHOR_FILE).exists()
+    record = json.loads((run / "finetune.json").read_text())
+    assert record["env"] == {"nthread": 1, "episode_s": 1.0, "first_frame_share": 0.5}   # laid over the student's
+    assert json.loads((run / "config.json").read_text())["env"]["first_frame_share"] == 0.5
+    model, _ = learning.load(run)
+    assert np.allclose(model.policy.log_std.exp().detach().numpy(), finetune_policy.DEFAULT_STD)   # not the student's
+    assert "action std 0.02." in md
     assert finetune_policy.main(args) == 0
     assert len(pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")) == 3
     with pytest.raises(SystemExit):
@@ -316,7 +323,8 @@ def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path)
                "frames": 570, "of_frames": 571, "completed": True, "success": e_work <= 3.0, "e_foot_cm": 0.07,
                "e_work_cm": e_work, "d_handmesh_cm": 12.0, "mpjpe_b_mm": 20.0}
         (d / "finetune.json").write_text(json.dumps({"condition": nad.rewards_of(cond), "teacher_samples": 1000,
-                                                     "distill_wall_s": 800.0, "synthetic": True, "rows": [row]}))
+                                                     "distill_wall_s": 800.0, "synthetic": True, "rows": [row],
+                                                     **({"std": 0.02} if seed == 42 else {})}))
 
     record("D", 42, 200, 2.4)
     record("D", 123, 200, 3.2)
@@ -330,5 +338,6 @@ def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path)
     md = (tmp_path / "nailgun_ablation_distilled_cpu.md").read_text()
     assert md.splitlines()[2].startswith("SYNTHETIC") and "D: 1/2 seeds complete with success" in md
     assert "Not run: C seed 42, C seed 123, A (every seed)" in md
+    assert "exploring with action std 0.02 / the student's)" in md
     assert list(pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv").columns) == nad.COLUMNS
     assert nad.variant_of("D") == "C" and nad.variant_of("B") == "B" and nad.rewards_of("A") == "C"
