@@ -47,42 +47,43 @@ def rewards_of(condition: str) -> str:
     return "D" if condition == "D" else "C"
 
 
-def distill_dir(runs: Path, condition: str, seed: int) -> Path:
-    return runs / "distill_policy" / f"distill_nailgun_{variant_of(condition)}_seed{seed}"
+def distill_dir(runs: Path, condition: str, seed: int, task: str = "nailgun") -> Path:
+    return runs / "distill_policy" / f"distill_{task}_{variant_of(condition)}_seed{seed}"
 
 
-def finetune_dir(runs: Path, condition: str, seed: int) -> Path:
-    return runs / "finetune_policy" / f"finetune_nailgun_{condition}_seed{seed}"
+def finetune_dir(runs: Path, condition: str, seed: int, task: str = "nailgun") -> Path:
+    return runs / "finetune_policy" / f"finetune_{task}_{condition}_seed{seed}"
 
 
-def run_job(runs: Path, condition: str, seed: int, iterations: int, every: int) -> None:
+def run_job(runs: Path, condition: str, seed: int, iterations: int, every: int, task: str = "nailgun") -> None:
+    """Distil (unless that run has kept a student) then fine-tune (resuming) one job."""
     import distill_policy
     import finetune_policy
 
-    student = distill_dir(runs, condition, seed)
+    student = distill_dir(runs, condition, seed, task)
     report = student / "distill.json"
     if not (report.exists() and json.loads(report.read_text()).get("checkpoint")):
-        distill_policy.main(["--variant", variant_of(condition), "--seed", str(seed), "--runs",
+        distill_policy.main(["--task", task, "--variant", variant_of(condition), "--seed", str(seed), "--runs",
                              str(runs / "distill_policy"), "--json"])
-    record = finetune_policy.finetune(student, rewards_of(condition), seed, finetune_dir(runs, condition, seed),
+    record = finetune_policy.finetune(student, rewards_of(condition), seed, finetune_dir(runs, condition, seed, task),
                                       iterations, every, finetune_policy.DEFAULT_ANCHOR, finetune_policy.DEFAULT_LR,
                                       progress=False, std=finetune_policy.DEFAULT_STD)
-    finetune_policy.write_table(record, f"finetune_nailgun_{condition}_seed{seed}")
+    finetune_policy.write_table(record, f"finetune_{task}_{condition}_seed{seed}")
 
 
-def rows_of(runs: Path, conditions, seeds, iterations: int) -> list[dict]:
+def rows_of(runs: Path, conditions, seeds, iterations: int, task: str = "nailgun") -> list[dict]:
     """One row per job whose PPO reached ``iterations``."""
     rows = []
     for condition in conditions:
         for seed in seeds:
-            f = finetune_dir(runs, condition, seed) / "finetune.json"
+            f = finetune_dir(runs, condition, seed, task) / "finetune.json"
             if not f.exists():
                 continue
             record = json.loads(f.read_text())
             last = record["rows"][-1]
             if last["iteration"] < iterations:
                 continue
-            rows.append({"condition": condition, "seed": seed, "reference": variant_of(condition),
+            rows.append({"task": task, "condition": condition, "seed": seed, "reference": variant_of(condition),
                          "rewards": record["condition"],
                          **{k: last[k] for k in ("completed", "success", "frames", "of_frames", "e_foot_cm",
                                                  "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "ppo_samples")},

@@ -235,7 +235,7 @@ def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
 
 BUDGETED = ("motion_coverage", "nailgun_ablation", "cross_task", "baselines", "nailgun_policy")
 UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials", "work_phases", "strike_edges", "mesh_scenes",
-              "distill_policy")
+              "distill_policy", "finetune_policy", "nailgun_ablation_distilled", "cross_task_distilled")
 
 
 @pytest.mark.parametrize("script", BUDGETED + UNBUDGETED)
@@ -313,22 +313,44 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
         finetune_policy.main(["--from-run", str(tmp_path / "runs")])
 
 
+def _finetune_record(runs: Path, cond: str, seed: int, last_it: int, e_work: float, task: str = "nailgun"):
+    """A finished fine-tuning job's record as finetune_policy writes it (its final row only)."""
+    import nailgun_ablation_distilled as nad
+
+    d = nad.finetune_dir(runs, cond, seed, task)
+    d.mkdir(parents=True)
+    row = {"iteration": last_it, "ppo_samples": 1536 * last_it, "wall_s": 300.0, "learning_rate": 1e-5,
+           "frames": 570, "of_frames": 571, "completed": True, "success": e_work <= 3.0, "e_foot_cm": 0.07,
+           "e_work_cm": e_work, "d_handmesh_cm": 12.0, "mpjpe_b_mm": 20.0}
+    (d / "finetune.json").write_text(json.dumps({"condition": nad.rewards_of(cond), "teacher_samples": 1000,
+                                                 "distill_wall_s": 800.0, "synthetic": True, "rows": [row],
+                                                 **({"std": 0.02} if seed == 42 else {})}))
+
+
+def test_distilled_cross_task_table_keeps_tasks_apart(tmp_path):
+    import cross_task_distilled as ctd
+
+    _finetune_record(tmp_path, "D", 42, 200, 0.8, "hammering")
+    _finetune_record(tmp_path, "C", 42, 200, 3.4, "hammering")
+    _finetune_record(tmp_path, "D", 42, 200, 2.0, "nailgun")         # another table's job
+    assert ctd.main(["--tasks", "hammering", "pushing", "--seeds", "42", "--runs", str(tmp_path),
+                     "--out", str(tmp_path), "--json"]) == 0
+    df = pd.read_csv(tmp_path / "cross_task_distilled_cpu.csv")
+    assert list(df.columns) == ctd.COLUMNS
+    assert sorted(zip(df["task"], df["condition"], df["success"])) == [("hammering", "C", False),
+                                                                        ("hammering", "D", True)]
+    md = (tmp_path / "cross_task_distilled_cpu.md").read_text()
+    assert md.splitlines()[2].startswith("SYNTHETIC") and "hammering D: 1/1 seeds complete with success" in md
+    assert "Not run: pushing D seed 42, pushing C seed 42." in md
+    assert "hammering D 3/3 (E_work 0.256 cm)" in md                  # the paper's, from paper_numbers.json
+
+
 def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path):
     import nailgun_ablation_distilled as nad
 
-    def record(cond, seed, last_it, e_work):
-        d = nad.finetune_dir(tmp_path, cond, seed)
-        d.mkdir(parents=True)
-        row = {"iteration": last_it, "ppo_samples": 1536 * last_it, "wall_s": 300.0, "learning_rate": 1e-5,
-               "frames": 570, "of_frames": 571, "completed": True, "success": e_work <= 3.0, "e_foot_cm": 0.07,
-               "e_work_cm": e_work, "d_handmesh_cm": 12.0, "mpjpe_b_mm": 20.0}
-        (d / "finetune.json").write_text(json.dumps({"condition": nad.rewards_of(cond), "teacher_samples": 1000,
-                                                     "distill_wall_s": 800.0, "synthetic": True, "rows": [row],
-                                                     **({"std": 0.02} if seed == 42 else {})}))
-
-    record("D", 42, 200, 2.4)
-    record("D", 123, 200, 3.2)
-    record("C", 42, 100, 2.0)        # unfinished at 200 iterations: not a row
+    _finetune_record(tmp_path, "D", 42, 200, 2.4)
+    _finetune_record(tmp_path, "D", 123, 200, 3.2)
+    _finetune_record(tmp_path, "C", 42, 100, 2.0)        # unfinished at 200 iterations: not a row
     rows = nad.rows_of(tmp_path, ["D", "C"], [42, 123], 200)
     assert [(r["condition"], r["seed"], r["success"]) for r in rows] == [("D", 42, True), ("D", 123, False)]
     assert rows[0]["wall_s"] == 1100.0 and rows[0]["reference"] == "C" and rows[0]["rewards"] == "D"
