@@ -6,7 +6,7 @@ exercised with a trained policy: export the run's actor to ONNX, start the sim b
 (DDS over loopback, hoisted like the physical tests) at each reference's first pose, and
 drive the hardware runner (roofopt_rl.deploy.runner.PolicyRunner, the default safety layer; the
 bridge in its own process, as the robot is its own computer)
-through the operator's sequence (interpolate to the default pose -> HOLD -> start the
+through the operator's sequence (interpolate to the start pose -> HOLD -> start the
 policy -> stop when the reference ends); one run log per trial; then the table by
 ``studies/physical_table.py`` from those logs. Its numbers are SIMULATED on SYNTHETIC
 references: a rehearsal of the protocol, never evidence for the paper's physical figures.
@@ -23,6 +23,7 @@ Usage: python studies/sim_trials.py --run RUN_DIR [--motions nailgun ...] [--tri
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -42,6 +43,9 @@ MOTIONS = {
     "hammering": (("task", "hammering"), 5),
     "bending": (("library", "stooping_17deg_rep1"), 5),
 }
+HOIST_MODES = ("on", "off", "until-start")
+HOIST_NOTE = {"on": "hoisted", "off": "free-standing",
+              "until-start": "hoisted until the policy starts, free-standing under the policy"}
 SETTLE_TICKS = 3          # state flowing before the operator asks for the default pose
 STOP_TICKS = 10           # HOLD after the policy is stopped, logged
 
@@ -53,26 +57,54 @@ def motion_clip(motion: str, runs: Path):
     return library_clip(name, runs) if kind == "library" else task_clip(name, runs)
 
 
-def serve_bridge(roof_spec: dict, pose: tuple, hoist: bool, seed: int, ready, stop) -> None:
-    """The sim bridge in its own process (as on the lab's machine the robot is its own
-    computer): hoisted at ``pose`` = (p_W, quat_W, joints), real time until ``stop`` is set."""
-    from roofopt.geometry import Roof
-    from roofopt_rl.deploy.sim_bridge import SimBridge
+def release_hoist_on(bridge, release, stop):
+    """Unhook ``bridge``'s hoist once ``release`` is set (unless ``stop`` is set first); the
+    waiting thread, started."""
+    import threading
 
-    bridge = SimBridge(Roof.from_spec(roof_spec), hoist=hoist, seed=seed)
+    def slacken():
+        release.wait()
+        if not stop.is_set():
+            bridge.core.set_hoist(False)
+
+    thread = threading.Thread(target=slacken, daemon=True)
+    thread.start()
+    return thread
+
+
+def serve_bridge(roof_spec: dict, pose: tuple, hoist: str, seed: int, ready, stop, release,
+                 collision: str = "full") -> None:
+    """The sim bridge in its own process (as on the lab's machine the robot is its own
+    computer), placed at ``pose`` = (p_W, quat_W, joints), real time until ``stop`` is set.
+    ``hoist``: "on" held by the hoist throughout, "off" free-standing, "until-start" held
+    until ``release`` is set (the operator slackens the rope as the policy starts).
+    ``collision``: the bridge's contact geometry, "full" (Unitree's meshes) or "training"."""
+    from roofopt.geometry import Roof
+    from roofopt_rl.deploy.sim_bridge import SimBridge, SimPhysics
+
+    bridge = SimBridge(Roof.from_spec(roof_spec), physics=SimPhysics(collision=collision), hoist=hoist != "off",
+                       seed=seed)
     bridge.set_base_pose(*pose)
+    if hoist == "until-start":
+        release_hoist_on(bridge, release, stop)
     bridge.start()
     ready.set()
     try:
         stop.wait()
     finally:
+        release.set()
         bridge.close()
 
 
-def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: bool = True) -> dict:
+def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: str = "on",
+              start: str = "reference", collision: str = "full") -> dict:
     """One trial on a fresh sim bridge (its own process); returns how it ended. The operator:
-    interpolate after SETTLE_TICKS, start the policy once HOLD is reached, stop it when the
-    reference ends."""
+    interpolate after SETTLE_TICKS (to the reference's first pose with ``start="reference"``,
+    where the tracking policy was trained to begin; to the robot's default pose with
+    ``"default"``), start the policy once HOLD is reached (releasing the hoist there with
+    ``hoist="until-start"``), stop it when the reference ends."""
+    if hoist not in HOIST_MODES:
+        raise ValueError(f"hoist must be one of {HOIST_MODES}, got {hoist!r}")
     import multiprocessing as mp
 
     from roofopt_rl.deploy.runlog import RunLogWriter
@@ -80,10 +112,15 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
     from roofopt_rl.deploy.safety import Mode, SafetyConfig
 
     safety = SafetyConfig.for_g1()
+    if start == "reference":
+        safety = dataclasses.replace(safety, default_q_rad=np.asarray(ref.joint_pos[0], float))
+    elif start != "default":
+        raise ValueError(f"start must be 'reference' or 'default', got {start!r}")
     ctx = mp.get_context("spawn")
-    ready, stop = ctx.Event(), ctx.Event()
+    ready, stop, release = ctx.Event(), ctx.Event(), ctx.Event()
     pose = (np.asarray(ref.root_pos[0]), np.asarray(ref.root_quat[0]), np.asarray(ref.joint_pos[0]))
-    bridge = ctx.Process(target=serve_bridge, args=(ref.roof_spec, pose, hoist, seed, ready, stop), daemon=True)
+    bridge = ctx.Process(target=serve_bridge, args=(ref.roof_spec, pose, hoist, seed, ready, stop, release, collision),
+                         daemon=True)
     bridge.start()
     if not ready.wait(60.0):
         bridge.terminate()
@@ -98,6 +135,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
             runner.operator("interpolate")
         elif mode is Mode.HOLD and not script["started"]:
             script["started"] = runner.operator("start")
+            if script["started"]:
+                release.set()
         elif mode is Mode.POLICY and runner.k >= ref.num_frames - 1:
             runner.operator("stop")
             script["stopped_at"], script["end"] = script["ticks"], "reference completed"
@@ -143,7 +182,14 @@ def main(argv=None) -> int:
     ap.add_argument("--run", required=True, help="a training run folder (paper actions: the runner refuses residual ones)")
     ap.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=list(MOTIONS))
     ap.add_argument("--trials", type=int, default=None, help="trials per motion (default: the paper's)")
-    ap.add_argument("--no-hoist", action="store_true", help="free-standing instead of hoisted")
+    ap.add_argument("--hoist", default="on", choices=HOIST_MODES,
+                    help="on: hoisted throughout (the paper's physical tests); off: free-standing from the "
+                         "start; until-start: hoisted through interpolation and HOLD, released as the policy starts")
+    ap.add_argument("--start", default="reference", choices=("reference", "default"),
+                    help="the pose the operator interpolates to before starting the policy: the reference's "
+                         "first frame (where the tracking policy begins in training) or the robot's default pose")
+    ap.add_argument("--collision", default="full", choices=("full", "training"),
+                    help="the bridge's contact geometry: Unitree's meshes with self-collision, or the training env's")
     ap.add_argument("--runs", default=str(grid.ROOT / "runs" / "studies"))
     ap.add_argument("--logs", default=None, help="where the run logs go (default <runs>/sim_trials)")
     ap.add_argument("--out", default=str(grid.ROOT / "paper_tables"))
@@ -167,13 +213,17 @@ def main(argv=None) -> int:
             path = logs / f"{motion}_trial{k}.log"
             path.unlink(missing_ok=True)
             meta = {"motion": motion, "reference": clip.name, "policy": str(args.run), "sim": True,
-                    "source": "sim_bridge", "synthetic_reference": True, "hoisted": not args.no_hoist, "trial": k}
+                    "source": "sim_bridge", "synthetic_reference": True, "hoisted": args.hoist == "on", "hoist": args.hoist,
+                    "start_pose": args.start, "collision": args.collision, "trial": k}
             trials.append({"motion": motion, "trial": k,
-                           **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=not args.no_hoist)})
+                           **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=args.hoist,
+                                        start=args.start, collision=args.collision)})
             paths.append(str(path))
         groups[motion] = paths
     notes = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
-             f"policy {args.run}, {'hoisted' if not args.no_hoist else 'free-standing'}; "
+             f"policy {args.run}, {HOIST_NOTE[args.hoist]}, interpolated to the "
+             f"{'reference first' if args.start == 'reference' else 'default'} pose before the policy starts, "
+             f"{args.collision} collision geometry on the bridge; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
              f"(`python studies/sim_trials.py --run {args.run}`).",
              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + ".",

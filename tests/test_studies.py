@@ -71,7 +71,8 @@ def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp
 
     run = ablation_d_run
     assert sim_trials.main(["--run", str(run), "--motions", "nailgun", "--trials", "1", "--runs", str(runs),
-                            "--logs", str(tmp_path / "logs"), "--out", str(tmp_path), "--json"]) == 0
+                            "--hoist", "until-start", "--logs", str(tmp_path / "logs"), "--out", str(tmp_path),
+                            "--json"]) == 0
     df = pd.read_csv(tmp_path / "physical_sim_bridge.csv")
     assert list(df["motion"]) == ["nailgun"] and df["sources"][0] == "sim"
     md = (tmp_path / "physical_sim_bridge.md").read_text()
@@ -81,13 +82,47 @@ def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp
     from roofopt_rl.deploy.safety import Mode
 
     meta, arrays = read_log(tmp_path / "logs" / "nailgun_trial0.log")
-    assert meta["source"] == "sim_bridge"
+    assert meta["source"] == "sim_bridge" and meta["hoist"] == "until-start" and not meta["hoisted"]
+    # the operator interpolated to the reference's first pose (where the policy starts in
+    # training), not to the default pose, which differs from it by over 0.5 rad
+    from roofopt.robot import constants
+    from roofopt_rl.tasks.tracking.reference import reference_from_entry
+
+    q0 = reference_from_entry(sim_trials.motion_clip("nailgun", runs).entry()).joint_pos[0]
+    hold = arrays["q_cmd"][arrays["state"] == int(Mode.HOLD)]
+    if len(hold):
+        assert np.abs(hold[-1] - q0).max() < 1e-3
+        assert np.abs(hold[-1] - constants.default_joint_pos(meta["joint_names"])).max() > 0.5
     ended = md.split("How each trial ended: nailgun 0:")[1].split("\n")[0]
     if (arrays["state"] == int(Mode.POLICY)).sum() == 0 and ("loop overrun" in ended or "stale state" in ended):
         pytest.skip(f"this machine did not keep real time: the trial ended in{ended}")
     assert (arrays["state"] == int(Mode.POLICY)).sum() > 0, ended
     with pytest.raises(SystemExit):
         sim_trials.main(["--run", str(run), "--trials", "0"])
+
+
+@pytest.mark.xdist_group("dds")
+def test_the_hoist_is_released_when_told_and_not_after_the_trial_stopped():
+    import threading
+
+    import sim_trials
+
+    from roofopt.geometry import Roof
+    from roofopt_rl.deploy.sim_bridge import SimBridge
+
+    roof = Roof.from_spec({"kind": "platform", "pitch_deg": 17.0})
+    for stop_first in (False, True):
+        bridge = SimBridge(roof, hoist=True)
+        release, stop = threading.Event(), threading.Event()
+        thread = sim_trials.release_hoist_on(bridge, release, stop)
+        thread.join(0.2)
+        assert thread.is_alive() and bridge.core.hoisted          # waits for the operator
+        if stop_first:
+            stop.set()
+        release.set()
+        thread.join(5.0)
+        assert bridge.core.hoisted is stop_first
+        bridge.close()
 
 
 def test_cross_task_smoke(runs, tmp_path):
