@@ -16,7 +16,7 @@ deterministic policy fell in 6/11 evaluations of the seed 42 run; at 0.02 in 1/1
 
 Usage: python studies/finetune_policy.py --from-run runs/distill_policy/distill_nailgun_C_seed42
        [--condition D] [--iterations 200] [--every 20] [--anchor 1.0] [--lr 1e-3] [--std 0.02]
-       [--first-frame-share F] [--runs runs/finetune_policy] [--json]
+       [--env JSON] [--runs runs/finetune_policy] [--json]
 """
 
 from __future__ import annotations
@@ -158,14 +158,16 @@ def main(argv=None) -> int:
     ap.add_argument("--anchor", type=float, default=DEFAULT_ANCHOR, help="KL weight toward the student")
     ap.add_argument("--lr", type=float, default=DEFAULT_LR, help="initial learning rate (then KL-adaptive)")
     ap.add_argument("--std", type=float, default=DEFAULT_STD, help="action std PPO explores with (0: the student's)")
-    ap.add_argument("--first-frame-share", type=float,
-                    help="share of PPO episodes started at frame 0 (default: the distillation's; the rest at "
-                         "random phases with reset noise)")
+    ap.add_argument("--env", type=json.loads, default=None,
+                    help="env options (JSON) laid over the distillation's, e.g. '{\"first_frame_share\": 0.5}' "
+                         "(half the PPO episodes at random phases with reset noise)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
+    if args.env is not None and not isinstance(args.env, dict):
+        ap.error(f"--env must be a JSON object of env options, got {args.env!r}")
     distilled = Path(args.from_run)
     if not (distilled / "distill.json").exists():
         ap.error(f"{distilled} has no distill.json")
@@ -173,7 +175,7 @@ def main(argv=None) -> int:
     name = f"finetune_{args.task}_{args.condition}_seed{seed}"
     record = finetune(distilled, args.condition, seed, Path(args.runs) / name, args.iterations, args.every,
                       args.anchor, args.lr, progress=not args.json, std=args.std or None,
-                      env=None if args.first_frame_share is None else {"first_frame_share": args.first_frame_share})
+                      env=args.env)
     summary = write_table(record, name, Path(args.out))
     if args.json:
         print(json.dumps(summary))

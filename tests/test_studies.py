@@ -322,7 +322,7 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
               "condition": "C", "env": {"nthread": 1, "episode_s": 1.0}}
     settings = DistillSettings(num_envs=2, rounds=1, steps_per_round=12, updates_per_round=20, batch_size=16)
     distill(config, learning.SMOKE, 3, tmp_path / "student", settings)
-    args = ["--from-run", str(tmp_path / "student"), "--iterations", "2", "--every", "1", "--first-frame-share", "0.5",
+    args = ["--from-run", str(tmp_path / "student"), "--iterations", "2", "--every", "1", "--env", '{"first_frame_share": 0.5}',
             "--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--json"]
     assert finetune_policy.main(args) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
