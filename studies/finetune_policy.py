@@ -105,7 +105,25 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
         res = learning.train(config, dataclasses.replace(budget, iterations=it, checkpoint_every=every), seed, out,
                              progress=False, settings=settings)
         evaluate(it, res.num_timesteps, res.wall_clock_s - distill_wall, res.learning_rate)
+    last = record["rows"][-1]["iteration"]
+    if (record.get("latency_check") or {}).get("iteration") != last:
+        model, vecnorm = learning.load(out)
+        ev = evaluate_student(model, vecnorm, refs, dataclasses.replace(env_cfg, evaluation_delay_steps=1))[0]
+        record["latency_check"] = {"iteration": last, "delay_steps": 1,
+                                   **{k: ev[k] for k in ("frames", "of_frames", "completed", "success")}}
+        atomic_write_text(record_file, json.dumps(record, indent=2))
     return record
+
+
+def latency_line(record: dict) -> str:
+    """The final policy's latency check (every action one policy step late), in words."""
+    lc = record.get("latency_check")
+    if not lc:
+        return "- Latency check: not run."
+    how = ("completed the clip" + (" with success" if lc["success"] else ", missing the success criterion")
+           if lc["completed"] else f"fell at frame {lc['frames']} of {lc['of_frames']}")
+    return (f"- Latency check: with every action applied one policy step (20 ms) late, the policy of iteration "
+            f"{lc['iteration']} {how} (deterministic, otherwise as above).")
 
 
 def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") -> dict:
@@ -117,7 +135,8 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
                "evaluations": len(rows), "completed_iterations": [r["iteration"] for r in done],
                "success_iterations": [r["iteration"] for r in won], "final": last,
                "teacher_samples": record["teacher_samples"], "ppo_samples": last["ppo_samples"],
-               "wall_s": round((record.get("distill_wall_s") or 0) + last["wall_s"], 1)}
+               "wall_s": round((record.get("distill_wall_s") or 0) + last["wall_s"], 1),
+               "latency_check": record.get("latency_check")}
     lines = [f"# PPO ({record['condition']} rewards) from the distilled student: {record['clip']}, "
              f"seed {record['seed']}", ""]
     lines.append(("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
@@ -138,6 +157,7 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
         f"for the first {record['settings']['critic_warmup_iterations']} iterations, actor anchored to the student "
         f"with KL weight {record['anchor']:g}, action std "
         + (f"{record['std']:g}." if record.get("std") else "the student's."),
+        latency_line(record),
         f"- Env options: {json.dumps(record['env'], sort_keys=True)}.",
         f"- Source: studies/finetune_policy.py; machine {platform.node()} ({os.cpu_count()} cores, shared with other "
         f"jobs: wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "

@@ -36,7 +36,7 @@ import pandas as pd  # noqa: E402
 PAPER_STEPS = 2.95e9
 PAPER = {"A": "fails", "M": "fails", "B": "fails", "C": "misses E_work", "D": "succeeds"}
 COLUMNS = ["condition", "seed", "reference", "rewards", "completed", "success", "frames", "of_frames", "e_foot_cm",
-           "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "teacher_samples", "ppo_samples", "wall_s"]
+           "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "teacher_samples", "ppo_samples", "wall_s"]
 
 
 def variant_of(condition: str) -> str:
@@ -90,7 +90,8 @@ def rows_of(runs: Path, conditions, seeds, iterations: int, task: str = "nailgun
                          "teacher_samples": record["teacher_samples"],
                          "wall_s": round((record.get("distill_wall_s") or 0.0) + last["wall_s"], 1),
                          "iterations": last["iteration"], "synthetic": record["synthetic"],
-                         "std": record.get("std")})
+                         "std": record.get("std"),
+                         "frames_20ms_late": (record.get("latency_check") or {}).get("frames")})
     return rows
 
 
@@ -117,7 +118,9 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
         "rewards from that student (`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to "
         f"the student, exploring with action std {stds}); the final PPO policy evaluated once from frame 0, "
         "deterministic, no hoist or assist. "
-        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0.",
+        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0. `frames_20ms_late`: frames the same policy "
+        "executed with every action applied one policy step (20 ms) late (a latency check; the clip has "
+        "`of_frames`).",
         f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
         f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), against "
         f"the paper's {PAPER_STEPS:.2e} PPO steps per policy." if rows else "- Budget: no job has finished.",

@@ -44,7 +44,7 @@ def group_logs(logs, overrides) -> dict[str, list[str]]:
 
 
 def write_table(groups: dict[str, list[str]], out: Path, stem: str | None = None,
-                notes: list[str] = ()) -> tuple[Path, "pd.DataFrame"]:
+                notes: list[str] = ()) -> tuple[Path, "pandas.DataFrame"]:
     """Table 6 of the logs grouped by motion: ``<stem>.md`` (``notes`` added as header lines
     above the table) and ``<stem>.csv``, written atomically; returns (md path, rows)."""
     import pandas as pd

@@ -59,6 +59,23 @@ def test_randomization_off_means_no_action_delay(reference):
     assert not off.core.delay.any()
 
 
+def test_evaluation_with_a_latency_check_applies_each_target_one_step_late(reference):
+    now = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True), seed=0)
+    late = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True, evaluation_delay_steps=1), seed=0)
+    a = np.full((2, 29), 0.3, np.float32)
+    for env in (now, late):
+        env.reset()
+        env.step(a)
+    assert np.all(late.core.delay == 1) and not now.core.delay.any()
+    first_target = now.core._last_ctrl.copy()
+    assert not np.allclose(first_target, late.core.info.default_joint_pos)
+    assert np.allclose(late.core._last_ctrl, late.core.info.default_joint_pos)   # still the reset's target
+    late.step(np.zeros((2, 29), np.float32))
+    assert np.allclose(late.core._last_ctrl, first_target)                      # the first action, 20 ms late
+    with pytest.raises(ValueError, match="evaluation_delay_steps"):
+        EnvConfig(evaluation_delay_steps=2)
+
+
 def test_step_rewards_terms_and_conditions(reference):
     env_c = TrackingVecEnv([reference], 3, EnvConfig(condition="C"), seed=0)
     env_d = TrackingVecEnv([reference], 3, EnvConfig(condition="D"), seed=0)

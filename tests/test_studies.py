@@ -342,6 +342,9 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
     model, _ = learning.load(run)
     assert np.allclose(model.policy.log_std.exp().detach().numpy(), finetune_policy.DEFAULT_STD)   # not the student's
     assert "action std 0.02." in md
+    lc = record["latency_check"]
+    assert lc["iteration"] == 2 and lc["delay_steps"] == 1 and 0 < lc["frames"] <= lc["of_frames"]
+    assert "- Latency check: with every action applied one policy step (20 ms) late, the policy of iteration 2" in md
     assert finetune_policy.main(args) == 0
     assert len(pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")) == 3
     with pytest.raises(SystemExit):
@@ -359,7 +362,10 @@ def _finetune_record(runs: Path, cond: str, seed: int, last_it: int, e_work: flo
            "e_work_cm": e_work, "d_handmesh_cm": 12.0, "mpjpe_b_mm": 20.0}
     (d / "finetune.json").write_text(json.dumps({"condition": nad.rewards_of(cond), "teacher_samples": 1000,
                                                  "distill_wall_s": 800.0, "synthetic": True, "rows": [row],
-                                                 **({"std": 0.02} if seed == 42 else {})}))
+                                                 **({"std": 0.02} if seed == 42 else {}),
+                                                 "latency_check": {"iteration": last_it, "delay_steps": 1, "frames": 160,
+                                                                   "of_frames": 571, "completed": False,
+                                                                   "success": False}}))
 
 
 def test_distilled_cross_task_table_keeps_tasks_apart(tmp_path):
@@ -396,5 +402,6 @@ def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path)
     assert md.splitlines()[2].startswith("SYNTHETIC") and "D: 1/2 seeds complete with success" in md
     assert "Not run: C seed 42, C seed 123, A (every seed)" in md
     assert "exploring with action std 0.02 / the student's)" in md
-    assert list(pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv").columns) == nad.COLUMNS
+    df = pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv")
+    assert list(df.columns) == nad.COLUMNS and list(df["frames_20ms_late"]) == [160, 160]
     assert nad.variant_of("D") == "C" and nad.variant_of("B") == "B" and nad.rewards_of("A") == "C"

@@ -74,6 +74,8 @@ class EnvConfig:
     first_frame_share: float = 0.0             # this share of training episodes starts as evaluation does:
                                                # frame 0, no reset noise (the rest at random phases)
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
+    evaluation_delay_steps: int = 0            # evaluation with this fixed action delay (0 or 1 policy step):
+                                               # a latency check of a policy trained without one
     rewards: reward_terms.RewardConfig | None = None   # None: the condition's terms, sum clipped at 0
     action_mode: str = "default"               # "default": target = default pose + scale a (the paper);
                                                # "reference_residual": target = reference joints + scale a
@@ -98,6 +100,8 @@ class EnvConfig:
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
         if not 0.0 <= self.first_frame_share <= 1.0:
             raise ValueError(f"first_frame_share must be in [0, 1], got {self.first_frame_share}")
+        if self.evaluation_delay_steps not in (0, 1):
+            raise ValueError(f"evaluation_delay_steps must be 0 or 1 (policy steps), got {self.evaluation_delay_steps}")
         if self.backend not in ("cpu", "warp"):
             raise ValueError(f"unknown backend {self.backend!r}: 'cpu' or 'warp'")
 
@@ -365,8 +369,9 @@ class TrackingCore:
             self.clip_id[i], self.frame[i], self.steps[i] = clip[k], f, 0
             self.action[i] = self.prev_action[i] = 0.0
             self.applied_target[i] = info.default_joint_pos
-            self.delay[i] = 0 if ev or not self.cfg.dr.enabled else self.rng.integers(
-                self.cfg.dr.action_delay_steps[0], self.cfg.dr.action_delay_steps[1] + 1)
+            self.delay[i] = (self.cfg.evaluation_delay_steps if ev else 0 if not self.cfg.dr.enabled
+                             else self.rng.integers(self.cfg.dr.action_delay_steps[0],
+                                                    self.cfg.dr.action_delay_steps[1] + 1))
             self.next_push[i] = np.inf if ev or not self.cfg.dr.enabled else self.rng.uniform(*self.cfg.dr.push_interval_s)
         body = self._kinematics(env_ids)
         if self.cfg.balance is not None:
