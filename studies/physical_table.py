@@ -15,12 +15,16 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import grid  # noqa: E402
 
 from roofopt.atomic import atomic_write_text  # noqa: E402
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def group_logs(logs, overrides) -> dict[str, list[str]]:
@@ -44,7 +48,7 @@ def group_logs(logs, overrides) -> dict[str, list[str]]:
 
 
 def write_table(groups: dict[str, list[str]], out: Path, stem: str | None = None,
-                notes: list[str] = ()) -> tuple[Path, "pandas.DataFrame"]:
+                notes: list[str] = ()) -> tuple[Path, "pd.DataFrame"]:
     """Table 6 of the logs grouped by motion: ``<stem>.md`` (``notes`` added as header lines
     above the table) and ``<stem>.csv``, written atomically; returns (md path, rows)."""
     import pandas as pd

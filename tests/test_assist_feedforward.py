@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_scale
-from roofopt_rl.tasks.tracking.env import EnvConfig, MultiRoofVecEnv, ResetNoise, TrackingCore, make_vec_env, split_envs
+from roofopt_rl.tasks.tracking.env import EnvConfig, MultiRoofVecEnv, TrackingCore, make_vec_env, split_envs
 from roofopt_rl.tasks.tracking.feedforward import feedforward_offsets
 from roofopt_rl.sim.randomization import RandomizationConfig
 
