@@ -74,7 +74,8 @@ def write_table(rows: list[dict], tasks, conditions, seeds, out_dir: Path = ROOT
         "(`studies/distill_policy.py --task T`), then the paper's PPO with the row's rewards from that student "
         f"(`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to the student, action std "
         f"{stds}); the final PPO policy evaluated once from frame 0, deterministic, no hoist or assist. "
-        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0. `frames_20ms_late`: frames the same policy "
+        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 (cells rounded to 3 significant digits; the CSV has "
+        "full precision). `frames_20ms_late`: frames the same policy "
         "executed with every action applied one policy step (20 ms) late.",
         (f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
          f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), "

@@ -118,7 +118,8 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
         "rewards from that student (`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to "
         f"the student, exploring with action std {stds}); the final PPO policy evaluated once from frame 0, "
         "deterministic, no hoist or assist. "
-        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0. `frames_20ms_late`: frames the same policy "
+        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 (cells rounded to 3 significant digits; the CSV has "
+        "full precision). `frames_20ms_late`: frames the same policy "
         "executed with every action applied one policy step (20 ms) late (a latency check; the clip has "
         "`of_frames`).",
         f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
