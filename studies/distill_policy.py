@@ -77,7 +77,8 @@ def rows_of(report: dict) -> list[dict]:
     return out
 
 
-def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path = ROOT / "paper_tables") -> dict:
+def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path = ROOT / "paper_tables",
+                variant: str = "C") -> dict:
     rows = rows_of(report)
     done = [r for r in rows if r["completed"]]
     won = [r for r in rows if r["success"]]
@@ -91,7 +92,8 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
                "first_completion": ({"round": first_done["round"], "samples": first_done["dataset"],
                                      "wall_s": first_done["wall_s"]} if first_done else None),
                "wall_s": report.get("wall_s", rows[-1]["wall_s"] if rows else 0), "teacher": teacher}
-    lines = [f"# Distilling the executor into the paper's actor: {summary['clip']} (condition C), seed {summary['seed']}", ""]
+    lines = [f"# Distilling the executor into the paper's actor: {summary['clip']} (reference {variant}, "
+             f"tracking rewards), seed {summary['seed']}", ""]
     lines.append(("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
                   if summary["synthetic"] else "") +
                  f"{len(done)}/{len(rows)} rounds' students completed the clip from frame 0 (deterministic, nominal "
@@ -147,7 +149,7 @@ def main(argv=None) -> int:
         source = f"studies/distill_policy.py at commit {git_commit()}"   # the code that ran, not the tabulating one
         report = distill(config, "cpu", args.seed, runs / name, settings, progress=not args.json)
         env = config["env"]
-    summary = write_table(report, env, name, source)
+    summary = write_table(report, env, name, source, variant=args.variant)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -297,8 +297,10 @@ def test_distillation_table_counts_rounds_and_says_when_none_completed(tmp_path)
               "rounds": [rnd, {**rnd, "round": 1, "beta": 0.5, "dataset": 2000, "wall_s": 120.0,
                                 "student_evaluation": [{**ev, "completed": True, "frames": 500, "e_work_cm": 3.5}]}],
               "selected_round": 1}
-    s = distill_policy.write_table(report, {"first_frame_share": 1.0}, "t", "test", tmp_path)
+    s = distill_policy.write_table(report, {"first_frame_share": 1.0}, "t", "test", tmp_path, variant="A")
     assert s["completed_rounds"] == [1] and s["success_rounds"] == []
+    assert (tmp_path / "t.md").read_text().startswith("# Distilling the executor into the paper's actor: c "
+                                                       "(reference A, tracking rewards), seed 1")
     assert s["first_completion"] == {"round": 1, "samples": 2000, "wall_s": 120.0}
     text = (tmp_path / "t.md").read_text()
     assert text.splitlines()[2].startswith("SYNTHETIC") and "1/2 rounds' students completed" in text
