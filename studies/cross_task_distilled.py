@@ -92,15 +92,7 @@ def write_table(rows: list[dict], tasks, conditions, seeds, out_dir: Path = ROOT
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="+", default=list(PAPER_TASK), choices=list(PAPER_TASK))
-    ap.add_argument("--conditions", nargs="+", default=["D", "C"], choices=["C", "D"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[42, 123, 456])
-    ap.add_argument("--run", action="store_true", help="run the jobs that have not finished first")
-    ap.add_argument("--iterations", type=int, default=200, help="PPO iterations per job")
-    ap.add_argument("--every", type=int, default=20, help="PPO iterations between evaluations")
-    ap.add_argument("--runs", default=str(ROOT / "runs"))
-    ap.add_argument("--out", default=str(ROOT / "paper_tables"))
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+    args = nad.job_arguments(ap, "CD").parse_args(argv)
     runs = Path(args.runs)
     if args.run:
         for task in args.tasks:

@@ -134,9 +134,9 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
     return {"conditions": summary, "missing": missing}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--conditions", nargs="+", default=["D", "C"], choices=list("AMBCD"))
+def job_arguments(ap: argparse.ArgumentParser, conditions) -> argparse.ArgumentParser:
+    """The options every distilled-table study takes (its jobs, where they run, the table)."""
+    ap.add_argument("--conditions", nargs="+", default=["D", "C"], choices=list(conditions))
     ap.add_argument("--seeds", nargs="+", type=int, default=[42, 123, 456])
     ap.add_argument("--run", action="store_true", help="run the jobs that have not finished first")
     ap.add_argument("--iterations", type=int, default=200, help="PPO iterations per job")
@@ -144,7 +144,12 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(ROOT / "runs"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    args = job_arguments(ap, "AMBCD").parse_args(argv)
     runs = Path(args.runs)
     if args.run:
         for condition in args.conditions:
