@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "studies"))
 
-from grid import fmt_cell, git_commit  # noqa: E402
+from grid import fmt_cell  # noqa: E402
 import grid  # noqa: E402
 import nailgun_ablation_distilled as nad  # noqa: E402
 
@@ -52,39 +49,22 @@ def paper_line() -> str:
 
 
 def write_table(rows: list[dict], tasks, conditions, seeds, out_dir: Path = ROOT / "paper_tables") -> dict:
-    summary = {}
-    for t in tasks:
-        for c in conditions:
-            per = [r for r in rows if r["task"] == t and r["condition"] == c]
-            summary[f"{t} {c}"] = {"jobs": len(per), "completed": sum(r["completed"] for r in per),
-                                   "success": sum(r["success"] for r in per)}
+    summary = {f"{t} {c}": nad.tally([r for r in rows if r["task"] == t and r["condition"] == c])
+               for t in tasks for c in conditions}
     missing = [f"{t} {c} seed {s}" for t in tasks for c in conditions for s in seeds
                if not any(r["task"] == t and r["condition"] == c and r["seed"] == s for r in rows)]
-    lines = ["# Table 4 (cross-task C vs D), distilled recipe at CPU budget", ""]
-    first = ("SYNTHETIC demonstrations (seeded generator): measured by this toolkit, not the paper's numbers. "
-             if rows and all(r["synthetic"] for r in rows) else "")
-    first += "; ".join(f"{k}: {v['success']}/{v['jobs']} seeds complete with success ({v['completed']}/{v['jobs']} "
-                       "complete)" for k, v in summary.items() if v["jobs"])
-    lines.append((first or "No job has finished.") + ".")
-    wall = [r["wall_s"] for r in rows]
-    stds = " / ".join(sorted({f"{r['std']:g}" if r.get("std") else "the student's" for r in rows})) or "-"
-    lines += [
-        "",
-        "- Each row: the executor distilled into the paper's actor on the task's C reference "
-        "(`studies/distill_policy.py --task T`), then the paper's PPO with the row's rewards from that student "
-        f"(`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to the student, action std "
-        f"{stds}); the final PPO policy evaluated once from frame 0, deterministic, no hoist or assist. "
-        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 (cells rounded to 3 significant digits; the CSV has "
-        "full precision). `frames_20ms_late`: frames the same policy "
-        "executed with every action applied one policy step (20 ms) late.",
-        (f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
-         f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), "
-         f"against the paper's {nad.PAPER_STEPS:.2e} PPO steps per policy.") if rows else "- Budget: no job has finished.",
-        paper_line(),
-        ("- Not run: " + ", ".join(missing) + "." if missing else "- Every job asked for is here."),
-        f"- Source: studies/cross_task_distilled.py; machine {platform.node()} ({os.cpu_count()} cores), "
-        f"tabulated at commit {git_commit()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-    ]
+    first = nad.synthetic_prefix(rows) + "; ".join(nad.tally_text(k, v) for k, v in summary.items() if v["jobs"])
+    lines = ["# Table 4 (cross-task C vs D), distilled recipe at CPU budget", "", (first or "No job has finished.") + ".",
+             "",
+             "- Each row: the executor distilled into the paper's actor on the task's C reference "
+             "(`studies/distill_policy.py --task T`), then the paper's PPO with the row's rewards from that student "
+             "(`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to the student, action std "
+             f"{nad.stds_text(rows)}); the final PPO policy evaluated once from frame 0, deterministic, no hoist or "
+             "assist. " + nad.CRITERION_NOTE,
+             nad.budget_line(rows),
+             paper_line(),
+             nad.missing_line(missing),
+             nad.source_line("studies/cross_task_distilled.py")]
     grid.write_table(out_dir, NAME, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return {"jobs": summary, "missing": missing}
 

@@ -95,41 +95,66 @@ def rows_of(runs: Path, conditions, seeds, iterations: int, task: str = "nailgun
     return rows
 
 
+def tally(rows: list[dict]) -> dict:
+    return {"jobs": len(rows), "completed": sum(r["completed"] for r in rows), "success": sum(r["success"] for r in rows)}
+
+
+def tally_text(name: str, t: dict) -> str:
+    return f"{name}: {t['success']}/{t['jobs']} seeds complete with success ({t['completed']}/{t['jobs']} complete)"
+
+
+def synthetic_prefix(rows: list[dict]) -> str:
+    return ("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
+            if rows and all(r["synthetic"] for r in rows) else "")
+
+
+def stds_text(rows: list[dict]) -> str:
+    """The action stds the rows' PPO explored with."""
+    return " / ".join(sorted({f"{r['std']:g}" if r.get("std") else "the student's" for r in rows})) or "-"
+
+
+# the success criterion and the latency column, as every distilled table states them
+CRITERION_NOTE = ("Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 (cells rounded to 3 significant digits; "
+                  "the CSV has full precision). `frames_20ms_late`: frames the same policy executed with every action "
+                  "applied one policy step (20 ms) late (a latency check; the clip has `of_frames`).")
+
+
+def budget_line(rows: list[dict]) -> str:
+    if not rows:
+        return "- Budget: no job has finished."
+    wall = [r["wall_s"] for r in rows]
+    return (f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
+            f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), "
+            f"against the paper's {PAPER_STEPS:.2e} PPO steps per policy.")
+
+
+def source_line(script: str) -> str:
+    return (f"- Source: {script}; machine {platform.node()} ({os.cpu_count()} cores), tabulated at commit "
+            f"{git_commit()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.")
+
+
+def missing_line(missing: list[str]) -> str:
+    return "- Not run: " + ", ".join(missing) + "." if missing else "- Every job asked for is here."
+
+
 def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "paper_tables") -> dict:
     name = "nailgun_ablation_distilled_cpu"
-    per = {c: [r for r in rows if r["condition"] == c] for c in conditions}
-    summary = {c: {"jobs": len(per[c]), "completed": sum(r["completed"] for r in per[c]),
-                   "success": sum(r["success"] for r in per[c])} for c in conditions}
+    summary = {c: tally([r for r in rows if r["condition"] == c]) for c in conditions}
     missing = [f"{c} seed {s}" for c in conditions for s in seeds
                if not any(r["condition"] == c and r["seed"] == s for r in rows)]
     missing += [f"{c} (every seed)" for c in "AMBCD" if c not in conditions]
-    wall = [r["wall_s"] for r in rows]
-    stds = " / ".join(sorted({f"{r['std']:g}" if r.get("std") else "the student's" for r in rows})) or "-"
-    lines = ["# Table 3 (nailgun ablation), distilled recipe at CPU budget", ""]
-    first = ("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
-             if rows and all(r["synthetic"] for r in rows) else "")
-    first += "; ".join(f"{c}: {summary[c]['success']}/{summary[c]['jobs']} seeds complete with success "
-                       f"({summary[c]['completed']}/{summary[c]['jobs']} complete)" for c in conditions if per[c])
-    lines.append((first or "No job has finished.") + ".")
-    lines += [
-        "",
-        "- Each row: the executor distilled into the paper's actor on the row's reference "
-        "(`studies/distill_policy.py`: cloning then DAgger, nominal model), then the paper's PPO with the row's "
-        "rewards from that student (`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor to "
-        f"the student, exploring with action std {stds}); the final PPO policy evaluated once from frame 0, "
-        "deterministic, no hoist or assist. "
-        "Success: E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0 (cells rounded to 3 significant digits; the CSV has "
-        "full precision). `frames_20ms_late`: frames the same policy "
-        "executed with every action applied one policy step (20 ms) late (a latency check; the clip has "
-        "`of_frames`).",
-        f"- Budget per job: teacher-labelled samples + PPO samples as in the columns, wall-clock {min(wall):.0f}-"
-        f"{max(wall):.0f} s per job (distillation included; 2 shared cores, so not comparable across runs), against "
-        f"the paper's {PAPER_STEPS:.2e} PPO steps per policy." if rows else "- Budget: no job has finished.",
-        "- Paper (Table 3, real data): " + ", ".join(f"{c} {PAPER[c]}" for c in "AMBCD") + ".",
-        ("- Not run: " + ", ".join(missing) + "." if missing else "- Every job asked for is here."),
-        f"- Source: studies/nailgun_ablation_distilled.py; machine {platform.node()} ({os.cpu_count()} cores), "
-        f"tabulated at commit {git_commit()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-    ]
+    first = synthetic_prefix(rows) + "; ".join(tally_text(c, t) for c, t in summary.items() if t["jobs"])
+    lines = ["# Table 3 (nailgun ablation), distilled recipe at CPU budget", "", (first or "No job has finished.") + ".",
+             "",
+             "- Each row: the executor distilled into the paper's actor on the row's reference "
+             "(`studies/distill_policy.py`: cloning then DAgger, nominal model), then the paper's PPO with the row's "
+             "rewards from that student (`studies/finetune_policy.py`: normalizer frozen, critic warm-up, KL anchor "
+             f"to the student, exploring with action std {stds_text(rows)}); the final PPO policy evaluated once from "
+             "frame 0, deterministic, no hoist or assist. " + CRITERION_NOTE,
+             budget_line(rows),
+             "- Paper (Table 3, real data): " + ", ".join(f"{c} {PAPER[c]}" for c in "AMBCD") + ".",
+             missing_line(missing),
+             source_line("studies/nailgun_ablation_distilled.py")]
     grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return {"conditions": summary, "missing": missing}
 

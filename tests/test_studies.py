@@ -89,14 +89,13 @@ def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp
     from roofopt_rl.tasks.tracking.reference import reference_from_entry
 
     q0 = reference_from_entry(sim_trials.motion_clip("nailgun", runs).entry()).joint_pos[0]
-    hold = arrays["q_cmd"][arrays["state"] == int(Mode.HOLD)]
-    if len(hold):
-        assert np.abs(hold[-1] - q0).max() < 1e-3
-        assert np.abs(hold[-1] - constants.default_joint_pos(meta["joint_names"])).max() > 0.5
     ended = md.split("How each trial ended: nailgun 0:")[1].split("\n")[0]
     if (arrays["state"] == int(Mode.POLICY)).sum() == 0 and ("loop overrun" in ended or "stale state" in ended):
         pytest.skip(f"this machine did not keep real time: the trial ended in{ended}")
     assert (arrays["state"] == int(Mode.POLICY)).sum() > 0, ended
+    hold = arrays["q_cmd"][arrays["state"] == int(Mode.HOLD)]        # HOLD comes before POLICY
+    assert np.abs(hold[-1] - q0).max() < 1e-3
+    assert np.abs(hold[-1] - constants.default_joint_pos(meta["joint_names"])).max() > 0.5
     with pytest.raises(SystemExit):
         sim_trials.main(["--run", str(run), "--trials", "0"])
 
