@@ -95,3 +95,30 @@ def test_observation_layout_follows_the_contract():
     assert EnvConfig().height_scan_shape == contract.HEIGHT_SCAN_SHAPE
     cfg = obs_terms.ObservationConfig()
     assert (cfg.horizon, cfg.history) == (contract.HORIZON_FRAMES, contract.HISTORY_FRAMES)
+
+
+def test_an_unlocalized_actor_reads_what_the_robot_reads_wherever_the_pelvis_is(reference):
+    """``localization=False``: the env's anchor command is the deployed one (pelvis taken to be
+    at the reference's) for a robot 0.3 m off the reference, where the measured one is not."""
+    unloc = EnvConfig(evaluation=True, obs=obs_terms.ObservationConfig(localization=False))
+    cores = {loc: TrackingVecEnv([reference], 1, cfg, seed=0).core
+             for loc, cfg in ((True, EnvConfig(evaluation=True)), (False, unloc))}
+    layout = obs_terms.observation_layout(cores[False].obs_cfg, S=contract.HEIGHT_SCAN_POINTS)
+    s = layout["anchor_pos_cmd"]
+    b = cores[False].reset(np.arange(1))
+    b = cores[False].step(np.full((1, 29), 0.3))[0]
+    k = int(cores[False].frame[0])
+    shift = np.array([0.3, -0.2, 0.05])
+    off = dataclasses.replace(b, root_pos_w=b.root_pos_w + shift, body_pos_w=b.body_pos_w + shift)
+    at_ref = _at_reference_position(b, reference, k)
+    measured = {name: cores[True].observe(x, noise=False)[0][0, s] for name, x in (("off", off), ("at_ref", at_ref))}
+    unlocalized = {name: cores[False].observe(x, noise=False)[0][0, s] for name, x in (("off", off), ("at_ref", at_ref))}
+    np.testing.assert_allclose(unlocalized["off"], measured["at_ref"], atol=1e-5)
+    np.testing.assert_allclose(unlocalized["at_ref"], measured["at_ref"], atol=1e-5)
+    assert np.linalg.norm(measured["off"] - measured["at_ref"]) > 0.3      # the measured command sees the offset
+    assert layout.actor_terms == contract.ACTOR_TERMS                      # same layout, same deployed contract
+
+
+def test_localization_must_be_a_bool():
+    with pytest.raises(ValueError, match="localization"):
+        obs_terms.ObservationConfig(localization="no")

@@ -23,6 +23,7 @@ TRACKED_LINKS = (
     "right_shoulder_roll_link", "right_elbow_link", "right_wrist_yaw_link",
 )
 ANCHOR = TRACKED_LINKS.index("torso_link")
+PELVIS = TRACKED_LINKS.index("pelvis")
 END_EFFECTORS = tuple(TRACKED_LINKS.index(n) for n in (
     "left_ankle_roll_link", "right_ankle_roll_link", "left_wrist_yaw_link", "right_wrist_yaw_link"))
 

@@ -11,7 +11,9 @@ K = 10 horizon frames, history 3, J = 29 joints, L = 14 tracked links (see
 actor (the paper's o_t, plus what "Humanoid Learning in Simulation" adds)
   ref_joint_pos_horizon  K*J   reference joint positions at t + 0.1 k s, k = 1..K (c_ref)
   ref_joint_vel_horizon  K*J   reference joint velocities, same frames (c_ref)
-  anchor_pos_cmd         3     reference anchor position in the robot anchor frame
+  anchor_pos_cmd         3     reference anchor position in the robot anchor frame (with
+                               ``localization`` off, the robot's pelvis is put at the reference's
+                               first, as on the robot, which does not measure its position)
   anchor_ori_cmd         6     reference anchor orientation in the robot anchor frame (6-D)
   ref_body_ori_b         L*6   reference link orientations in the robot base (pelvis) frame
   projected_gravity      3     gravity direction in the base frame
@@ -54,7 +56,7 @@ import numpy as np
 from roofopt.robot import contract
 from roofopt.spatial import projected_gravity, quat_apply_inverse, quat_conj, quat_mul, quat_to_6d
 
-from roofopt_rl.tasks.tracking.batch import ANCHOR, StepBatch
+from roofopt_rl.tasks.tracking.batch import ANCHOR, PELVIS, StepBatch
 
 PROPRIO_TERMS = ("projected_gravity", "base_ang_vel", "joint_pos_rel", "joint_vel", "last_action")
 N_TASK = 13
@@ -135,6 +137,16 @@ def ref_joint_vel_horizon(b: StepBatch, inp: ObsInputs) -> np.ndarray:
 def anchor_pos_cmd(b: StepBatch, inp: ObsInputs) -> np.ndarray:
     p_a, q_a = _anchor(b)
     return quat_apply_inverse(q_a, b.ref_body_pos_w[:, ANCHOR] - p_a)
+
+
+def anchor_pos_cmd_unlocalized(b: StepBatch, inp: ObsInputs) -> np.ndarray:
+    """``anchor_pos_cmd`` of a robot without localization, whose pelvis is taken to be at the
+    reference's (as :class:`roofopt_rl.deploy.observation.DeployObservation` builds it): the
+    torso's offset from the pelvis against the reference's, so it reflects the joint
+    configuration and orientation only."""
+    p_a, q_a = _anchor(b)
+    ref_offset = b.ref_body_pos_w[:, ANCHOR] - b.ref_body_pos_w[:, PELVIS]
+    return quat_apply_inverse(q_a, ref_offset - (p_a - b.body_pos_w[:, PELVIS]))
 
 
 def anchor_ori_cmd(b: StepBatch, inp: ObsInputs) -> np.ndarray:
@@ -252,12 +264,22 @@ class ObservationConfig:
     gap_clip: tuple[float, float] = (-0.5, 1.0)     # m; hand/knee gaps far from the roof saturate
     height_scan_clip: tuple[float, float] = (-1.0, 1.0)  # m; NaN (no terrain) reads as the low end
     noise_scale: float = 1.0          # multiplies every actor term's noise half-width (0: clean inputs)
+    localization: bool = True         # False: the actor's pelvis position is the reference's, as on the
+                                      # robot, which measures none (anchor_pos_cmd_unlocalized)
     actor_terms: tuple[ObsTerm, ...] = ACTOR_TERMS     # the deployed policy's input, in order
     critic_terms: tuple[ObsTerm, ...] = CRITIC_TERMS   # appended after the actor's
 
+    def __post_init__(self):
+        if not isinstance(self.localization, bool):
+            raise ValueError(f"localization must be true or false, got {self.localization!r}")
+
     def terms(self) -> tuple[tuple[ObsTerm, ...], tuple[ObsTerm, ...]]:
         """(actor, critic-only) terms; the depth image ends the actor part when it is on."""
-        actor = self.actor_terms + ((DEPTH_TERM,) if self.include_depth else ())
+        actor = self.actor_terms
+        if not self.localization:
+            actor = tuple(replace(t, func=anchor_pos_cmd_unlocalized) if t.func is anchor_pos_cmd else t
+                          for t in actor)
+        actor = actor + ((DEPTH_TERM,) if self.include_depth else ())
         return actor, self.critic_terms
 
     def with_noise(self, **half_widths: float) -> "ObservationConfig":
