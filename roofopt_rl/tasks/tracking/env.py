@@ -128,6 +128,16 @@ def _dataclass_from_dict(kind, values: dict, where: str):
     return kind(**out)
 
 
+def merge_env_options(base: dict, over: dict | None) -> dict:
+    """The env options ``over`` laid over ``base`` (both in :func:`env_config_from_dict`'s dict
+    form): a nested option given as a dict in both is merged field by field, so
+    ``{"obs": {"localization": False}}`` keeps the base's other ``obs`` fields."""
+    out = dict(base)
+    for k, v in (over or {}).items():
+        out[k] = {**out[k], **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def env_config_from_dict(values: dict, condition: str | None = None) -> EnvConfig:
     """An :class:`EnvConfig` from the dict form a run's config.json, a recipe or the CLI carries:
     nested options as dicts of their dataclass's fields (``{"balance": {}}``: the balance layer
