@@ -78,6 +78,14 @@ def task_clip(task: str, runs: Path, variant: str = "C") -> Clip:
     return _refined(log, Path(runs) / "references", variant)
 
 
+def clip_named(name: str, runs: Path, variant: str = "C") -> Clip:
+    """A task clip by its task's name (``"nailgun"``) or a library clip by its own
+    (``"uphill_17deg_rep1"``)."""
+    from roofopt.synthetic import TASKS
+
+    return task_clip(name, runs, variant) if name in TASKS else library_clip(name, runs, variant)
+
+
 def unmet_requests(clip: Clip) -> dict[str, int]:
     """{request: frames} the refinement left unmet in this clip's reference (empty: none)."""
     from roofopt.motion import RobotMotion

@@ -15,8 +15,9 @@ Motions (the paper's four, mapped to the synthetic clips): uphill walking -> the
 uphill clip at 17 deg, nailgun / hammering -> the task clips, bending -> the library
 stooping clip at 17 deg; all refined (C).
 
-Usage: python studies/sim_trials.py --run RUN_DIR [--motions nailgun ...] [--trials N]
-       [--out paper_tables] [--json]
+Usage: python studies/sim_trials.py --run RUN_DIR | MOTION=RUN_DIR ... [--motions nailgun ...] [--trials N]
+       [--hoist on|off|until-start] [--start reference|default] [--collision full|training]
+       [--clock real|lockstep] [--out paper_tables] [--json]
 (the paper's trial counts by default: uphill 1, the others 5.)
 """
 
@@ -96,19 +97,88 @@ def serve_bridge(roof_spec: dict, pose: tuple, hoist: str, seed: int, ready, sto
         bridge.close()
 
 
+class _LockstepBridge:
+    """The sim bridge's core stepped by the runner's own clock (:class:`LockstepIO`), in this
+    process: the same robot, physics and hoist as :func:`serve_bridge`'s, with no DDS and no
+    wall clock, so a loaded machine cannot make the policy late."""
+
+    def __init__(self, roof_spec: dict, pose: tuple, hoist: str, seed: int, collision: str):
+        from roofopt.geometry import Roof
+        from roofopt_rl.deploy.sim_bridge import BridgeCore, LockstepIO, SimPhysics
+
+        self.core = BridgeCore(Roof.from_spec(roof_spec), physics=SimPhysics(collision=collision),
+                               hoist=hoist != "off", seed=seed)
+        self.core.set_base_pose(*pose)
+        self.io = LockstepIO(self.core)
+        self.hoist = hoist
+
+    def release(self) -> None:
+        if self.hoist == "until-start":
+            self.core.set_hoist(False)
+
+    def runner_clock(self) -> dict:
+        return {"clock": self.io.clock, "sleep": self.io.sleep}
+
+    def close(self) -> None:
+        pass
+
+
+class _ServedBridge:
+    """The sim bridge in its own process (:func:`serve_bridge`), real time, DDS over loopback."""
+
+    def __init__(self, roof_spec: dict, pose: tuple, hoist: str, seed: int, collision: str):
+        import multiprocessing as mp
+
+        from roofopt_rl.deploy.runner import DdsIO
+
+        ctx = mp.get_context("spawn")
+        ready, self._stop, self._release = ctx.Event(), ctx.Event(), ctx.Event()
+        self._proc = ctx.Process(target=serve_bridge,
+                                 args=(roof_spec, pose, hoist, seed, ready, self._stop, self._release, collision),
+                                 daemon=True)
+        self._proc.start()
+        if not ready.wait(60.0):
+            self._proc.terminate()
+            raise RuntimeError("the sim bridge process did not start within 60 s")
+        self.io = DdsIO(1)
+        try:
+            self.io.wait_for_state(3.0)
+        except BaseException:
+            self.close()
+            raise
+
+    def release(self) -> None:
+        self._release.set()
+
+    def runner_clock(self) -> dict:
+        return {}
+
+    def close(self) -> None:
+        self.io.close()
+        self._stop.set()
+        self._proc.join(10.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+
+
+CLOCKS = {"real": _ServedBridge, "lockstep": _LockstepBridge}
+
+
 def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: str = "on",
-              start: str = "reference", collision: str = "full") -> dict:
-    """One trial on a fresh sim bridge (its own process); returns how it ended. The operator:
+              start: str = "reference", collision: str = "full", clock: str = "real") -> dict:
+    """One trial on a fresh sim bridge; returns how it ended. The operator:
     interpolate after SETTLE_TICKS (to the reference's first pose with ``start="reference"``,
     where the tracking policy was trained to begin; to the robot's default pose with
     ``"default"``), start the policy once HOLD is reached (releasing the hoist there with
-    ``hoist="until-start"``), stop it when the reference ends."""
+    ``hoist="until-start"``), stop it when the reference ends. ``clock="real"``: the bridge in
+    its own process at real time over DDS, as the robot is its own computer; ``"lockstep"``:
+    the bridge's core stepped by the runner's clock in this process (deterministic)."""
     if hoist not in HOIST_MODES:
         raise ValueError(f"hoist must be one of {HOIST_MODES}, got {hoist!r}")
-    import multiprocessing as mp
-
+    if clock not in CLOCKS:
+        raise ValueError(f"clock must be one of {tuple(CLOCKS)}, got {clock!r}")
     from roofopt_rl.deploy.runlog import RunLogWriter
-    from roofopt_rl.deploy.runner import DdsIO, PolicyRunner
+    from roofopt_rl.deploy.runner import PolicyRunner
     from roofopt_rl.deploy.safety import Mode, SafetyConfig
 
     safety = SafetyConfig.for_g1()
@@ -116,16 +186,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         safety = dataclasses.replace(safety, default_q_rad=np.asarray(ref.joint_pos[0], float))
     elif start != "default":
         raise ValueError(f"start must be 'reference' or 'default', got {start!r}")
-    ctx = mp.get_context("spawn")
-    ready, stop, release = ctx.Event(), ctx.Event(), ctx.Event()
     pose = (np.asarray(ref.root_pos[0]), np.asarray(ref.root_quat[0]), np.asarray(ref.joint_pos[0]))
-    bridge = ctx.Process(target=serve_bridge, args=(ref.roof_spec, pose, hoist, seed, ready, stop, release, collision),
-                         daemon=True)
-    bridge.start()
-    if not ready.wait(60.0):
-        bridge.terminate()
-        raise RuntimeError("the sim bridge process did not start within 60 s")
-    io = DdsIO(1)
+    bridge = CLOCKS[clock](ref.roof_spec, pose, hoist, seed, collision)
     script = {"ticks": 0, "started": False, "stopped_at": None, "end": None}
 
     def operator(runner, report):
@@ -136,7 +198,7 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         elif mode is Mode.HOLD and not script["started"]:
             script["started"] = runner.operator("start")
             if script["started"]:
-                release.set()
+                bridge.release()
         elif mode is Mode.POLICY and runner.k >= ref.num_frames - 1:
             runner.operator("stop")
             script["stopped_at"], script["end"] = script["ticks"], "reference completed"
@@ -149,9 +211,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
 
     seconds = safety.interpolation_s + ref.num_frames / ref.fps + 3.0
     try:
-        io.wait_for_state(3.0)
-        with RunLogWriter(log_path, meta) as log:
-            runner = PolicyRunner(actor, ref, deploy, io, log, safety=safety)
+        with RunLogWriter(log_path, {**meta, "clock": clock}) as log:
+            runner = PolicyRunner(actor, ref, deploy, bridge.io, log, safety=safety, **bridge.runner_clock())
             try:
                 runner.run(seconds, on_tick=operator)
             except StopIteration:
@@ -160,14 +221,28 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
                 runner.shutdown(seconds=0.2)
             transitions = [f"{t.source.name}->{t.target.name}: {t.reason}" for t in runner.monitor.transitions]
     finally:
-        io.close()
-        stop.set()
-        bridge.join(10.0)
-        if bridge.is_alive():
-            bridge.terminate()
+        bridge.close()
     if script["end"] is None:
         script["end"] = "policy never started" if not script["started"] else "time limit"
     return {"log": str(log_path), "end": script["end"], "transitions": transitions}
+
+
+def policy_runs_of(items: list[str], motions) -> dict[str, str]:
+    """motion -> run folder from ``--run``: one folder for every motion, or ``MOTION=RUN`` items
+    naming one for each of ``motions``."""
+    if len(items) == 1 and "=" not in items[0]:
+        return {m: items[0] for m in motions}
+    runs = {}
+    for item in items:
+        motion, sep, run = item.partition("=")
+        if not sep or motion not in MOTIONS or not run:
+            raise ValueError(f"--run: give one run folder, or MOTION=RUN items with MOTION in {list(MOTIONS)}; "
+                             f"got {item!r}")
+        runs[motion] = run
+    missing = [m for m in motions if m not in runs]
+    if missing:
+        raise ValueError(f"--run names no policy for {missing}")
+    return {m: runs[m] for m in motions}
 
 
 def main(argv=None) -> int:
@@ -179,7 +254,9 @@ def main(argv=None) -> int:
     from roofopt_rl.tasks.tracking.reference import reference_from_entry
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--run", required=True, help="a training run folder (paper actions: the runner refuses residual ones)")
+    ap.add_argument("--run", required=True, nargs="+",
+                    help="a training run folder for every motion, or MOTION=RUN per motion (paper actions: the "
+                         "runner refuses residual ones)")
     ap.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=list(MOTIONS))
     ap.add_argument("--trials", type=int, default=None, help="trials per motion (default: the paper's)")
     ap.add_argument("--hoist", default="on", choices=HOIST_MODES,
@@ -190,6 +267,9 @@ def main(argv=None) -> int:
                          "first frame (where the tracking policy begins in training) or the robot's default pose")
     ap.add_argument("--collision", default="full", choices=("full", "training"),
                     help="the bridge's contact geometry: Unitree's meshes with self-collision, or the training env's")
+    ap.add_argument("--clock", default="real", choices=tuple(CLOCKS),
+                    help="real: the bridge in its own process at real time over DDS (as the robot); lockstep: "
+                         "the bridge stepped by the runner's clock, in-process, deterministic on a loaded machine")
     ap.add_argument("--runs", default=str(grid.ROOT / "runs" / "studies"))
     ap.add_argument("--logs", default=None, help="where the run logs go (default <runs>/sim_trials)")
     ap.add_argument("--out", default=str(grid.ROOT / "paper_tables"))
@@ -201,34 +281,47 @@ def main(argv=None) -> int:
     t0 = time.time()
     runs, logs = Path(args.runs), Path(args.logs or Path(args.runs) / "sim_trials")
     logs.mkdir(parents=True, exist_ok=True)
+    try:
+        policy_runs = policy_runs_of(args.run, args.motions)
+    except ValueError as e:
+        ap.error(str(e))
+    actors = {}
     with tempfile.TemporaryDirectory() as tmp:
-        actor = onnx_actor(export_run(args.run, Path(tmp) / "actor.onnx"))
-    deploy = DeployConfig.from_metadata(actor.metadata)
+        for k, run in enumerate(sorted(set(policy_runs.values()))):
+            actors[run] = onnx_actor(export_run(run, Path(tmp) / f"actor{k}.onnx"))
     trials, groups = [], {}
     for motion in args.motions:
+        run = policy_runs[motion]
+        actor = actors[run]
+        deploy = DeployConfig.from_metadata(actor.metadata)
         clip = motion_clip(motion, runs)
         ref = reference_from_entry(clip.entry())
         paths = []
         for k in range(args.trials or MOTIONS[motion][1]):
             path = logs / f"{motion}_trial{k}.log"
             path.unlink(missing_ok=True)
-            meta = {"motion": motion, "reference": clip.name, "policy": str(args.run), "sim": True,
+            meta = {"motion": motion, "reference": clip.name, "policy": run, "sim": True,
                     "source": "sim_bridge", "synthetic_reference": True, "hoisted": args.hoist == "on", "hoist": args.hoist,
                     "start_pose": args.start, "collision": args.collision, "trial": k}
             trials.append({"motion": motion, "trial": k,
                            **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=args.hoist,
-                                        start=args.start, collision=args.collision)})
+                                        start=args.start, collision=args.collision, clock=args.clock)})
             paths.append(str(path))
         groups[motion] = paths
     notes = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
-             f"policy {args.run}, {HOIST_NOTE[args.hoist]}, interpolated to the "
+             f"policies {', '.join(f'{m} {r}' for m, r in policy_runs.items())}, {HOIST_NOTE[args.hoist]}, "
+             "interpolated to the "
              f"{'reference first' if args.start == 'reference' else 'default'} pose before the policy starts, "
              f"{args.collision} collision geometry on the bridge; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
-             f"(`python studies/sim_trials.py --run {args.run}`).",
+             f"(`python studies/sim_trials.py --run {' '.join(args.run)} --hoist {args.hoist} --start {args.start} "
+             f"--collision {args.collision} --clock {args.clock}`).",
              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + ".",
-             "- The sim bridge runs in its own process, DDS over loopback, on the same "
-             f"{os.cpu_count()}-core machine as the runner; the safety layer is the robot's, unrelaxed."]
+             ("- The sim bridge runs in its own process, DDS over loopback, at real time on the same "
+              f"{os.cpu_count()}-core machine as the runner" if args.clock == "real" else
+              "- Lockstep: the sim bridge's core (the same robot, 1 kHz PD and physics) is stepped by the runner's "
+              "own clock in its process, with no DDS and no wall clock, so no tick is late")
+             + "; the safety layer is the robot's, unrelaxed."]
     md, df = physical_table.write_table(groups, Path(args.out), args.stem, notes)
     print(json.dumps({"table": str(md), "rows": df.to_dict("records"), "trials": trials}, default=float)
           if args.json else md.read_text())

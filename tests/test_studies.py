@@ -100,6 +100,41 @@ def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp
         sim_trials.main(["--run", str(run), "--trials", "0"])
 
 
+def test_sim_trials_take_one_policy_or_one_per_motion():
+    import sim_trials
+
+    assert sim_trials.policy_runs_of(["r"], ["nailgun", "bending"]) == {"nailgun": "r", "bending": "r"}
+    assert sim_trials.policy_runs_of(["bending=b", "nailgun=n"], ["nailgun", "bending"]) == {"nailgun": "n",
+                                                                                           "bending": "b"}
+    for bad in (["nailgun=n"], ["nailgun=n", "kicking=k"], ["n", "b"], ["nailgun="]):
+        with pytest.raises(ValueError, match="--run"):
+            sim_trials.policy_runs_of(bad, ["nailgun", "bending"])
+
+
+def test_sim_trials_in_lockstep_are_deterministic_and_run_the_policy(runs, ablation_d_run, tmp_path):
+    """``--clock lockstep``: the bridge's core stepped by the runner's clock, so the policy runs
+    whatever the machine's load, and two trials with the same seed log the same motion."""
+    import sim_trials
+
+    from roofopt_rl.deploy.runlog import read_log
+    from roofopt_rl.deploy.safety import Mode
+
+    logs = []
+    for k in range(2):
+        out = tmp_path / f"try{k}"
+        assert sim_trials.main(["--run", str(ablation_d_run), "--motions", "nailgun", "--trials", "1",
+                                "--runs", str(runs), "--hoist", "until-start", "--clock", "lockstep",
+                                "--logs", str(out / "logs"), "--out", str(out), "--json"]) == 0
+        meta, arrays = read_log(out / "logs" / "nailgun_trial0.log")
+        assert meta["clock"] == "lockstep" and meta["hoist"] == "until-start"
+        assert (arrays["state"] == int(Mode.POLICY)).sum() > 0
+        assert "Lockstep" in (out / "physical_sim_bridge.md").read_text()
+        logs.append(arrays)
+    assert len(logs[0]["q"]) == len(logs[1]["q"])
+    np.testing.assert_array_equal(logs[0]["q"], logs[1]["q"])
+    np.testing.assert_array_equal(logs[0]["q_cmd"], logs[1]["q_cmd"])
+
+
 @pytest.mark.xdist_group("dds")
 def test_the_hoist_is_released_when_told_and_not_after_the_trial_stopped():
     import threading
@@ -307,6 +342,28 @@ def test_distillation_table_counts_rounds_and_says_when_none_completed(tmp_path)
     report["rounds"] = report["rounds"][:1]
     s = distill_policy.write_table(report, {}, "t", "test", tmp_path)
     assert s["first_completion"] is None and "No round completed the clip." in (tmp_path / "t.md").read_text()
+
+
+def test_a_multi_clip_distillation_round_completes_only_when_every_clip_does(tmp_path):
+    import distill_policy
+
+    ev = {"completed": True, "success": False, "frames": 500, "of_frames": 500, "e_foot_cm": 0.1,
+          "e_work_cm": None, "d_handmesh_cm": None, "mpjpe_b_mm": 20.0}
+    a, b = {**ev, "clip": "a"}, {**ev, "clip": "b"}
+    rnd = {"round": 0, "beta": 1.0, "dataset": 1000, "falls": 0, "mse": 0.01, "validation_mse": 0.02, "wall_s": 60.0,
+           "student_evaluation": [a, {**b, "completed": False, "frames": 200}],
+           "student_evaluation_delayed": [{**a, "frames": 120}, {**b, "frames": 90}]}
+    report = {"clips": ["a", "b"], "seed": 1, "synthetic": True, "settings": {},
+              "teacher_evaluation": [a, b], "teacher_evaluation_delayed": [a, {**b, "completed": False}],
+              "rounds": [rnd, {**rnd, "round": 1, "student_evaluation": [a, b]}]}
+    s = distill_policy.write_table(report, {}, "t", "test", tmp_path)
+    assert s["completed_rounds"] == [1] and s["clips"] == ["a", "b"]
+    text = (tmp_path / "t.md").read_text()
+    assert "1/2 rounds' students completed all 2 clips" in text and "a, b (reference C" in text
+    assert "20 ms) late" in text and "b: completed no" in text
+    df = pd.read_csv(tmp_path / "t.csv")
+    assert list(df["clip"]) == ["a", "b", "a", "b"] and list(df["frames"]) == [500, 200, 500, 500]
+    assert list(df["frames_20ms_late"]) == [120, 90, 120, 90]
 
 
 def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refined, nailgun_clip, tmp_path, capsys):
