@@ -18,7 +18,7 @@ DART noise 0.05 on executed actions.
 ``--from-run DIR`` tabulates an existing distillation run instead of running one.
 
 Usage: python studies/distill_policy.py [--task nailgun] [--variant C] [--seed 42] [--rounds 12]
-       [--runs runs/distill_policy] [--from-run DIR] [--json]
+       [--env JSON] [--settings JSON] [--name NAME] [--runs runs/distill_policy] [--from-run DIR] [--json]
 """
 
 from __future__ import annotations
@@ -47,65 +47,90 @@ ENV = {"dr": {"enabled": False}, "obs": {"noise_scale": 0.0}, "first_frame_share
 SETTINGS = {"steps_per_round": 1000, "updates_per_round": 2000, "input_noise": 0.1, "weight_decay": 0.001,
             "beta_decay": 0.6, "student_noise": 0.05, "teacher_noise": 0.05, "teacher_blend": 0.5, "num_envs": 16}
 COLUMNS = ["round", "beta", "dataset", "falls", "mse", "validation_mse", "frames", "of_frames", "completed",
-           "success", "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "wall_s"]
+           "success", "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "wall_s"]
 
 
-def run_config(task: str, variant: str, runs: Path) -> dict:
-    """The env config of the run: the refined clip, the condition, the recipe's env options
-    with episodes as long as the clip."""
-    from clips import task_clip
+def run_config(tasks, variant: str, runs: Path, env: dict | None = None) -> dict:
+    """The env config of the run: the refined clips (``tasks``: one name or several), the
+    condition, the recipe's env options (``env`` laid over them) with episodes as long as the
+    longest clip."""
+    from clips import clip_named
 
+    from roofopt_rl.tasks.tracking.env import merge_env_options
     from roofopt_rl.tasks.tracking.reference import load_reference
 
-    clip = task_clip(task, runs, variant)
-    ref = load_reference(clip.motion, clip.spec)
-    episode_s = (ref.num_frames - 1) / ref.fps + 0.5
-    return {"motions": [{"motion": str(clip.motion), "spec": str(clip.spec)}], "condition": "C",
-            "env": {**ENV, "episode_s": round(episode_s, 2)}}
+    clips = [clip_named(t, runs, variant) for t in ([tasks] if isinstance(tasks, str) else tasks)]
+    episode_s = max((ref.num_frames - 1) / ref.fps for ref in (load_reference(c.motion, c.spec) for c in clips)) + 0.5
+    return {"motions": [{"motion": str(c.motion), "spec": str(c.spec)} for c in clips], "condition": "C",
+            "env": merge_env_options({**ENV, "episode_s": round(episode_s, 2)}, env)}
 
 
 def rows_of(report: dict) -> list[dict]:
-    """One row per round of a distillation report (its evaluated clip: the first)."""
+    """One row per round and evaluated clip of a distillation report."""
     out = []
     for e in report["rounds"]:
-        ev = (e.get("student_evaluation") or [{}])[0]
-        out.append({"round": e["round"], "beta": round(e["beta"], 4), "dataset": e["dataset"], "falls": e["falls"],
-                    "mse": e["mse"], "validation_mse": e["validation_mse"],
-                    **{k: ev.get(k) for k in ("frames", "of_frames", "completed", "success", "e_foot_cm",
-                                              "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm")},
-                    "wall_s": e["wall_s"]})
+        evs = e.get("student_evaluation") or [{}]
+        lates = e.get("student_evaluation_delayed") or []
+        for c, ev in enumerate(evs):
+            late = lates[c] if c < len(lates) else {}
+            out.append({"clip": ev.get("clip"), "round": e["round"], "beta": round(e["beta"], 4),
+                        "dataset": e["dataset"], "falls": e["falls"], "mse": e["mse"],
+                        "validation_mse": e["validation_mse"],
+                        **{k: ev.get(k) for k in ("frames", "of_frames", "completed", "success", "e_foot_cm",
+                                                  "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm")},
+                        "frames_20ms_late": late.get("frames"), "wall_s": e["wall_s"]})
     return out
+
+
+def _rounds_where(rows: list[dict], key: str) -> list[dict]:
+    """The first row of each round whose every clip has ``key`` true."""
+    by_round: dict[int, list[dict]] = {}
+    for r in rows:
+        by_round.setdefault(r["round"], []).append(r)
+    return [rs[0] for _, rs in sorted(by_round.items()) if all(x[key] for x in rs)]
+
+
+def _teacher_text(row: dict) -> str:
+    return (f"completed {fmt_cell(row['completed'])}, success {fmt_cell(row['success'])}, "
+            f"E_foot {fmt_cell(row['e_foot_cm'])} cm, E_work {fmt_cell(row['e_work_cm'])} cm, "
+            f"d_handmesh {fmt_cell(row['d_handmesh_cm'])} cm, MPJPE_b {fmt_cell(row['mpjpe_b_mm'])} mm")
 
 
 def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path = ROOT / "paper_tables",
                 variant: str = "C") -> dict:
     rows = rows_of(report)
-    done = [r for r in rows if r["completed"]]
-    won = [r for r in rows if r["success"]]
+    clips = report["clips"]
+    done = _rounds_where(rows, "completed")
+    won = _rounds_where(rows, "success")
+    n_rounds = len(report["rounds"])
     teacher = report["teacher_evaluation"][0]
     sel = report.get("selected_round")
     first_done = done[0] if done else None
-    summary = {"synthetic": bool(report.get("synthetic")), "clip": report["clips"][0], "seed": report["seed"],
-               "rounds": len(rows), "completed_rounds": [r["round"] for r in done],
+    summary = {"synthetic": bool(report.get("synthetic")), "clip": clips[0], "clips": clips, "seed": report["seed"],
+               "rounds": n_rounds, "completed_rounds": [r["round"] for r in done],
                "success_rounds": [r["round"] for r in won], "selected_round": sel,
                "teacher_samples": report.get("teacher_samples", rows[-1]["dataset"] if rows else 0),
                "first_completion": ({"round": first_done["round"], "samples": first_done["dataset"],
                                      "wall_s": first_done["wall_s"]} if first_done else None),
                "wall_s": report.get("wall_s", rows[-1]["wall_s"] if rows else 0), "teacher": teacher}
-    lines = [f"# Distilling the executor into the paper's actor: {summary['clip']} (reference {variant}, "
+    what = "the clip" if len(clips) == 1 else f"all {len(clips)} clips"
+    lines = [f"# Distilling the executor into the paper's actor: {', '.join(clips)} (reference {variant}, "
              f"tracking rewards), seed {summary['seed']}", ""]
     lines.append(("SYNTHETIC demonstration (seeded generator): measured by this toolkit, not the paper's numbers. "
                   if summary["synthetic"] else "") +
-                 f"{len(done)}/{len(rows)} rounds' students completed the clip from frame 0 (deterministic, nominal "
-                 f"model, no hoist or assist); {len(won)}/{len(rows)} also met the success criterion in execution "
+                 f"{len(done)}/{n_rounds} rounds' students completed {what} from frame 0 (deterministic, nominal "
+                 f"model, no hoist or assist); {len(won)}/{n_rounds} also met the success criterion in execution "
                  "(E_foot <= 2 cm, E_work <= 3 cm, d_handmesh >= 0).")
     lines.append("")
     fc = summary["first_completion"]
     lines += [
-        f"- Teacher (the executor through the env's action space, its labels' blend): completed "
-        f"{fmt_cell(teacher['completed'])}, success {fmt_cell(teacher['success'])}, E_foot {fmt_cell(teacher['e_foot_cm'])} cm, "
-        f"E_work {fmt_cell(teacher['e_work_cm'])} cm, d_handmesh {fmt_cell(teacher['d_handmesh_cm'])} cm, "
-        f"MPJPE_b {fmt_cell(teacher['mpjpe_b_mm'])} mm.",
+        "- Teacher (the executor through the env's action space, its labels' blend): "
+        + "; ".join((f"{t['clip']}: " if len(clips) > 1 else "") + _teacher_text(t) for t in report["teacher_evaluation"])
+        + "."
+        + (" With every action one policy step (20 ms) late, labelling for the state its sent target reaches: "
+           + "; ".join((f"{t['clip']}: " if len(clips) > 1 else "") + _teacher_text(t)
+                       for t in report["teacher_evaluation_delayed"]) + "."
+           if report.get("teacher_evaluation_delayed") else ""),
         f"- Budget: {summary['teacher_samples']} teacher-labelled samples (held-out envs' included) in "
         f"{summary['wall_s']:.0f} s wall-clock, evaluations included "
         f"(no PPO samples), against the paper's {PAPER_STEPS:.2e} PPO steps per clip. "
@@ -118,24 +143,36 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         f"wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "- `mse`, `validation_mse`: torque-weighted squared error of the actor's mean against the teacher's labels "
-        "(action units), on the training envs' data and on held-out envs' data.",
+        "(action units), on the training envs' data and on held-out envs' data. `frames_20ms_late`: frames the "
+        "student executes with every action one policy step late (blank: not measured).",
     ]
-    grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
+    columns = COLUMNS if len(clips) == 1 else ["clip"] + COLUMNS
+    grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=columns), cell=fmt_cell)
     return summary
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--task", default="nailgun")
+    ap.add_argument("--task", nargs="+", default=["nailgun"],
+                    help="a task (nailgun, hammering, ...) or a library clip's name (e.g. uphill_17deg_rep1); "
+                         "several: one student for all of them")
     ap.add_argument("--variant", default="C")
     ap.add_argument("--seed", type=int, default=42)
     ap.add_argument("--rounds", type=int, default=12)
     ap.add_argument("--runs", default=str(ROOT / "runs" / "distill_policy"))
     ap.add_argument("--from-run", help="tabulate this existing distillation run (its distill.json)")
+    ap.add_argument("--env", type=json.loads, default=None,
+                    help="env options (JSON) laid over the recipe's, e.g. '{\"obs\": {\"localization\": false}}'")
+    ap.add_argument("--settings", type=json.loads, default=None,
+                    help="DistillSettings fields (JSON) laid over the recipe's, e.g. '{\"teacher_predicts_delay\": true}'")
+    ap.add_argument("--name", help="the run's and table's name (default distill_<task>_<variant>_seed<S>)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    for flag, value in (("--env", args.env), ("--settings", args.settings)):
+        if value is not None and not isinstance(value, dict):
+            ap.error(f"{flag} must be a JSON object, got {value!r}")
 
-    name = f"distill_{args.task}_{args.variant}_seed{args.seed}"
+    name = args.name or f"distill_{'+'.join(args.task)}_{args.variant}_seed{args.seed}"
     if args.from_run:
         report = json.loads((Path(args.from_run) / "distill.json").read_text())
         env = json.loads((Path(args.from_run) / "config.json").read_text()).get("env", {})
@@ -144,8 +181,11 @@ def main(argv=None) -> int:
         from roofopt_rl.learn.distill import DistillSettings, distill
 
         runs = Path(args.runs)
-        config = run_config(args.task, args.variant, runs)
-        settings = dataclasses.replace(DistillSettings(), rounds=args.rounds, **SETTINGS)
+        config = run_config(args.task, args.variant, runs, args.env)
+        try:
+            settings = dataclasses.replace(DistillSettings(), rounds=args.rounds, **{**SETTINGS, **(args.settings or {})})
+        except TypeError as e:
+            ap.error(f"--settings: {e}")
         source = f"studies/distill_policy.py at commit {git_commit()}"   # the code that ran, not the tabulating one
         report = distill(config, "cpu", args.seed, runs / name, settings, progress=not args.json)
         env = config["env"]

@@ -64,11 +64,11 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     the distillation run's (e.g. ``{"first_frame_share": 0.5}``)."""
     from roofopt_rl.learn import learning
     from roofopt_rl.learn.distill import evaluate_student
-    from roofopt_rl.tasks.tracking.env import env_config_from_dict
+    from roofopt_rl.tasks.tracking.env import env_config_from_dict, merge_env_options
     from roofopt_rl.tasks.tracking.reference import load_reference
 
     config = {**json.loads((distilled / "config.json").read_text()), "condition": condition}
-    config["env"] = {**config.get("env", {}), **(env or {})}
+    config["env"] = merge_env_options(config.get("env", {}), env)
     student = learning.latest_checkpoint(distilled)
     if student is None or learning.read_state(student)["iterations"] != 0:
         raise ValueError(f"{distilled} holds no distilled student (an iteration-0 checkpoint)")

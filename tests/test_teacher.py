@@ -58,6 +58,33 @@ def test_blended_labels_move_part_way_from_the_last_action(nailgun_refined):
         ExecutorTeacher(env.core, blend=0.0)
 
 
+def test_under_delay_the_teacher_answers_for_the_state_the_sent_target_reaches(nailgun_refined):
+    """``predict_delay``: with a one-step action delay the step now starting runs under the
+    target already sent, whatever is written now; the teacher's predicted state is the one the
+    env then reaches, and its answer is the QP's at that state and the next frame's time."""
+    cfg = replace(EnvConfig(nthread=1), evaluation=True, evaluation_delay_steps=1)
+    env = TrackingVecEnv([nailgun_refined], 1, cfg, 0)
+    env.reset()
+    env.step(np.full((1, 29), 0.3))                      # the target now in flight
+    core = env.core
+    teacher = ExecutorTeacher(core, predict_delay=True)
+    predicted = teacher._after_sent_target(0)
+    env.step(np.full((1, 29), -0.4))                     # not applied during this step
+    np.testing.assert_allclose(predicted[0], core.state[0, core._qpos], atol=1e-9)
+    np.testing.assert_allclose(predicted[1], core.state[0, core._qvel], atol=1e-9)
+    assert not np.allclose(predicted[0], teacher._after_sent_target(0)[0])   # the next step moves on
+
+    # at that state and time the predicting teacher answers as a fresh plain one does
+    before = core.state.copy()
+    predicting = ExecutorTeacher(core, predict_delay=True).targets()
+    qpos, qvel = ExecutorTeacher(core, predict_delay=True)._after_sent_target(0)
+    core.state[0, core._qpos], core.state[0, core._qvel] = qpos, qvel
+    core.frame[0] += 1
+    plain = ExecutorTeacher(core).targets()
+    core.state[:], core.frame[0] = before, core.frame[0] - 1
+    np.testing.assert_allclose(predicting, plain, atol=1e-6)
+
+
 def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_clip, tmp_path):
     """Cloning + one DAgger round at a tiny size: the data counts and the mixing schedule are
     what the settings say, the cloning loss falls, and the result is iteration 0 of a run

@@ -26,7 +26,7 @@ import copy
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +60,8 @@ class DistillSettings:
     learning_rate: float = 1e-3
     action_std: float = 0.05          # the student's std after cloning (PPO explores from it)
     eval_every_round: bool = True
+    evaluate_delayed: bool = False    # each round's student also runs with every action one step late, and
+                                      # the kept round is chosen over both evaluations
     torch_threads: int = 1
     ignore_past_actions: bool = False  # True: the student's first layer reads no past action (see fit)
     teacher_noise: float = 0.1        # std of the noise on executed teacher actions (DART): the data
@@ -67,6 +69,8 @@ class DistillSettings:
     student_noise: float = 0.0        # the same on executed student actions: states around the student's own
     validation_share: float = 0.1     # envs whose data only measure the cloning error
     teacher_blend: float = 1.0        # labels a_prev + blend (a_qp - a_prev) (ExecutorTeacher): < 1 smooths them
+    teacher_predicts_delay: bool = False  # under an env's action delay, label for the state the sent
+                                          # target reaches (ExecutorTeacher.predict_delay)
     drop_before_fall_s: float = 0.2   # samples this close before a fall are not trained on: the
                                       # state is already lost and the teacher's labels there are flailing
     input_noise: float = 0.0          # std of Gaussian noise on the normalized actor inputs while fitting
@@ -226,13 +230,13 @@ def evaluate_student(model, vecnorm, refs, env_cfg) -> list[dict]:
     return rows
 
 
-def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0
-                     ) -> list[dict]:
+def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0,
+                     predict_delay: bool = False) -> list[dict]:
     """The teacher itself through the env's action space, deterministic, per clip."""
     from roofopt_rl.learn.evaluation import rollout_policy, score_rollouts
 
     def teacher_for(env):
-        teacher = ExecutorTeacher(env.core, executor_cfg, blend)
+        teacher = ExecutorTeacher(env.core, executor_cfg, blend, predict_delay)
         return lambda obs: teacher.actions()
 
     rows = []
@@ -286,7 +290,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     venv = make_vec_env(config, settings.num_envs, seed)
     core = _core_of(venv)
     vecnorm, model = new_model(wrap_env(venv), budget, ppo, seed, int(venv.get_attr("actor_obs_dim")[0]))
-    teacher = ExecutorTeacher(core, executor_cfg, settings.teacher_blend)
+    teacher = ExecutorTeacher(core, executor_cfg, settings.teacher_blend, settings.teacher_predicts_delay)
     student = _student_fn(model, vecnorm)
     weights = np.asarray(core.scene_info.effort_limit, float) ** 2
     ignore = past_action_columns(core) if settings.ignore_past_actions else None
@@ -294,7 +298,12 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     report = {"settings": asdict(settings), "seed": int(seed), "clips": [r.name for r in core.refs],
               "synthetic": bool(all(r.meta.get("synthetic") for r in core.refs)), "rounds": []}
     try:
-        report["teacher_evaluation"] = evaluate_teacher(core.refs, env_cfg, executor_cfg, settings.teacher_blend)
+        report["teacher_evaluation"] = evaluate_teacher(core.refs, env_cfg, executor_cfg, settings.teacher_blend,
+                                                        settings.teacher_predicts_delay)
+        if settings.teacher_predicts_delay:   # the same teacher with every action one step late
+            late = replace(env_cfg, evaluation_delay_steps=1)
+            report["teacher_evaluation_delayed"] = evaluate_teacher(core.refs, late, executor_cfg,
+                                                                    settings.teacher_blend, True)
         obs = venv.reset()
         teacher.reset(np.arange(core.N))
         data_obs, data_act, val_obs, val_act = [], [], [], []
@@ -320,7 +329,12 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
                      "wall_s": round(time.monotonic() - t0, 1)}
             if settings.eval_every_round or r == settings.rounds - 1:
                 entry["student_evaluation"] = evaluate_student(model, vecnorm, core.refs, env_cfg)
-                score = evaluation_score(entry["student_evaluation"])
+                rows = entry["student_evaluation"]
+                if settings.evaluate_delayed:
+                    entry["student_evaluation_delayed"] = evaluate_student(
+                        model, vecnorm, core.refs, replace(env_cfg, evaluation_delay_steps=1))
+                    rows = rows + entry["student_evaluation_delayed"]
+                score = evaluation_score(rows)
                 if best is None or score > best[0]:
                     best = (score, r, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(vecnorm.obs_rms))
             report["rounds"].append(entry)
@@ -331,8 +345,9 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
                                extra={"distilled": True, "round": r, "final": False})
             if progress:
                 ev = entry.get("student_evaluation", [])
+                late = [e["frames"] for e in entry.get("student_evaluation_delayed", [])]
                 print(f"round {r} beta {beta:.3f} data {entry['dataset']} mse {loss:.4f} val {val} falls {stats['falls']} "
-                      f"eval {[(e['frames'], e['of_frames']) for e in ev]} {entry['wall_s']} s", flush=True)
+                      f"eval {[(e['frames'], e['of_frames']) for e in ev]} late {late} {entry['wall_s']} s", flush=True)
         if best is not None:
             # DAgger returns the best policy of its sequence (Ross et al. 2011), not the last
             model.policy.load_state_dict(best[2])

@@ -14,6 +14,13 @@ so the teacher is bounded by the same 50 Hz zero-order hold the student has. It 
 feedback controller: it acts from any state the env reaches (random start phases, reset
 noise, the student's own states under DAgger), keeping per env only what a controller
 keeps (which contacts it holds, their anchors and load ramps, a recovery step).
+
+Under an action delay of one policy step (the env's ``delay``; a robot's actuation latency)
+the target written now acts during the next step, while the one already sent acts during
+this one. With ``predict_delay`` the teacher then does what a latency-compensating
+controller does: it simulates this step under the target already sent (the env's own model
+of that env) and answers for the predicted state at the next step's reference time, so its
+labels are the actions a policy that knows its own latency should output.
 """
 
 from __future__ import annotations
@@ -38,7 +45,8 @@ def pd_target(q: np.ndarray, dq: np.ndarray, qdd: np.ndarray, tau: np.ndarray, k
 class ExecutorTeacher:
     """One executor per env of a :class:`TrackingCore` (each clip's plan computed once)."""
 
-    def __init__(self, core: TrackingCore, cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0):
+    def __init__(self, core: TrackingCore, cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0,
+                 predict_delay: bool = False):
         if core.cfg.action_mode != "default" or core.cfg.balance is not None:
             raise ValueError("the teacher writes the paper's actions (targets = default pose + "
                              "action_scale * a): use action_mode='default' and no balance layer")
@@ -46,6 +54,8 @@ class ExecutorTeacher:
             raise ValueError(f"blend must be in (0, 1], got {blend}")
         self.core = core
         self.blend = float(blend)
+        self.predict_delay = bool(predict_delay)
+        self._predict_data: dict[int, mujoco.MjData] = {}
         protos = [WholeBodyExecutor(ref, cfg) for ref in core.refs]
         self.executors = [copy.deepcopy(protos[c]) for c in core.clip_id]
         self._clip = core.clip_id.copy()
@@ -81,6 +91,21 @@ class ExecutorTeacher:
             return set()
         return set(m.geom_bodyid[d.contact.geom[:d.ncon].ravel()].tolist())
 
+    def _after_sent_target(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) of env ``i`` after one policy step under the target it already sent,
+        simulated on that env's model (its domain randomization) without pushes."""
+        core = self.core
+        m = core.models[i]
+        d = self._predict_data.get(i)
+        if d is None or d.model is not m:
+            d = self._predict_data[i] = mujoco.MjData(m)
+        mujoco.mj_setState(m, d, core.state[i], core.spec_state)
+        d.ctrl[:] = core.applied_target[i]
+        d.xfrc_applied[:] = 0.0
+        for _ in range(round(POLICY_DT / m.opt.timestep)):
+            mujoco.mj_step(m, d)
+        return d.qpos.copy(), d.qvel.copy()
+
     def targets(self) -> np.ndarray:
         """(N, J) joint-position targets for the envs' current states."""
         core = self.core
@@ -91,6 +116,9 @@ class ExecutorTeacher:
             qpos = core.state[i, core._qpos]
             qvel = core.state[i, core._qvel]
             t_ref = float(core.frame[i]) / ex.ref.fps
+            if self.predict_delay and core.delay[i] > 0:
+                qpos, qvel = self._after_sent_target(i)
+                t_ref += T
             sol, _ = ex.command(qpos, qvel, t_ref, self._clock[i], self._touching(qpos))
             if self._fresh[i]:
                 ex.contacts_fully_loaded()
