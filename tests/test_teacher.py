@@ -1,6 +1,7 @@
 """The executor as a teacher in the tracking env's own action space."""
 
 import copy
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -107,6 +108,9 @@ def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_
     assert rep["selected_round"] == 1                         # the only round evaluated
     model, _ = learning.load(tmp_path / "run")
     assert np.allclose(model.policy.log_std.detach().numpy(), np.log(settings.action_std))
+    # the student alone is deployable: the export finds the robot's metadata beside it
+    meta = json.loads((tmp_path / "run" / "deploy_metadata.json").read_text())
+    assert len(meta["joint_names"]) == 29 and meta["observation_layout"]
     actor0 = [p.detach().clone() for p in model.policy.mlp_extractor.policy_net.parameters()]
     critic0 = [p.detach().clone() for p in model.policy.mlp_extractor.value_net.parameters()]
     # fine-tuning starts with the critic alone: the cloned actor and its std stay as they are

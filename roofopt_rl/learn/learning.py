@@ -684,6 +684,17 @@ def apply_settings(model: RslPPO, settings: PPOSettings) -> None:
             model.policy.log_std.fill_(float(np.log(settings.restart_std)))
 
 
+def _write_deploy_metadata(venv, out_dir: Path) -> None:
+    """``deploy_metadata.json`` (what the exported actor needs on the robot) where the env
+    exposes ``deploy_metadata``."""
+    try:
+        deploy_meta = venv.get_attr("deploy_metadata")[0]
+    except Exception:  # the attribute is optional (not in the env contract yet)
+        deploy_meta = None
+    if deploy_meta:
+        atomic_write_text(Path(out_dir) / "deploy_metadata.json", json.dumps(_jsonable(deploy_meta), indent=2))
+
+
 def initial_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: str | Path, config: dict, budget: Budget,
                        settings: PPOSettings, seed: int, wall_clock_s: float, extra: dict | None = None) -> Path:
     """Save a policy made outside PPO (e.g. distilled) as iteration 0 of a run in ``out_dir``,
@@ -691,6 +702,7 @@ def initial_checkpoint(model: RslPPO, vecnorm: VecNormalize, out_dir: str | Path
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.json", json.dumps(_jsonable(config), indent=2, sort_keys=True))
+    _write_deploy_metadata(vecnorm, out_dir)      # the student is deployable as it is
     state = {**checkpoint_state(model, vecnorm, budget, settings, seed, 0, wall_clock_s, 0, seed, None),
              **(extra or {})}
     return _save_checkpoint(model, vecnorm, out_dir, state, budget.keep_checkpoints)
@@ -721,12 +733,7 @@ def _train(config, budget, seed, out_dir, settings, factory, progress, verbose, 
     if venv.num_envs != budget.num_envs:
         raise ValueError(f"env factory made {venv.num_envs} envs, budget {budget.name} wants {budget.num_envs}")
     actor_obs_dim = int(venv.get_attr("actor_obs_dim")[0])
-    try:
-        deploy_meta = venv.get_attr("deploy_metadata")[0]
-    except Exception:  # the attribute is optional (not in the env contract yet)
-        deploy_meta = None
-    if deploy_meta:
-        atomic_write_text(out_dir / "deploy_metadata.json", json.dumps(_jsonable(deploy_meta), indent=2))
+    _write_deploy_metadata(venv, out_dir)
     venv = wrap_env(venv)
 
     if state is not None:
