@@ -313,8 +313,11 @@ def test_policy_runs_in_lockstep_and_the_log_is_evaluated(clip, roof, onnx_actor
     meta, arrays = read_log(s.log_path)
     modes = arrays["state"]
     assert (modes == int(Mode.POLICY)).sum() == 30 and (modes == int(Mode.INTERPOLATING)).any()
-    # the reference index advanced one frame per tick while the policy ran
-    assert np.all(np.diff(arrays["ref_index"][modes == int(Mode.POLICY)]) == 1)
+    # the reference index advanced one frame per tick while the policy ran, from frame 0: each
+    # tick's measured state is logged with the frame its observation was built for
+    policy = modes == int(Mode.POLICY)
+    assert np.all(np.diff(arrays["ref_index"][policy]) == 1) and arrays["ref_index"][policy][0] == 0
+    np.testing.assert_array_equal(arrays["q_ref"][policy], s.ref.joint_pos[arrays["ref_index"][policy]].astype(np.float32))
     from roofopt_rl.deploy.physical_eval import evaluate_log
 
     trial = evaluate_log(s.log_path)

@@ -225,6 +225,7 @@ class PolicyRunner:
             self._remote_events(state)
         action = None
         q_des = self.deploy.default_joint_pos
+        k_obs = self.k        # the frame this tick's measured state is compared with (the observation's)
         if m.mode is Mode.POLICY and q is not None:
             try:
                 obs = self.obs(self.k, q, dq, quat, gyro)
@@ -250,10 +251,10 @@ class PolicyRunner:
             if m.mode is Mode.POLICY and self.k >= self.ref.num_frames - 1:
                 flags |= FLAG_REF_DONE
             self.log.write(LogRecord(
-                t_s=now, q=q_meas, dq=dq_meas, q_ref=self.ref.joint_pos[self.k], q_cmd=mc.q_des_rad,
+                t_s=now, q=q_meas, dq=dq_meas, q_ref=self.ref.joint_pos[k_obs], q_cmd=mc.q_des_rad,
                 base_quat_wxyz=quat if quat is not None else np.array([1.0, 0, 0, 0]),
                 gyro=gyro if gyro is not None else np.zeros(3), state=int(m.mode), flags=flags,
-                ref_index=self.k if m.mode is Mode.POLICY else -1))
+                ref_index=k_obs if m.mode is Mode.POLICY else -1))
         return TickReport(m.mode, self.k, cmd, action, m.latched_fault if m.mode is Mode.DAMPING else Fault.NONE)
 
     def resend(self):
