@@ -1,5 +1,7 @@
 """The batched tracking environment on the shipped synthetic nailgun clip."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -31,6 +33,30 @@ def test_spaces_and_reset_at_the_reference_state(reference):
     # deterministic evaluation starts every episode exactly at frame 0 of the reference
     assert np.allclose(q[:, fa:fa + 3], reference.root_pos[0])
     assert np.allclose(q[:, core.info.joint_qpos_adr], reference.joint_pos[0])
+
+
+def test_frame_zero_starts_can_be_at_rest_and_near_the_pose_as_a_robot_leaves_hold(reference):
+    """start_at_rest: frame-0 starts with zero velocities (evaluation's too); the joint noise
+    offsets training's frame-0 starts within its half-width and leaves evaluation exact."""
+    cfg = EnvConfig(first_frame_share=1.0, start_at_rest=True, first_frame_joint_noise_rad=0.05)
+    train = TrackingVecEnv([reference], 8, cfg, seed=1).core
+    train.reset(np.arange(8))
+    ja, jd = train.info.joint_qpos_adr, train.info.joint_dof_adr
+    offset = train.state[:, train._qpos][:, ja] - reference.joint_pos[0]
+    inside = (reference.joint_pos[0] > train.info.joint_lo + 0.05) & (reference.joint_pos[0] < train.info.joint_hi - 0.05)
+    assert np.all(np.abs(offset) <= 0.05 + 1e-12) and np.abs(offset[:, inside]).min(axis=0).max() > 0
+    assert np.all(np.abs(offset[:, inside]).max(axis=1) > 0.02)          # every env drew its own offsets
+    assert np.all(train.state[:, train._qvel] == 0.0) and np.all(train.frame == 0)
+    ev = TrackingVecEnv([reference], 1, replace(cfg, evaluation=True), seed=1).core
+    ev.reset(np.arange(1))
+    np.testing.assert_array_equal(ev.state[0, ev._qpos][ja], reference.joint_pos[0])
+    assert np.all(ev.state[0, ev._qvel] == 0.0)
+    moving = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True), seed=1).core
+    moving.reset(np.arange(1))
+    np.testing.assert_allclose(moving.state[0, moving._qvel][jd], reference.joint_vel[0])
+    assert np.abs(reference.joint_vel[0]).max() > 0.1                     # the clip starts moving
+    with pytest.raises(ValueError, match="first_frame_joint_noise_rad"):
+        EnvConfig(first_frame_joint_noise_rad=-0.1)
 
 
 def test_a_share_of_training_episodes_starts_as_evaluation_does(reference):

@@ -73,6 +73,10 @@ class EnvConfig:
     adaptive_sampling: bool = False            # phase bins weighted by failures (BeyondMimic)
     first_frame_share: float = 0.0             # this share of training episodes starts as evaluation does:
                                                # frame 0, no reset noise (the rest at random phases)
+    start_at_rest: bool = False                # frame-0 starts (evaluation's and first_frame_share's) with zero
+                                               # velocities: a robot starts from HOLD, standing still
+    first_frame_joint_noise_rad: float = 0.0   # training frame-0 starts: uniform joint offsets of this half-width
+                                               # (a held pose sags under gravity); evaluation stays exact
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
     evaluation_delay_steps: int = 0            # evaluation with this fixed action delay (0 or 1 policy step):
                                                # a latency check of a policy trained without one
@@ -100,6 +104,8 @@ class EnvConfig:
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
         if not 0.0 <= self.first_frame_share <= 1.0:
             raise ValueError(f"first_frame_share must be in [0, 1], got {self.first_frame_share}")
+        if not self.first_frame_joint_noise_rad >= 0.0:
+            raise ValueError(f"first_frame_joint_noise_rad must be >= 0, got {self.first_frame_joint_noise_rad}")
         if self.evaluation_delay_steps not in (0, 1):
             raise ValueError(f"evaluation_delay_steps must be 0 or 1 (policy steps), got {self.evaluation_delay_steps}")
         if self.backend not in ("cpu", "warp"):
@@ -366,13 +372,19 @@ class TrackingCore:
                 q = quat_mul(rpy_to_quat(rpy), q)
                 joints = np.clip(joints + self.rng.uniform(-noise.joint_rad, noise.joint_rad, self.J),
                                  info.joint_lo, info.joint_hi)
+            elif not ev and self.cfg.first_frame_joint_noise_rad > 0:
+                a = self.cfg.first_frame_joint_noise_rad
+                joints = np.clip(joints + self.rng.uniform(-a, a, self.J), info.joint_lo, info.joint_hi)
+            at_rest = first[k] and self.cfg.start_at_rest
             qpos[info.free_qpos_adr:info.free_qpos_adr + 3] = p
             qpos[info.free_qpos_adr + 3:info.free_qpos_adr + 7] = q / np.linalg.norm(q)
             qpos[info.joint_qpos_adr] = joints
-            qvel[info.free_dof_adr:info.free_dof_adr + 3] = ref.root_lin_vel[f]
-            # MuJoCo's free-joint angular velocity is in the body frame
-            qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = quat_apply_inverse(q / np.linalg.norm(q), ref.root_ang_vel[f])
-            qvel[info.joint_dof_adr] = ref.joint_vel[f]
+            if not at_rest:
+                qvel[info.free_dof_adr:info.free_dof_adr + 3] = ref.root_lin_vel[f]
+                # MuJoCo's free-joint angular velocity is in the body frame
+                qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = quat_apply_inverse(q / np.linalg.norm(q),
+                                                                                        ref.root_ang_vel[f])
+                qvel[info.joint_dof_adr] = ref.joint_vel[f]
             self.state[i] = 0.0
             self.state[i, self._qpos] = qpos
             self.state[i, self._qvel] = qvel
