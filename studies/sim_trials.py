@@ -16,7 +16,7 @@ uphill clip at 17 deg, nailgun / hammering -> the task clips, bending -> the lib
 stooping clip at 17 deg; all refined (C).
 
 Usage: python studies/sim_trials.py --run RUN_DIR | MOTION=RUN_DIR ... [--motions nailgun ...] [--trials N]
-       [--hoist on|off|until-start] [--start reference|default] [--collision full|training]
+       [--hoist on|off|until-start] [--hold-s S] [--start reference|default] [--collision full|training]
        [--clock real|lockstep] [--out paper_tables] [--json]
 (the paper's trial counts by default: uphill 1, the others 5.)
 """
@@ -165,18 +165,21 @@ CLOCKS = {"real": _ServedBridge, "lockstep": _LockstepBridge}
 
 
 def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: str = "on",
-              start: str = "reference", collision: str = "full", clock: str = "real") -> dict:
+              start: str = "reference", collision: str = "full", clock: str = "real", hold_s: float = 0.0) -> dict:
     """One trial on a fresh sim bridge; returns how it ended. The operator:
     interpolate after SETTLE_TICKS (to the reference's first pose with ``start="reference"``,
     where the tracking policy was trained to begin; to the robot's default pose with
-    ``"default"``), start the policy once HOLD is reached (releasing the hoist there with
-    ``hoist="until-start"``), stop it when the reference ends. ``clock="real"``: the bridge in
+    ``"default"``), start the policy ``hold_s`` after HOLD is reached (releasing the hoist
+    there with ``hoist="until-start"``), stop it when the reference ends. Unhoisted, HOLD's
+    joint PD does not balance the robot: it tips within about 1 s on the roof, so the hold
+    is for a hoisted robot to come to rest after the interpolation. ``clock="real"``: the bridge in
     its own process at real time over DDS, as the robot is its own computer; ``"lockstep"``:
     the bridge's core stepped by the runner's clock in this process (deterministic)."""
     if hoist not in HOIST_MODES:
         raise ValueError(f"hoist must be one of {HOIST_MODES}, got {hoist!r}")
     if clock not in CLOCKS:
         raise ValueError(f"clock must be one of {tuple(CLOCKS)}, got {clock!r}")
+    from roofopt.robot.contract import CONTROL_DT_S
     from roofopt_rl.deploy.runlog import RunLogWriter
     from roofopt_rl.deploy.runner import PolicyRunner
     from roofopt_rl.deploy.safety import Mode, SafetyConfig
@@ -188,7 +191,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         raise ValueError(f"start must be 'reference' or 'default', got {start!r}")
     pose = (np.asarray(ref.root_pos[0]), np.asarray(ref.root_quat[0]), np.asarray(ref.joint_pos[0]))
     bridge = CLOCKS[clock](ref.roof_spec, pose, hoist, seed, collision)
-    script = {"ticks": 0, "started": False, "stopped_at": None, "end": None}
+    script = {"ticks": 0, "started": False, "stopped_at": None, "end": None, "hold_at": None}
+    hold_ticks = round(hold_s / CONTROL_DT_S)
 
     def operator(runner, report):
         script["ticks"] += 1
@@ -196,6 +200,10 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         if script["ticks"] == SETTLE_TICKS:
             runner.operator("interpolate")
         elif mode is Mode.HOLD and not script["started"]:
+            if script["hold_at"] is None:
+                script["hold_at"] = script["ticks"]
+            if script["ticks"] - script["hold_at"] < hold_ticks:
+                return
             script["started"] = runner.operator("start")
             if script["started"]:
                 bridge.release()
@@ -209,7 +217,7 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         if script["stopped_at"] is not None and script["ticks"] >= script["stopped_at"] + STOP_TICKS:
             raise StopIteration
 
-    seconds = safety.interpolation_s + ref.num_frames / ref.fps + 3.0
+    seconds = safety.interpolation_s + hold_s + ref.num_frames / ref.fps + 3.0
     try:
         with RunLogWriter(log_path, {**meta, "clock": clock}) as log:
             runner = PolicyRunner(actor, ref, deploy, bridge.io, log, safety=safety, **bridge.runner_clock())
@@ -262,6 +270,8 @@ def main(argv=None) -> int:
     ap.add_argument("--hoist", default="on", choices=HOIST_MODES,
                     help="on: hoisted throughout (the paper's physical tests); off: free-standing from the "
                          "start; until-start: hoisted through interpolation and HOLD, released as the policy starts")
+    ap.add_argument("--hold-s", type=float, default=0.0,
+                    help="seconds in HOLD before the policy starts (the robot comes to rest after the interpolation)")
     ap.add_argument("--start", default="reference", choices=("reference", "default"),
                     help="the pose the operator interpolates to before starting the policy: the reference's "
                          "first frame (where the tracking policy begins in training) or the robot's default pose")
@@ -278,6 +288,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.trials is not None and args.trials < 1:
         ap.error("--trials must be at least 1")
+    if not args.hold_s >= 0:
+        ap.error("--hold-s must be >= 0")
     t0 = time.time()
     runs, logs = Path(args.runs), Path(args.logs or Path(args.runs) / "sim_trials")
     logs.mkdir(parents=True, exist_ok=True)
@@ -305,7 +317,8 @@ def main(argv=None) -> int:
                     "start_pose": args.start, "collision": args.collision, "trial": k}
             trials.append({"motion": motion, "trial": k,
                            **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=args.hoist,
-                                        start=args.start, collision=args.collision, clock=args.clock)})
+                                        start=args.start, collision=args.collision, clock=args.clock,
+                                        hold_s=args.hold_s)})
             paths.append(str(path))
         groups[motion] = paths
     notes = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
@@ -315,7 +328,7 @@ def main(argv=None) -> int:
              f"{args.collision} collision geometry on the bridge; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
              f"(`python studies/sim_trials.py --run {' '.join(args.run)} --hoist {args.hoist} --start {args.start} "
-             f"--collision {args.collision} --clock {args.clock}`).",
+             f"--collision {args.collision} --clock {args.clock} --hold-s {args.hold_s:g}`).",
              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + ".",
              ("- The sim bridge runs in its own process, DDS over loopback, at real time on the same "
               f"{os.cpu_count()}-core machine as the runner" if args.clock == "real" else

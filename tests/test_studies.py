@@ -123,11 +123,14 @@ def test_sim_trials_in_lockstep_are_deterministic_and_run_the_policy(runs, ablat
     for k in range(2):
         out = tmp_path / f"try{k}"
         assert sim_trials.main(["--run", str(ablation_d_run), "--motions", "nailgun", "--trials", "1",
-                                "--runs", str(runs), "--hoist", "until-start", "--clock", "lockstep",
+                                "--runs", str(runs), "--hoist", "until-start", "--clock", "lockstep", "--hold-s", "0.3",
                                 "--logs", str(out / "logs"), "--out", str(out), "--json"]) == 0
         meta, arrays = read_log(out / "logs" / "nailgun_trial0.log")
         assert meta["clock"] == "lockstep" and meta["hoist"] == "until-start"
-        assert (arrays["state"] == int(Mode.POLICY)).sum() > 0
+        policy = np.flatnonzero(arrays["state"] == int(Mode.POLICY))
+        assert len(policy) > 0
+        # the operator held the pose 0.3 s (15 ticks) after the tick HOLD was reached, then started
+        assert (arrays["state"][:policy[0]] == int(Mode.HOLD)).sum() == 1 + 15
         assert "Lockstep" in (out / "physical_sim_bridge.md").read_text()
         logs.append(arrays)
     assert len(logs[0]["q"]) == len(logs[1]["q"])
