@@ -76,7 +76,9 @@ class EnvConfig:
     start_at_rest: bool = False                # frame-0 starts (evaluation's and first_frame_share's) with zero
                                                # velocities: a robot starts from HOLD, standing still
     first_frame_joint_noise_rad: float = 0.0   # training frame-0 starts: uniform joint offsets of this half-width
-                                               # (a held pose sags under gravity); evaluation stays exact
+                                               # (a held pose sags under gravity); evaluation stays exact. On the
+                                               # legs it moves the feet against the roof: at 0.05 rad the teacher
+                                               # fell in about half its nailgun episodes
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
     evaluation_delay_steps: int = 0            # evaluation with this fixed action delay (0 or 1 policy step):
                                                # a latency check of a policy trained without one
