@@ -342,6 +342,38 @@ def test_targets_are_clamped_to_soft_limits(clip, roof, onnx_actor_and_meta, tmp
     assert np.any(q_cmd >= cfg.q_soft_max_rad - 1e-6)  # and the clamp was needed
 
 
+def test_actions_are_clipped_as_in_training_before_the_target_and_the_next_observation(clip, roof,
+                                                                                      onnx_actor_and_meta, tmp_path):
+    """The env clips actions to ``action_clip`` before scaling them; the exported actor does not,
+    so the runner applies the clip the metadata records, to the target and to the last action
+    the next observation reads."""
+    _, deploy = onnx_actor_and_meta
+    assert deploy.action_clip == 10.0                      # the training env's, carried by the metadata
+    sent = []
+    out = np.linspace(-0.9, 0.9, 29).astype(np.float32)
+    out[[3, 9]] = (2.5, -4.0)                              # the knees: beyond the clip below
+
+    def actor(obs):
+        sent.append(np.asarray(obs, float).copy())
+        return out
+    tight = dataclasses.replace(deploy, action_clip=0.5)
+    s = Lockstep(clip, roof, actor, tight, tmp_path)
+    to_policy(s)
+    s.run((POLICY_TICK + 3) * DT)
+    s.close()
+    report = s.reports[POLICY_TICK + 1][1]
+    assert report.mode is Mode.POLICY
+    expected = np.clip(out, -0.5, 0.5)
+    np.testing.assert_allclose(report.action, expected, atol=1e-6)
+    np.testing.assert_allclose(report.cmd.arrays()["q"], tight.default_joint_pos + tight.action_scale * expected,
+                               atol=1e-5)
+    layout = obs_terms.observation_layout(S=contract.HEIGHT_SCAN_POINTS)
+    np.testing.assert_allclose(sent[1][layout["last_action"]], expected, atol=1e-6)
+    with pytest.raises(RunnerError, match="action_clip"):
+        DeployConfig.from_metadata({**g1_metadata(g1.robot_points().joint_names), "action_clip": 0.0})
+    assert DeployConfig.from_metadata(g1_metadata(g1.robot_points().joint_names)).action_clip == np.inf
+
+
 # ----------------------------------------------------------------------------- the table in docs/
 
 UNIT_TESTS = {

@@ -63,6 +63,7 @@ class DeployConfig:
     default_joint_pos: np.ndarray
     kp: np.ndarray
     kd: np.ndarray
+    action_clip: float = float("inf")   # |a| bound the training env applied before scaling (inf: none recorded)
 
     @classmethod
     def from_metadata(cls, meta: dict, obs_cfg=None) -> "DeployConfig":
@@ -99,7 +100,10 @@ class DeployConfig:
             j = int(np.argmax(gap))
             raise RunnerError(f"the policy's default pose differs from roofopt.robot.constants at {names[j]} "
                               f"by {gap[j]:.3g} rad")
-        return cls(names, f("action_scale"), default, f("kp"), f("kd"))
+        clip = float(meta.get("action_clip", float("inf")))
+        if not clip > 0:
+            raise RunnerError(f"the policy's action_clip must be > 0, got {clip}")
+        return cls(names, f("action_scale"), default, f("kp"), f("kd"), clip)
 
 
 class DdsIO:
@@ -231,6 +235,8 @@ class PolicyRunner:
                 obs = self.obs(self.k, q, dq, quat, gyro)
                 action = np.asarray(self.actor(obs), float).reshape(-1)
                 if m.check_policy_output(action, now):
+                    # as the training env clips it: the target and the next observation's last action
+                    action = np.clip(action, -self.deploy.action_clip, self.deploy.action_clip)
                     q_des = self.deploy.default_joint_pos + self.deploy.action_scale * action
                     self.obs.record_action(action)
                     self.k = min(self.k + 1, self.ref.num_frames - 1)

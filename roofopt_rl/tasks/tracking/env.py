@@ -839,7 +839,7 @@ class TrackingVecEnv(VecEnv):
             "actor_obs_dim": self.actor_obs_dim, "policy_rate_hz": contract.POLICY_RATE_HZ,
             # how actions become targets: "default" = default_joint_pos + action_scale * a;
             # "reference_residual" = reference joints (+ feedforward) + action_scale * a
-            "action_mode": self.core.cfg.action_mode,
+            "action_mode": self.core.cfg.action_mode, "action_clip": float(self.core.cfg.action_clip),
             "feedforward": bool(self.core.cfg.feedforward and self.core.cfg.action_mode == "reference_residual"),
         }
         self._ep_return = np.zeros(num_envs)
