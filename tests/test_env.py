@@ -59,6 +59,24 @@ def test_frame_zero_starts_can_be_at_rest_and_near_the_pose_as_a_robot_leaves_ho
         EnvConfig(first_frame_joint_noise_rad=-0.1)
 
 
+def test_targets_can_be_clamped_as_the_deployed_safety_layer_clamps_them(reference):
+    """target_limit_fraction: the env's joint targets stay inside that fraction of each joint's
+    range, the soft limits the runner's safety layer applies (SafetyConfig.for_g1)."""
+    from roofopt_rl.deploy.safety import SafetyConfig
+
+    huge = np.full((1, 29), 10.0)
+    free = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True), seed=0).core
+    free.reset(np.arange(1))
+    clamped = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True, target_limit_fraction=0.95), seed=0).core
+    clamped.reset(np.arange(1))
+    safety = SafetyConfig.for_g1()
+    t_free, t_clamped = free._joint_targets(huge)[0], clamped._joint_targets(huge)[0]
+    np.testing.assert_allclose(t_clamped, np.minimum(t_free, safety.q_soft_max_rad), atol=1e-9)
+    assert np.any(t_free > safety.q_soft_max_rad)                 # the clamp was needed
+    with pytest.raises(ValueError, match="target_limit_fraction"):
+        EnvConfig(target_limit_fraction=1.5)
+
+
 def test_a_share_of_training_episodes_starts_as_evaluation_does(reference):
     """first_frame_share: that share of training resets at frame 0 with no noise, the rest at
     random phases with the reset noise."""

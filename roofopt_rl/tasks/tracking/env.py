@@ -67,6 +67,9 @@ class EnvConfig:
     reset_noise: ResetNoise = field(default_factory=ResetNoise)
     nthread: int = 2
     action_clip: float = 10.0
+    target_limit_fraction: float | None = None  # joint targets clamped to this fraction of each joint's range
+                                                # about its centre, as the deployed safety layer clamps them
+                                                # (0.95: SafetyConfig.for_g1); None: targets beyond the range pass
     height_scan_shape: tuple[int, int] = contract.HEIGHT_SCAN_SHAPE  # points along heading x lateral
     height_scan_spacing_m: float = contract.HEIGHT_SCAN_SPACING_M
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
@@ -106,6 +109,8 @@ class EnvConfig:
             raise ValueError(f"unknown action_mode {self.action_mode!r}")
         if not 0.0 <= self.first_frame_share <= 1.0:
             raise ValueError(f"first_frame_share must be in [0, 1], got {self.first_frame_share}")
+        if self.target_limit_fraction is not None and not 0.0 < self.target_limit_fraction <= 1.0:
+            raise ValueError(f"target_limit_fraction must be in (0, 1] or None, got {self.target_limit_fraction}")
         if not self.first_frame_joint_noise_rad >= 0.0:
             raise ValueError(f"first_frame_joint_noise_rad must be >= 0, got {self.first_frame_joint_noise_rad}")
         if self.evaluation_delay_steps not in (0, 1):
@@ -527,7 +532,12 @@ class TrackingCore:
             base[:, self._ankle_idx] += self._balance_offsets()
             if len(self._posture_idx):
                 base[:, self._posture_idx] += self._posture_offsets()
-        return base + info.action_scale * self.action
+        target = base + info.action_scale * self.action
+        if cfg.target_limit_fraction is not None:
+            centre, half = 0.5 * (info.joint_lo + info.joint_hi), 0.5 * (info.joint_hi - info.joint_lo)
+            half = half * cfg.target_limit_fraction
+            target = np.clip(target, centre - half, centre + half)
+        return target
 
     def _simulate(self, target: np.ndarray) -> None:
         """The DECIMATION physics substeps of one policy step toward ``target`` (with the
