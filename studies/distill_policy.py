@@ -135,7 +135,7 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         f"{summary['wall_s']:.0f} s wall-clock, evaluations included "
         f"(no PPO samples), against the paper's {PAPER_STEPS:.2e} PPO steps per clip. "
         + (f"First completion after round {fc['round']}: {fc['samples']} training samples, {fc['wall_s']:.0f} s."
-           if fc else "No round completed the clip."),
+           if fc else f"No round completed {what}."),
         "- Kept student (DAgger's best of the sequence): "
         + (f"round {sel}." if sel is not None else "not chosen yet (the run had not ended when tabulated)."),
         f"- Settings: {json.dumps(report['settings'], sort_keys=True)}; env options: {json.dumps(env, sort_keys=True)}.",

@@ -165,7 +165,8 @@ CLOCKS = {"real": _ServedBridge, "lockstep": _LockstepBridge}
 
 
 def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: str = "on",
-              start: str = "reference", collision: str = "full", clock: str = "real", hold_s: float = 0.0) -> dict:
+              start: str = "reference", collision: str = "full", clock: str = "real", hold_s: float = 0.0,
+              interpolation_s: float | None = None) -> dict:
     """One trial on a fresh sim bridge; returns how it ended. The operator:
     interpolate after SETTLE_TICKS (to the reference's first pose with ``start="reference"``,
     where the tracking policy was trained to begin; to the robot's default pose with
@@ -185,6 +186,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
     from roofopt_rl.deploy.safety import Mode, SafetyConfig
 
     safety = SafetyConfig.for_g1()
+    if interpolation_s is not None:
+        safety = dataclasses.replace(safety, interpolation_s=float(interpolation_s))
     if start == "reference":
         safety = dataclasses.replace(safety, default_q_rad=np.asarray(ref.joint_pos[0], float))
     elif start != "default":
@@ -270,6 +273,8 @@ def main(argv=None) -> int:
     ap.add_argument("--hoist", default="on", choices=HOIST_MODES,
                     help="on: hoisted throughout (the paper's physical tests); off: free-standing from the "
                          "start; until-start: hoisted through interpolation and HOLD, released as the policy starts")
+    ap.add_argument("--interpolation-s", type=float, default=None,
+                    help="seconds the operator's interpolation to the start pose takes (default: the safety layer's)")
     ap.add_argument("--hold-s", type=float, default=0.0,
                     help="seconds in HOLD before the policy starts (the robot comes to rest after the interpolation)")
     ap.add_argument("--start", default="reference", choices=("reference", "default"),
@@ -290,6 +295,8 @@ def main(argv=None) -> int:
         ap.error("--trials must be at least 1")
     if not args.hold_s >= 0:
         ap.error("--hold-s must be >= 0")
+    if args.interpolation_s is not None and not args.interpolation_s > 0:
+        ap.error("--interpolation-s must be > 0")
     t0 = time.time()
     runs, logs = Path(args.runs), Path(args.logs or Path(args.runs) / "sim_trials")
     logs.mkdir(parents=True, exist_ok=True)
@@ -318,7 +325,7 @@ def main(argv=None) -> int:
             trials.append({"motion": motion, "trial": k,
                            **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=args.hoist,
                                         start=args.start, collision=args.collision, clock=args.clock,
-                                        hold_s=args.hold_s)})
+                                        hold_s=args.hold_s, interpolation_s=args.interpolation_s)})
             paths.append(str(path))
         groups[motion] = paths
     notes = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
@@ -328,7 +335,8 @@ def main(argv=None) -> int:
              f"{args.collision} collision geometry on the bridge; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
              f"(`python studies/sim_trials.py --run {' '.join(args.run)} --hoist {args.hoist} --start {args.start} "
-             f"--collision {args.collision} --clock {args.clock} --hold-s {args.hold_s:g}`).",
+             f"--collision {args.collision} --clock {args.clock} --hold-s {args.hold_s:g}"
+             + (f" --interpolation-s {args.interpolation_s:g}" if args.interpolation_s is not None else "") + "`).",
              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + ".",
              ("- The sim bridge runs in its own process, DDS over loopback, at real time on the same "
               f"{os.cpu_count()}-core machine as the runner" if args.clock == "real" else

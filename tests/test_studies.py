@@ -124,6 +124,7 @@ def test_sim_trials_in_lockstep_are_deterministic_and_run_the_policy(runs, ablat
         out = tmp_path / f"try{k}"
         assert sim_trials.main(["--run", str(ablation_d_run), "--motions", "nailgun", "--trials", "1",
                                 "--runs", str(runs), "--hoist", "until-start", "--clock", "lockstep", "--hold-s", "0.3",
+                                "--interpolation-s", "0.4",
                                 "--logs", str(out / "logs"), "--out", str(out), "--json"]) == 0
         meta, arrays = read_log(out / "logs" / "nailgun_trial0.log")
         assert meta["clock"] == "lockstep" and meta["hoist"] == "until-start"
