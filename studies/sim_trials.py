@@ -37,12 +37,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import grid  # noqa: E402
 import numpy as np  # noqa: E402
 
-# paper motion -> (how to build its synthetic clip, trials in the paper)
+# paper motion -> (its synthetic clip: a task or a library clip name, trials in the paper)
 MOTIONS = {
-    "uphill_walking": (("library", "uphill_17deg_rep1"), 1),
-    "nailgun": (("task", "nailgun"), 5),
-    "hammering": (("task", "hammering"), 5),
-    "bending": (("library", "stooping_17deg_rep1"), 5),
+    "uphill_walking": ("uphill_17deg_rep1", 1),
+    "nailgun": ("nailgun", 5),
+    "hammering": ("hammering", 5),
+    "bending": ("stooping_17deg_rep1", 5),
 }
 HOIST_MODES = ("on", "off", "until-start")
 HOIST_NOTE = {"on": "hoisted", "off": "free-standing",
@@ -52,10 +52,9 @@ STOP_TICKS = 10           # HOLD after the policy is stopped, logged
 
 
 def motion_clip(motion: str, runs: Path):
-    from clips import library_clip, task_clip
+    from clips import clip_named
 
-    kind, name = MOTIONS[motion][0]
-    return library_clip(name, runs) if kind == "library" else task_clip(name, runs)
+    return clip_named(MOTIONS[motion][0], runs)
 
 
 def release_hoist_on(bridge, release, stop):

@@ -83,6 +83,14 @@ def pd_gains(armature_kgm2, natural_freq_hz: float = NATURAL_FREQ_HZ,
     return J * w * w, 2.0 * damping_ratio * J * w
 
 
+def soft_joint_limits(lo_rad, hi_rad, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) rad: ``fraction`` of each joint's range [lo_rad, hi_rad] about its centre
+    (the deployed safety layer's target limits)."""
+    lo, hi = np.asarray(lo_rad, float), np.asarray(hi_rad, float)
+    centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * float(fraction)
+    return centre - half, centre + half
+
+
 def default_joint_pos(joint_names) -> np.ndarray:
     q = np.zeros(len(joint_names))
     for i, name in enumerate(joint_names):

@@ -135,10 +135,9 @@ class SafetyConfig:
         from roofopt.robot import constants
 
         names = g1.robot_points().joint_names
-        lo, hi = g1.joint_limits()
-        centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * soft_limit_fraction
+        soft_lo, soft_hi = constants.soft_joint_limits(*g1.joint_limits(), soft_limit_fraction)
         effort = constants.effort_limits(names) * torque_fraction
-        return cls(q_soft_min_rad=centre - half, q_soft_max_rad=centre + half, tau_max_nm=effort,
+        return cls(q_soft_min_rad=soft_lo, q_soft_max_rad=soft_hi, tau_max_nm=effort,
                    default_q_rad=constants.default_joint_pos(names), **overrides)
 
 

@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from roofopt.geometry import Roof
 from roofopt.motion import TrackingReference
-from roofopt.robot import contract
+from roofopt.robot import constants, contract
 from roofopt.spatial import angular_velocity_between, quat_apply, quat_apply_inverse, quat_mul, rpy_to_quat
 
 from roofopt_rl.tasks.tracking import observations as obs_terms
@@ -303,6 +303,9 @@ class TrackingCore:
         self.action = np.zeros((self.N, self.J))
         self.prev_action = np.zeros((self.N, self.J))
         self.applied_target = np.zeros((self.N, self.J))
+        self._target_limits = (None if self.cfg.target_limit_fraction is None else
+                               constants.soft_joint_limits(self.info.joint_lo, self.info.joint_hi,
+                                                           self.cfg.target_limit_fraction))
         self.clip_id = np.zeros(self.N, int)
         self.frame = np.zeros(self.N, int)
         self.steps = np.zeros(self.N, int)
@@ -533,10 +536,8 @@ class TrackingCore:
             if len(self._posture_idx):
                 base[:, self._posture_idx] += self._posture_offsets()
         target = base + info.action_scale * self.action
-        if cfg.target_limit_fraction is not None:
-            centre, half = 0.5 * (info.joint_lo + info.joint_hi), 0.5 * (info.joint_hi - info.joint_lo)
-            half = half * cfg.target_limit_fraction
-            target = np.clip(target, centre - half, centre + half)
+        if self._target_limits is not None:
+            target = np.clip(target, *self._target_limits)
         return target
 
     def _simulate(self, target: np.ndarray) -> None:
