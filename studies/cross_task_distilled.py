@@ -36,6 +36,9 @@ PAPER_METHOD = {"C": "C-Reference", "D": "D-Complete"}
 COLUMNS = ["task"] + nad.COLUMNS
 
 
+KEY = ("task", "condition", "seed")
+
+
 def paper_line() -> str:
     table = grid.paper_numbers()["cross_task"]
     cols = table["columns"]
@@ -49,6 +52,10 @@ def paper_line() -> str:
 
 
 def write_table(rows: list[dict], tasks, conditions, seeds, out_dir: Path = ROOT / "paper_tables") -> dict:
+    rows, kept = nad.with_tabulated(rows, out_dir, NAME, KEY)
+    tasks = list(dict.fromkeys([*tasks, *(r["task"] for r in rows)]))
+    conditions = list(dict.fromkeys([*conditions, *(r["condition"] for r in rows)]))
+    rows.sort(key=lambda r: (tasks.index(r["task"]), conditions.index(r["condition"]), r["seed"]))
     summary = {f"{t} {c}": nad.tally([r for r in rows if r["task"] == t and r["condition"] == c])
                for t in tasks for c in conditions}
     missing = [f"{t} {c} seed {s}" for t in tasks for c in conditions for s in seeds
@@ -63,7 +70,7 @@ def write_table(rows: list[dict], tasks, conditions, seeds, out_dir: Path = ROOT
              "assist. " + nad.CRITERION_NOTE,
              nad.budget_line(rows),
              paper_line(),
-             nad.missing_line(missing),
+             nad.missing_line(missing), *nad.kept_line(kept, KEY),
              nad.source_line("studies/cross_task_distilled.py")]
     grid.write_table(out_dir, NAME, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return {"jobs": summary, "missing": missing}

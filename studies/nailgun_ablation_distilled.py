@@ -36,7 +36,8 @@ import pandas as pd  # noqa: E402
 PAPER_STEPS = 2.95e9
 PAPER = {"A": "fails", "M": "fails", "B": "fails", "C": "misses E_work", "D": "succeeds"}
 COLUMNS = ["condition", "seed", "reference", "rewards", "completed", "success", "frames", "of_frames", "e_foot_cm",
-           "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "teacher_samples", "ppo_samples", "wall_s"]
+           "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "teacher_samples", "ppo_samples", "std",
+           "wall_s"]
 
 
 def variant_of(condition: str) -> str:
@@ -95,6 +96,30 @@ def rows_of(runs: Path, conditions, seeds, iterations: int, task: str = "nailgun
     return rows
 
 
+def with_tabulated(rows: list[dict], out_dir: Path, name: str, key=("condition", "seed")) -> tuple[list[dict], list[dict]]:
+    """``rows`` plus the rows of the table already written at ``out_dir/name.csv`` whose jobs
+    have no run here (a run lives on the machine that made it; the table is what is
+    committed): (all rows, the kept ones). A kept row is SYNTHETIC when that table said so."""
+    csv, md = out_dir / f"{name}.csv", out_dir / f"{name}.md"
+    if not csv.exists():
+        return rows, []
+    have = {tuple(r[k] for k in key) for r in rows}
+    synthetic = md.exists() and "SYNTHETIC" in md.read_text().split("\n\n")[1]
+    kept = []
+    for r in pd.read_csv(csv).to_dict("records"):
+        r = {k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()}
+        if tuple(r[k] for k in key) not in have:
+            kept.append({**r, "synthetic": synthetic, "kept": True})
+    return rows + kept, kept
+
+
+def kept_line(kept: list[dict], key=("condition", "seed")) -> list[str]:
+    if not kept:
+        return []
+    jobs = ", ".join(" ".join(str(r[k]) if k != "seed" else f"seed {r[k]}" for k in key) for r in kept)
+    return [f"- Kept as tabulated before (their runs are not on the machine that made this table): {jobs}."]
+
+
 def tally(rows: list[dict]) -> dict:
     return {"jobs": len(rows), "completed": sum(r["completed"] for r in rows), "success": sum(r["success"] for r in rows)}
 
@@ -139,6 +164,9 @@ def missing_line(missing: list[str]) -> str:
 
 def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "paper_tables") -> dict:
     name = "nailgun_ablation_distilled_cpu"
+    rows, kept = with_tabulated(rows, out_dir, name)
+    rows.sort(key=lambda r: ("AMBCD".index(r["condition"]), r["seed"]))
+    conditions = [c for c in "AMBCD" if c in conditions or any(r["condition"] == c for r in rows)]
     summary = {c: tally([r for r in rows if r["condition"] == c]) for c in conditions}
     missing = [f"{c} seed {s}" for c in conditions for s in seeds
                if not any(r["condition"] == c and r["seed"] == s for r in rows)]
@@ -153,7 +181,7 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
              "frame 0, deterministic, no hoist or assist. " + CRITERION_NOTE,
              budget_line(rows),
              "- Paper (Table 3, real data): " + ", ".join(f"{c} {PAPER[c]}" for c in "AMBCD") + ".",
-             missing_line(missing),
+             missing_line(missing), *kept_line(kept),
              source_line("studies/nailgun_ablation_distilled.py")]
     grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=COLUMNS), cell=fmt_cell)
     return {"conditions": summary, "missing": missing}

@@ -467,3 +467,23 @@ def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path)
     df = pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv")
     assert list(df.columns) == nad.COLUMNS and list(df["frames_20ms_late"]) == [160, 160]
     assert nad.variant_of("D") == "C" and nad.variant_of("B") == "B" and nad.rewards_of("A") == "C"
+
+
+def test_a_distilled_table_keeps_the_rows_whose_runs_are_elsewhere(tmp_path):
+    """Re-tabulating with some jobs' runs absent keeps those jobs' committed rows (and says
+    so); a job whose run is here replaces its old row."""
+    import nailgun_ablation_distilled as nad
+
+    first, again = tmp_path / "first", tmp_path / "again"
+    _finetune_record(first, "D", 42, 200, 2.4)
+    _finetune_record(first, "D", 123, 200, 3.2)
+    nad.write_table(nad.rows_of(first, ["D"], [42, 123], 200), ["D"], [42, 123], tmp_path)
+    _finetune_record(again, "D", 123, 200, 1.5)
+    _finetune_record(again, "A", 42, 200, 9.0)
+    s = nad.write_table(nad.rows_of(again, ["D", "A"], [42, 123], 200), ["D", "A"], [42, 123], tmp_path)
+    df = pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv")
+    assert list(zip(df["condition"], df["seed"], df["e_work_cm"])) == [("A", 42, 9.0), ("D", 42, 2.4), ("D", 123, 1.5)]
+    assert s["conditions"]["D"] == {"jobs": 2, "completed": 2, "success": 2} and s["missing"][0] == "A seed 123"
+    md = (tmp_path / "nailgun_ablation_distilled_cpu.md").read_text()
+    assert "Kept as tabulated before (their runs are not on the machine that made this table): D seed 42." in md
+    assert md.splitlines()[2].startswith("SYNTHETIC")
