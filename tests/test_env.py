@@ -59,6 +59,48 @@ def test_frame_zero_starts_can_be_at_rest_and_near_the_pose_as_a_robot_leaves_ho
         EnvConfig(first_frame_joint_noise_rad=-0.1)
 
 
+def test_an_episode_started_from_a_recorded_state_goes_on_as_the_recorded_run_did(reference):
+    """StartStates: a training episode started from a state recorded mid-run (its frame, full
+    physics state, last action and applied target) continues exactly as the run it came from;
+    episodes started as evaluation and evaluation itself never use them; bad pools are refused."""
+    from roofopt_rl.tasks.tracking.env import StartStates
+
+    cfg = EnvConfig(dr=replace(EnvConfig().dr, enabled=False))
+    src = TrackingVecEnv([reference], 1, replace(cfg, first_frame_share=1.0), seed=0).core
+    src.reset(np.arange(1))
+    rng = np.random.default_rng(0)
+    for _ in range(7):
+        src.step(rng.normal(0, 0.3, (1, src.J)))
+    pool = StartStates(clip=np.array([0]), frame=src.frame.copy(), state=src.state.copy(), action=src.action.copy(),
+                       applied_target=src.applied_target.copy(), share=1.0)
+    a = rng.normal(0, 0.3, (1, src.J))
+    src.step(a)
+    dst = TrackingVecEnv([reference], 3, cfg, seed=5).core
+    dst.set_start_states(pool)
+    dst.reset(np.arange(3))
+    assert np.all(dst.frame == 7) and np.all(dst.steps == 0)
+    np.testing.assert_array_equal(dst.state[:, 1:], np.repeat(pool.state[:, 1:], 3, axis=0))
+    np.testing.assert_array_equal(dst.prev_action, np.repeat(pool.action, 3, axis=0))
+    dst.step(np.repeat(a, 3, axis=0))
+    np.testing.assert_allclose(dst.state[:, dst._qpos], np.repeat(src.state[:, src._qpos], 3, axis=0), atol=1e-9)
+    # frame-0 starts (first_frame_share) and evaluation ignore the pool
+    first = TrackingVecEnv([reference], 2, replace(cfg, first_frame_share=1.0), seed=5).core
+    first.set_start_states(pool)
+    first.reset(np.arange(2))
+    assert np.all(first.frame == 0)
+    half = TrackingVecEnv([reference], 64, cfg, seed=5).core
+    half.set_start_states(replace(pool, share=0.5))
+    half.reset(np.arange(64))
+    assert 10 < np.sum(half.frame == 7) < 54
+    with pytest.raises(ValueError, match="frames outside"):
+        dst.set_start_states(replace(pool, frame=np.array([reference.num_frames])))
+    with pytest.raises(ValueError, match="width"):
+        dst.set_start_states(replace(pool, state=pool.state[:, :-1]))
+    with pytest.raises(ValueError, match="rows"):
+        StartStates(clip=np.array([0, 0]), frame=pool.frame, state=pool.state, action=pool.action,
+                    applied_target=pool.applied_target)
+
+
 def test_targets_can_be_clamped_as_the_deployed_safety_layer_clamps_them(reference):
     """target_limit_fraction: the env's joint targets stay inside that fraction of each joint's
     range, the soft limits the runner's safety layer applies (SafetyConfig.for_g1)."""

@@ -223,3 +223,24 @@ def test_evaluation_score_ranks_success_then_completion_then_frames():
     assert evaluation_score(far) > evaluation_score(near)
     assert evaluation_score(far)[3] == pytest.approx(-0.7)
     assert evaluation_score([{**far[0], "e_foot_cm": 1.8}])[3] == pytest.approx(-0.9)   # E_foot 1.8 of 2 cm
+
+
+def test_start_states_come_from_the_teacher_runs_minus_a_fall_and_the_clip_end():
+    """start_states_of: every recorded step of a completed run except the clip's last two
+    frames; a run that fell loses its last drop_before_fall_s; clips keep their indices."""
+    from roofopt_rl.learn.distill import start_states_of
+
+    def run(frames, completed):
+        n = len(frames)
+        return ({"completed": completed},
+                {"frame": np.array(frames), "state": np.arange(n, dtype=float)[:, None] * np.ones((1, 4)),
+                 "action": np.zeros((n, 2)), "applied_target": np.ones((n, 2))})
+
+    done = run(list(range(1, 10)), True)          # clip of 10 frames: frames 1..9 recorded
+    fell = run(list(range(1, 21)), False)         # clip of 30 frames: fell after frame 20
+    starts = start_states_of([done, fell], [10, 30], share=0.25, lost_s=5 * POLICY_DT)
+    np.testing.assert_array_equal(starts.frame, list(range(1, 8)) + list(range(1, 16)))
+    np.testing.assert_array_equal(starts.clip, [0] * 7 + [1] * 15)
+    np.testing.assert_array_equal(starts.state[:, 0], list(range(7)) + list(range(15)))
+    assert starts.share == 0.25
+    assert start_states_of([run([1, 2], False)], [30], 1.0, lost_s=5 * POLICY_DT) is None

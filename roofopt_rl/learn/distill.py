@@ -6,7 +6,7 @@ tracking env the run's config describes (its domain randomization, random start 
 reset noise). The teacher is :class:`roofopt_rl.learn.teacher.ExecutorTeacher`, which
 acts from any state, so DAgger applies (Ross et al. 2011): round 0 executes the teacher's
 actions only; in round r the executed action is the teacher's with probability
-``beta_r = beta_decay ** r`` per env and step, else the student's, and every visited state
+``beta_r = max(beta_min, beta_decay ** r)`` per env and step, else the student's, and every visited state
 is labelled with the teacher's action. The student regresses the Gaussian mean onto the
 labels of all rounds so far (mean squared error in action units); the normalizer is the
 running mean and variance of every observation collected. The student kept is that of the
@@ -44,7 +44,7 @@ from roofopt_rl.learn.learning import (
     wrap_env,
 )
 from roofopt_rl.learn.teacher import ExecutorTeacher
-from roofopt_rl.tasks.tracking.env import POLICY_DT
+from roofopt_rl.tasks.tracking.env import POLICY_DT, StartStates
 
 REPORT_FILE = "distill.json"
 
@@ -55,6 +55,8 @@ class DistillSettings:
     steps_per_round: int = 300        # policy steps per env and round (16 x 300 = 4,800 samples)
     rounds: int = 5                   # round 0: teacher only (behaviour cloning); then DAgger
     beta_decay: float = 0.5           # teacher share of the executed actions in round r: decay ** r
+    beta_min: float = 0.0             # ... but never below this: the teacher's share keeps episodes going, so
+                                      # later phases of the clip stay in the data once the student falls early
     updates_per_round: int = 3000     # gradient steps on the aggregated data after each round
     batch_size: int = 512
     learning_rate: float = 1e-3
@@ -71,6 +73,11 @@ class DistillSettings:
     teacher_blend: float = 1.0        # labels a_prev + blend (a_qp - a_prev) (ExecutorTeacher): < 1 smooths them
     teacher_predicts_delay: bool = False  # under an env's action delay, label for the state the sent
                                           # target reaches (ExecutorTeacher.predict_delay)
+    teacher_start_share: float = 0.0  # this share of the training episodes not started as evaluation starts
+                                      # from a state of the teacher's own deterministic run (frame 0, the
+                                      # evaluation's start), at a random step: the student then meets every
+                                      # phase of the clip in a state the teacher reached, not only the
+                                      # phases its own episodes from frame 0 survive to
     drop_before_fall_s: float = 0.2   # samples this close before a fall are not trained on: the
                                       # state is already lost and the teacher's labels there are flailing
     input_noise: float = 0.0          # std of Gaussian noise on the normalized actor inputs while fitting
@@ -230,20 +237,52 @@ def evaluate_student(model, vecnorm, refs, env_cfg) -> list[dict]:
     return rows
 
 
-def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0,
-                     predict_delay: bool = False) -> list[dict]:
-    """The teacher itself through the env's action space, deterministic, per clip."""
+def teacher_run(ref, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0,
+                predict_delay: bool = False) -> tuple[dict, dict]:
+    """The teacher itself through the env's action space, deterministic, on one clip: its
+    evaluation row and the states it passed through (``frame``, ``state``, ``action``,
+    ``applied_target`` per step, as :class:`StartStates` takes them)."""
     from roofopt_rl.learn.evaluation import rollout_policy, score_rollouts
 
     def teacher_for(env):
         teacher = ExecutorTeacher(env.core, executor_cfg, blend, predict_delay)
         return lambda obs: teacher.actions()
 
-    rows = []
-    for ref in refs:
-        res = score_rollouts(ref, *rollout_policy(None, ref, 1, env_cfg, policy_for_env=teacher_for))
-        rows.append(_row(ref, res["per_episode"][0]))
-    return rows
+    states = {"frame": [], "state": [], "action": [], "applied_target": []}
+
+    def record(core, alive):
+        states["frame"].append(int(core.frame[0]))
+        states["state"].append(core.state[0].copy())
+        states["action"].append(core.action[0].copy())
+        states["applied_target"].append(core.applied_target[0].copy())
+
+    res = score_rollouts(ref, *rollout_policy(None, ref, 1, env_cfg, policy_for_env=teacher_for, on_step=record))
+    return _row(ref, res["per_episode"][0]), {k: np.array(v) for k, v in states.items()}
+
+
+def evaluate_teacher(refs, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0,
+                     predict_delay: bool = False) -> list[dict]:
+    """The teacher itself through the env's action space, deterministic, per clip."""
+    return [teacher_run(ref, env_cfg, executor_cfg, blend, predict_delay)[0] for ref in refs]
+
+
+def start_states_of(runs: list[tuple[dict, dict]], ref_lengths, share: float, lost_s: float) -> StartStates | None:
+    """The teacher runs' states (:func:`teacher_run`, one per clip in the env's order) as start
+    states; a run that fell gives none of its last ``lost_s`` seconds, and no state is
+    taken from a clip's last two frames. None when no state is left."""
+    parts = []
+    for c, ((row, st), n) in enumerate(zip(runs, ref_lengths)):
+        keep = st["frame"] < n - 2
+        if not row["completed"]:
+            keep &= np.arange(len(keep)) < len(keep) - int(round(lost_s / POLICY_DT))
+        if keep.any():
+            parts.append((c, {k: v[keep] for k, v in st.items()}))
+    if not parts:
+        return None
+    return StartStates(clip=np.concatenate([np.full(len(st["frame"]), c) for c, st in parts]),
+                       **{k: np.concatenate([st[k] for _, st in parts]) for k in ("frame", "state", "action",
+                                                                                   "applied_target")},
+                       share=share)
 
 
 def criterion_load(row: dict) -> float:
@@ -298,8 +337,14 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
     report = {"settings": asdict(settings), "seed": int(seed), "clips": [r.name for r in core.refs],
               "synthetic": bool(all(r.meta.get("synthetic") for r in core.refs)), "rounds": []}
     try:
-        report["teacher_evaluation"] = evaluate_teacher(core.refs, env_cfg, executor_cfg, settings.teacher_blend,
-                                                        settings.teacher_predicts_delay)
+        runs = [teacher_run(ref, env_cfg, executor_cfg, settings.teacher_blend, settings.teacher_predicts_delay)
+                for ref in core.refs]
+        report["teacher_evaluation"] = [row for row, _ in runs]
+        if settings.teacher_start_share > 0:
+            starts = start_states_of(runs, [r.num_frames for r in core.refs], settings.teacher_start_share,
+                                     settings.drop_before_fall_s)
+            core.set_start_states(starts)
+            report["teacher_start_states"] = 0 if starts is None else len(starts.clip)
         if settings.teacher_predicts_delay:   # the same teacher with every action one step late
             late = replace(env_cfg, evaluation_delay_steps=1)
             report["teacher_evaluation_delayed"] = evaluate_teacher(core.refs, late, executor_cfg,
@@ -310,7 +355,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
         best = None
         n_val = int(round(settings.validation_share * core.N))
         for r in range(settings.rounds):
-            beta = settings.beta_decay ** r
+            beta = max(settings.beta_min, settings.beta_decay ** r)
             t_round = time.monotonic()
             o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs,
                                        settings.teacher_noise, settings.student_noise)

@@ -44,10 +44,12 @@ def reference_task_spec(ref: TrackingReference) -> TaskSpec:
 
 
 def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None,
-                   seed: int = 0, max_steps: int | None = None, policy_for_env=None):
+                   seed: int = 0, max_steps: int | None = None, policy_for_env=None, on_step=None):
     """Run ``episodes`` deterministic episodes from frame 0; returns per episode the executed
     RobotMotion and whether it completed the clip. ``policy_for_env(env) -> policy_fn``
-    instead of ``policy_fn``: a controller that reads the env's state, not its observation."""
+    instead of ``policy_fn``: a controller that reads the env's state, not its observation.
+    ``on_step(core, alive)`` is called after every step that leaves an episode running, with
+    the env's core and the running episodes' mask (a recorder of the executed states)."""
     cfg = replace(cfg or EnvConfig(), evaluation=True, episode_s=ref.duration_s + 1.0)
     env = TrackingVecEnv([ref], episodes, cfg, seed)
     obs = env.reset()
@@ -67,6 +69,8 @@ def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: En
                 completed[i] = infos[i].get("completed", False)
             else:
                 traj[i].append(core.state[i, core._qpos].copy())
+        if on_step is not None and alive.any():
+            on_step(core, alive.copy())
         if not alive.any():
             break
     completed |= alive & np.array([len(t) >= ref.num_frames for t in traj])

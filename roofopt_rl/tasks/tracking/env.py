@@ -46,6 +46,34 @@ POLICY_DT = contract.CONTROL_DT_S
 DECIMATION = int(round(POLICY_DT / scene_mod.TIMESTEP_S))   # 4 physics steps per policy step
 
 
+@dataclass(frozen=True)
+class StartStates:
+    """States recorded from a controller's own run that training episodes may start from,
+    instead of a reference frame (whose state the robot may be unable to hold: at some
+    mid-clip phases of the synthetic clips the CoM sits at the support's edge). Per entry:
+    the clip (index into the env's references), the frame the state belongs to, the full
+    physics state (``mjSTATE_FULLPHYSICS`` of the env's model), the last action and the joint
+    target last applied. ``share``: the share of training episodes (those not started as
+    evaluation) that start from one of these, drawn uniformly."""
+
+    clip: np.ndarray            # (P,) int
+    frame: np.ndarray           # (P,) int
+    state: np.ndarray           # (P, nstate)
+    action: np.ndarray          # (P, J)
+    applied_target: np.ndarray  # (P, J) rad
+    share: float = 1.0
+
+    def __post_init__(self):
+        P = len(self.clip)
+        if P == 0:
+            raise ValueError("StartStates needs at least one state")
+        for name in ("frame", "state", "action", "applied_target"):
+            if len(getattr(self, name)) != P:
+                raise ValueError(f"StartStates.{name} has {len(getattr(self, name))} rows, clip has {P}")
+        if not 0.0 <= self.share <= 1.0:
+            raise ValueError(f"StartStates.share must be in [0, 1], got {self.share}")
+
+
 @dataclass
 class ResetNoise:
     pos_xy_m: float = 0.05
@@ -315,6 +343,7 @@ class TrackingCore:
         self.history = obs_terms.History(self.N, self.obs_cfg.history, obs_terms.proprio_dim(self.J))
         self.bins = [np.ones(max(1, int(np.ceil(r.duration_s)))) for r in references]
         self.com_vel = np.zeros((self.N, 3))
+        self.start_states: StartStates | None = None
         self.max_steps = int(round(self.cfg.episode_s / POLICY_DT))
         self.assist_scale = float(self.cfg.assist.initial_scale) if self.cfg.assist else 0.0
         self._falls_since_update, self._steps_since_update = 0, 0
@@ -339,14 +368,36 @@ class TrackingCore:
         self._set_models()
 
     # ------------------------------------------------------------------ reset
+    def set_start_states(self, starts: StartStates | None) -> None:
+        """Let a share of later training episodes start from recorded states (None: none do)."""
+        if starts is not None:
+            if starts.state.shape[1] != self.nstate or starts.action.shape[1] != self.J:
+                raise ValueError(f"start states of width {starts.state.shape[1]} (actions {starts.action.shape[1]}) "
+                                 f"for an env of {self.nstate} ({self.J})")
+            if starts.clip.min() < 0 or starts.clip.max() >= len(self.refs):
+                raise ValueError(f"start states name clips outside 0..{len(self.refs) - 1}")
+            if np.any(starts.frame < 0) or np.any(starts.frame >= self.ref_len[starts.clip] - 1):
+                raise ValueError("start states name frames outside their clips")
+        self.start_states = starts
+
     def _sample_start(self, env_ids):
-        """(clip, frame, as_evaluation) per env: as_evaluation starts at frame 0 without noise."""
+        """(clip, frame, as_evaluation, start-state index or -1) per env: as_evaluation starts at
+        frame 0 without noise; a start-state index, from that recorded state."""
         clip = self.rng.integers(len(self.refs), size=len(env_ids))
         frames = np.empty(len(env_ids), int)
         first = (np.ones(len(env_ids), bool) if self.cfg.evaluation
                  else self.rng.random(len(env_ids)) < self.cfg.first_frame_share)
+        recorded = np.full(len(env_ids), -1)
+        starts = self.start_states
+        if starts is not None and not self.cfg.evaluation:
+            take = ~first & (self.rng.random(len(env_ids)) < starts.share)
+            recorded[take] = self.rng.integers(len(starts.clip), size=int(take.sum()))
+            clip[take] = starts.clip[recorded[take]]
+            frames[take] = starts.frame[recorded[take]]
         for k, c in enumerate(clip):
             ref = self.refs[c]
+            if recorded[k] >= 0:
+                continue
             if first[k]:
                 frames[k] = 0
             elif self.cfg.adaptive_sampling:
@@ -356,7 +407,7 @@ class TrackingCore:
                 frames[k] = self.rng.integers(lo, max(lo + 1, hi))
             else:
                 frames[k] = self.rng.integers(0, max(1, ref.num_frames - 2))
-        return clip, frames, first
+        return clip, frames, first, recorded
 
     def reset(self, env_ids) -> StepBatch | None:
         """Start new episodes in ``env_ids``; returns their batch (what :meth:`observe` needs
@@ -364,7 +415,7 @@ class TrackingCore:
         env_ids = np.asarray(env_ids, int)
         if len(env_ids) == 0:
             return None
-        clip, frames, first = self._sample_start(env_ids)
+        clip, frames, first, recorded = self._sample_start(env_ids)
         noise = self.cfg.reset_noise
         ev = self.cfg.evaluation
         info = self.info
@@ -401,6 +452,12 @@ class TrackingCore:
             self.clip_id[i], self.frame[i], self.steps[i] = clip[k], f, 0
             self.action[i] = self.prev_action[i] = 0.0
             self.applied_target[i] = info.default_joint_pos
+            if recorded[k] >= 0:
+                j = recorded[k]
+                self.state[i] = self.start_states.state[j]
+                self.state[i, 0] = 0.0      # time: every episode starts its clock at zero
+                self.action[i] = self.prev_action[i] = self.start_states.action[j]
+                self.applied_target[i] = self.start_states.applied_target[j]
             self.delay[i] = (self.cfg.evaluation_delay_steps if ev else 0 if not self.cfg.dr.enabled
                              else self.rng.integers(self.cfg.dr.action_delay_steps[0],
                                                     self.cfg.dr.action_delay_steps[1] + 1))
