@@ -244,3 +244,10 @@ def test_start_states_come_from_the_teacher_runs_minus_a_fall_and_the_clip_end()
     np.testing.assert_array_equal(starts.state[:, 0], list(range(7)) + list(range(15)))
     assert starts.share == 0.25
     assert start_states_of([run([1, 2], False)], [30], 1.0, lost_s=5 * POLICY_DT) is None
+
+
+def test_the_teacher_share_decays_to_its_floor():
+    from roofopt_rl.learn.distill import DistillSettings, teacher_share
+
+    assert [teacher_share(DistillSettings(beta_decay=0.5), r) for r in range(4)] == [1.0, 0.5, 0.25, 0.125]
+    assert [teacher_share(DistillSettings(beta_decay=0.5, beta_min=0.3), r) for r in range(4)] == [1.0, 0.5, 0.3, 0.3]

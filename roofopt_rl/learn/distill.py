@@ -84,6 +84,11 @@ class DistillSettings:
     weight_decay: float = 0.0         # AdamW's decoupled weight decay on the actor while fitting
 
 
+def teacher_share(settings: DistillSettings, r: int) -> float:
+    """DAgger's beta in round ``r``: the share of executed actions that are the teacher's."""
+    return max(settings.beta_min, settings.beta_decay ** r)
+
+
 def past_action_columns(core) -> np.ndarray:
     """Actor-observation columns that hold the policy's own past actions: ``last_action`` and
     the action part of every history frame."""
@@ -355,7 +360,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
         best = None
         n_val = int(round(settings.validation_share * core.N))
         for r in range(settings.rounds):
-            beta = max(settings.beta_min, settings.beta_decay ** r)
+            beta = teacher_share(settings, r)
             t_round = time.monotonic()
             o, a, obs, stats = collect(venv, teacher, student, beta, settings.steps_per_round, rng, obs,
                                        settings.teacher_noise, settings.student_noise)
