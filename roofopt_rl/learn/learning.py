@@ -160,8 +160,10 @@ class Budget:
         return self.steps_per_iteration // n_minibatches
 
 
+# no wall-clock cap: the cap counts env construction, and on a loaded machine that alone can
+# pass any fixed cap, leaving a wiring check with no iteration at all
 SMOKE = Budget(
-    name="smoke", num_envs=2, iterations=2, checkpoint_every=1, time_limit_s=120.0, torch_threads=1,
+    name="smoke", num_envs=2, iterations=2, checkpoint_every=1, time_limit_s=None, torch_threads=1,
     note="tests and wiring checks: seconds; learns nothing")
 
 # CPU: sized for 2 cores and 60 minutes, from rates measured on this machine (2 cores, shared
