@@ -31,7 +31,10 @@ def _at_reference_position(b, ref, k):
 @pytest.fixture(scope="module")
 def paired_observations(reference):
     """(frame, env actor obs, deploy obs, action sent before it) for COMPARED_FRAMES."""
-    env = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True), seed=0)
+    # a policy trained without localization (the one with it gets the leg odometry's position
+    # on the robot, whose own error tests/test_odometry.py bounds)
+    obs_cfg = dataclasses.replace(obs_terms.ObservationConfig(), localization=False)
+    env = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True, obs=obs_cfg), seed=0)
     core, info = env.core, env.core.info
     deploy = DeployObservation(reference, info.default_joint_pos, core.obs_cfg)
     q_imu = np.array([np.cos(IMU_YAW_RAD / 2), 0, 0, np.sin(IMU_YAW_RAD / 2)])

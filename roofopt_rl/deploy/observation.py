@@ -6,8 +6,12 @@ G1 measures: joint angles and velocities (rt/lowstate), the pelvis IMU's
 orientation and angular velocity, and the previous action. Two things the robot
 does not measure are supplied as in the field's deployments:
 
-- no localization: the pelvis position is taken to be the reference's (the
-  anchor position command then reflects the joint configuration only);
+- no localization: for a policy trained without it (``ObservationConfig.localization``
+  False) the pelvis position is taken to be the reference's (the anchor position
+  command then reflects the joint configuration only); for one trained with the
+  measured position, it is estimated from the stance feet
+  (:class:`roofopt_rl.deploy.odometry.LegOdometry`), starting from the reference's
+  position at the first policy step, where the operator placed the robot;
 - the IMU's yaw is relative to its own start: the robot's yaw is aligned to the
   reference's at the first policy step and kept by that offset afterwards.
 """
@@ -20,6 +24,7 @@ from roofopt.kinematics import shared_kinematics
 from roofopt.robot import contract
 from roofopt.spatial import quat_conj, quat_mul, yaw_quat
 
+from roofopt_rl.deploy.odometry import LegOdometry
 from roofopt_rl.tasks.tracking import observations as obs_terms
 from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch
 from roofopt.motion import TrackingReference
@@ -42,6 +47,7 @@ class DeployObservation:
         self.q_yaw_offset = None
         self.prev_action = np.zeros(len(self.default))
         self.started = False
+        self.odometry = LegOdometry(self.kin) if self.cfg.localization else None
 
     def reset(self):
         self.q_yaw_offset = None
@@ -54,12 +60,29 @@ class DeployObservation:
             self.q_yaw_offset = quat_mul(yaw_quat(self.ref.root_quat[k]), quat_conj(yaw_quat(q)))
         return quat_mul(self.q_yaw_offset, q)
 
+    def _stance(self, k: int) -> np.ndarray:
+        support = self.ref.support
+        return np.ones(2, bool) if support is None else np.asarray(support[k], bool)
+
+    def pelvis_position(self, k: int, q: np.ndarray, imu_quat_wxyz: np.ndarray) -> np.ndarray:
+        """The pelvis position in W at frame k: the reference's without localization, else the
+        leg odometry's (started at the reference's on the first step after a reset)."""
+        k = int(min(k, self.ref.num_frames - 1))
+        if self.odometry is None:
+            return self.ref.root_pos[k]
+        root_q = self._root_orientation_W(imu_quat_wxyz, k)
+        if not self.started:
+            return self.odometry.reset(self.ref.root_pos[k], root_q, q, self._stance(k))
+        return self.odometry.update(root_q, q, self._stance(k))
+
     def batch(self, k: int, q: np.ndarray, dq: np.ndarray, imu_quat_wxyz: np.ndarray, gyro_b: np.ndarray,
-              action: np.ndarray) -> StepBatch:
+              action: np.ndarray, root_p: np.ndarray | None = None) -> StepBatch:
+        """The step batch at frame k for the measured state, the pelvis at ``root_p`` (W, m;
+        None: the reference's)."""
         ref = self.ref
         k = int(min(k, ref.num_frames - 1))
         root_q = self._root_orientation_W(imu_quat_wxyz, k)
-        root_p = ref.root_pos[k]
+        root_p = ref.root_pos[k] if root_p is None else np.asarray(root_p, float)
         pos, quat = self.kin.body_poses(np.concatenate([root_p, root_q, q])[None])
         L = len(TRACKED_LINKS)
         zeros3 = np.zeros((1, L, 3))
@@ -86,7 +109,8 @@ class DeployObservation:
     def __call__(self, k: int, q, dq, imu_quat_wxyz, gyro_b) -> np.ndarray:
         """The actor observation (D_actor,) at reference frame k (the previous action is
         the one returned to :meth:`record_action`)."""
-        b = self.batch(k, q, dq, imu_quat_wxyz, gyro_b, self.prev_action)
+        b = self.batch(k, q, dq, imu_quat_wxyz, gyro_b, self.prev_action,
+                       self.pelvis_position(k, np.asarray(q, float), imu_quat_wxyz))
         if not self.started:   # a fresh start sees a robot that has been still, as in training
             self.history.reset(np.array([0]), obs_terms.proprio_frame(b))
             self.started = True
