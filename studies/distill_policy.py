@@ -137,7 +137,10 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         + (f"First completion after round {fc['round']}: {fc['samples']} training samples, {fc['wall_s']:.0f} s."
            if fc else f"No round completed {what}."),
         "- Kept student (DAgger's best of the sequence): "
-        + (f"round {sel}." if sel is not None else "not chosen yet (the run had not ended when tabulated)."),
+        + (f"round {sel}." if sel is not None else
+           f"none chosen: the run ended after round {len(report['rounds']) - 1} of "
+           f"{report['settings'].get('rounds', '?')} (stopped, or still running when tabulated); its newest checkpoint is "
+           f"round {len(report['rounds']) - 1}'s student."),
         f"- Settings: {json.dumps(report['settings'], sort_keys=True)}; env options: {json.dumps(env, sort_keys=True)}.",
         f"- Source: {source}; machine {platform.node()} ({os.cpu_count()} cores, shared with other jobs: "
         f"wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
