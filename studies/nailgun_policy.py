@@ -104,7 +104,7 @@ def main(argv=None) -> int:
         "",
         "- Reference: the shipped synthetic nailgun clip (17 deg platform), refined variant C; D adds r_clear and c_pen.",
         f"- Budget: `{budget.name}` preset, {budget.num_envs} envs x {budget.n_steps} steps per iteration, wall-clock cap "
-        f"{budget.time_limit_s / 60:.0f} min per run (the paper: {learning.PAPER.describe()} per policy).",
+        f"{budget.cap_text()} per run (the paper: {learning.PAPER.describe()} per policy).",
         f"- Recipe `{args.recipe}` (roofopt_rl.learn.recipes; env options {json.dumps(env_over)}, initial action std "
         f"{np.exp(settings.log_std_init):.2f}).",
         f"- Each policy trained from scratch; seeds {args.seeds}; machine {platform.machine()} "
@@ -133,7 +133,8 @@ def main(argv=None) -> int:
     lines += ["| " + " | ".join(fmt(r[c]) for c in df.columns) + " |" for _, r in df.iterrows()]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"nailgun_policy_{tag}{budget.name}_{int(budget.time_limit_s // 60)}min"
+    cap = f"{int(budget.time_limit_s // 60)}min" if budget.time_limit_s is not None else "uncapped"
+    stem = f"nailgun_policy_{tag}{budget.name}_{cap}"
     for path, text in ((out / f"{stem}.md", "\n".join(lines) + "\n"), (out / f"{stem}.csv", df.to_csv(index=False))):
         atomic_write_text(path, text)
     plot_curves(runs, args.conditions, args.seeds, out / f"{stem}_curves.png", budget, tag, args.recipe)
@@ -175,8 +176,8 @@ def plot_curves(runs: Path, conditions, seeds, path: Path, budget, tag: str = ""
     ax_ret.set_xlabel("environment steps")
     ax_ret.set_ylabel("mean episode return")
     ax_len.legend(fontsize=7)
-    fig.suptitle(f"nailgun C/D from scratch, recipe {recipe_name}, budget {budget.name} capped at "
-                 f"{budget.time_limit_s / 60:.0f} min per run (synthetic data)")
+    fig.suptitle(f"nailgun C/D from scratch, recipe {recipe_name}, budget {budget.name} wall-clock cap "
+                 f"{budget.cap_text()} per run (synthetic data)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -294,9 +294,9 @@ def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
 
     assert nailgun_policy.main(["--budget", "smoke", "--recipe", "residual_ff_balance", "--conditions", "D",
                                 "--seeds", "3", "--runs", str(runs / "np"), "--out", str(tmp_path), "--json"]) == 0
-    stem = tmp_path / "nailgun_policy_residual_ff_balance_smoke_2min"
+    stem = tmp_path / "nailgun_policy_residual_ff_balance_smoke_uncapped"
     md = stem.with_suffix(".md").read_text()
-    assert "Recipe `residual_ff_balance`" in md and "SYNTHETIC" in md
+    assert "Recipe `residual_ff_balance`" in md and "SYNTHETIC" in md and "wall-clock cap none per run" in md
     assert len(pd.read_csv(stem.with_suffix(".csv"))) == 1
     assert Path(str(stem) + "_curves.png").stat().st_size > 0
     config = json.loads((runs / "np" / "residual_ff_balance_D_seed3" / "config.json").read_text())

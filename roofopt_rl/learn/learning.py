@@ -154,6 +154,10 @@ class Budget:
         e = int(np.floor(np.log10(self.total_timesteps)))
         return f"{self.num_envs} envs x {self.iterations:,} iterations = {self.total_timesteps / 10 ** e:.2f}e{e} steps"
 
+    def cap_text(self) -> str:
+        """The wall-clock cap as table headers state it: '12 min' or 'none'."""
+        return f"{self.time_limit_s / 60:g} min" if self.time_limit_s is not None else "none"
+
     def batch_size(self, n_minibatches: int = 4) -> int:
         if self.steps_per_iteration % n_minibatches:
             raise ValueError(f"{self.steps_per_iteration} rollout steps do not split into {n_minibatches} minibatches")
