@@ -119,6 +119,35 @@ def test_targets_can_be_clamped_as_the_deployed_safety_layer_clamps_them(referen
         EnvConfig(target_limit_fraction=1.5)
 
 
+def test_targets_can_be_torque_limited_as_the_deployed_safety_layer_sends_them(reference):
+    """torque_limited_targets: each env's targets are the ones the runner's safety layer would
+    send for that state (soft clamp, then pulled toward q so kp e - kd dq stays within the
+    effort limits), so the nominal PD torque at the step's state is within the limits."""
+    from roofopt_rl.deploy.safety import SafetyConfig, torque_limited_target
+
+    cfg = EnvConfig(evaluation=True, target_limit_fraction=0.95, torque_limited_targets=True)
+    core = TrackingVecEnv([reference], 2, cfg, seed=0).core
+    core.reset(np.arange(2))
+    core.state[1, core._qvel][core.info.joint_dof_adr] = 3.0          # a moving robot: the damping term counts
+    action = np.tile(np.linspace(-10, 10, 29), (2, 1))
+    target = core._joint_targets(action)
+    si, safety = core.scene_info, SafetyConfig.for_g1()
+    q = core.state[:, core._qpos][:, core.info.joint_qpos_adr]
+    dq = core.state[:, core._qvel][:, core.info.joint_dof_adr]
+    for i in range(2):
+        soft = np.clip(core.info.default_joint_pos + core.info.action_scale * action[i], safety.q_soft_min_rad,
+                       safety.q_soft_max_rad)
+        expected, _, limited = torque_limited_target(soft, si.kp, si.kd, q[i], dq[i], safety.tau_max_nm)
+        np.testing.assert_allclose(target[i], expected, atol=1e-12)
+        assert limited.sum() >= 5                                       # the limit was reached on several joints
+        tau = np.asarray(si.kp) * (target[i] - q[i]) - np.asarray(si.kd) * dq[i]
+        ok = ~(np.abs(np.asarray(si.kd) * dq[i]) > safety.tau_max_nm)  # damping alone within the limit
+        assert np.all(np.abs(tau[ok]) <= safety.tau_max_nm[ok] + 1e-9)
+    plain = TrackingVecEnv([reference], 2, EnvConfig(evaluation=True, target_limit_fraction=0.95), seed=0).core
+    plain.reset(np.arange(2))
+    assert np.abs(plain._joint_targets(action)[0] - target[0]).max() > 0.1
+
+
 def test_a_share_of_training_episodes_starts_as_evaluation_does(reference):
     """first_frame_share: that share of training resets at frame 0 with no noise, the rest at
     random phases with the reset noise."""

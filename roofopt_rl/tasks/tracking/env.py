@@ -98,6 +98,10 @@ class EnvConfig:
     target_limit_fraction: float | None = None  # joint targets clamped to this fraction of each joint's range
                                                 # about its centre, as the deployed safety layer clamps them
                                                 # (0.95: SafetyConfig.for_g1); None: targets beyond the range pass
+    torque_limited_targets: bool = False       # targets pulled toward q so that the nominal PD torque at the
+                                               # step's state stays within the effort limits, as the deployed
+                                               # safety layer rewrites them once per tick (its kd reduction when
+                                               # damping alone saturates is not mirrored: the actuators' kd stays)
     height_scan_shape: tuple[int, int] = contract.HEIGHT_SCAN_SHAPE  # points along heading x lateral
     height_scan_spacing_m: float = contract.HEIGHT_SCAN_SPACING_M
     terrain_margin_m: float = 0.5              # outside the terrain: further than this beyond it
@@ -595,7 +599,22 @@ class TrackingCore:
         target = base + info.action_scale * self.action
         if self._target_limits is not None:
             target = np.clip(target, *self._target_limits)
+        if cfg.torque_limited_targets:
+            target = self._torque_limited(target)
         return target
+
+    def _torque_limited(self, target: np.ndarray) -> np.ndarray:
+        """``target`` as the deployed safety layer sends it: the nominal PD torque
+        kp (target - q) - kd dq at this state within the effort limits."""
+        from roofopt_rl.deploy.safety import torque_limited_target
+
+        si, info = self.scene_info, self.info
+        shape = target.shape
+        q = self.state[:, self._qpos][:, info.joint_qpos_adr]
+        dq = self.state[:, self._qvel][:, info.joint_dof_adr]
+        tile = lambda v: np.broadcast_to(np.asarray(v, float), shape)
+        out, _, _ = torque_limited_target(target, tile(si.kp), tile(si.kd), q, dq, tile(si.effort_limit))
+        return out
 
     def _simulate(self, target: np.ndarray) -> None:
         """The DECIMATION physics substeps of one policy step toward ``target`` (with the
