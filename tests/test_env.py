@@ -352,3 +352,17 @@ def test_env_config_from_dict_types_every_option():
         env_config_from_dict({"resample_models_every": 10})
     with pytest.raises(TypeError, match="EnvConfig.terminations"):
         EnvConfig(terminations={"anchor_height_m": 0.3})
+
+
+def test_perturbed_rollouts_keep_the_training_perturbations_and_count_frames(reference):
+    """perturbed_rollouts: from frame 0, each episode to its fall or the clip's end; without
+    perturbation every episode is the same, with first-frame joint offsets they differ."""
+    from roofopt_rl.learn.evaluation import perturbed_rollouts
+
+    zero = lambda obs: np.zeros((len(obs), 29))
+    cfg = EnvConfig(dr=replace(EnvConfig().dr, enabled=False), obs=replace(EnvConfig().obs, noise_scale=0.0))
+    frames, completed = perturbed_rollouts(zero, reference, cfg, 3, seed=0)
+    assert frames.shape == (3,) and not completed.any()            # default-pose targets: the robot falls
+    assert len(set(frames.tolist())) == 1 and 0 < frames[0] < reference.num_frames - 1
+    shaken, _ = perturbed_rollouts(zero, reference, replace(cfg, first_frame_joint_noise_rad=0.05), 3, seed=0)
+    assert len(set(shaken.tolist())) > 1

@@ -308,7 +308,8 @@ def test_nailgun_policy_with_a_recipe_smoke(runs, tmp_path):
 
 BUDGETED = ("motion_coverage", "nailgun_ablation", "cross_task", "baselines", "nailgun_policy")
 UNBUDGETED = ("reference_ablation", "physical_table", "sim_trials", "work_phases", "strike_edges", "mesh_scenes",
-              "distill_policy", "finetune_policy", "nailgun_ablation_distilled", "cross_task_distilled")
+              "distill_policy", "finetune_policy", "nailgun_ablation_distilled", "cross_task_distilled",
+              "policy_robustness")
 
 
 @pytest.mark.parametrize("script", BUDGETED + UNBUDGETED)
@@ -487,3 +488,13 @@ def test_a_distilled_table_keeps_the_rows_whose_runs_are_elsewhere(tmp_path):
     md = (tmp_path / "nailgun_ablation_distilled_cpu.md").read_text()
     assert "Kept as tabulated before (their runs are not on the machine that made this table): D seed 42." in md
     assert md.splitlines()[2].startswith("SYNTHETIC")
+
+
+def test_policy_robustness_refuses_what_is_not_a_run(tmp_path):
+    import policy_robustness
+
+    with pytest.raises(SystemExit, match="not a run folder"):
+        policy_robustness.main(["--run", str(tmp_path)])
+    (tmp_path / "config.json").write_text("{}")
+    with pytest.raises(SystemExit, match="noise levels"):
+        policy_robustness.main(["--run", str(tmp_path), "--noise", "-0.1"])

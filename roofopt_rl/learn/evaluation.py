@@ -83,6 +83,30 @@ def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: En
     return motions, completed
 
 
+def perturbed_rollouts(policy_fn, ref: TrackingReference, cfg: EnvConfig, episodes: int, seed: int = 0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Episodes from frame 0 with the perturbations of a training config kept (its actor-input
+    noise, first-frame joint noise, domain randomization as configured), each to the clip's
+    end or a fall: (frames executed (episodes,), completed (episodes,) bool). How robust a
+    policy that completes the deterministic evaluation is to what a robot adds."""
+    cfg = replace(cfg, evaluation=False, first_frame_share=1.0, episode_s=ref.duration_s + 1.0)
+    env = TrackingVecEnv([ref], episodes, cfg, seed)
+    obs = env.reset()
+    frames = np.zeros(episodes, int)
+    completed = np.zeros(episodes, bool)
+    alive = np.ones(episodes, bool)
+    for t in range(ref.num_frames):
+        obs, _, done, infos = env.step(policy_fn(obs))
+        frames[alive] = t + 1
+        for i in np.flatnonzero(done & alive):
+            alive[i] = False
+            completed[i] = bool(infos[i].get("completed") or infos[i].get("TimeLimit.truncated"))
+        if not alive.any():
+            break
+    completed |= alive
+    return frames, completed
+
+
 def evaluate(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None, seed: int = 0) -> dict:
     return score_rollouts(ref, *rollout_policy(policy_fn, ref, episodes, cfg, seed))
 
