@@ -327,7 +327,12 @@ def main(argv=None) -> int:
                                         hold_s=args.hold_s, interpolation_s=args.interpolation_s)})
             paths.append(str(path))
         groups[motion] = paths
-    notes = [f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
+    done = {m: sum(t["end"] == "reference completed" for t in trials if t["motion"] == m) for m in groups}
+    tries = {m: sum(t["motion"] == m for t in trials) for m in groups}
+    notes = ["- Trials that completed their reference under the policy: "
+             + ", ".join(f"{m} {done[m]}/{tries[m]}" for m in groups)
+             + (" (none completed)." if not any(done.values()) else "."),
+             f"- Rehearsal on the MuJoCo sim bridge (SIMULATED, SYNTHETIC references), not the real robot; "
              f"policies {', '.join(f'{m} {r}' for m, r in policy_runs.items())}, {HOIST_NOTE[args.hoist]}, "
              "interpolated to the "
              f"{'reference first' if args.start == 'reference' else 'default'} pose before the policy starts, "

@@ -77,6 +77,8 @@ def test_sim_trials_rehearse_table_6_on_the_sim_bridge(runs, ablation_d_run, tmp
     assert list(df["motion"]) == ["nailgun"] and df["sources"][0] == "sim"
     md = (tmp_path / "physical_sim_bridge.md").read_text()
     assert "simulation bridge" in md and "SYNTHETIC" in md and "How each trial ended: nailgun 0:" in md
+    # a smoke policy falls: the completion line says none completed
+    assert "Trials that completed their reference under the policy: nailgun 0/1 (none completed)." in md
     assert "unitree_mujoco" not in md and "roofopt_rl.deploy.sim_bridge" in md
     from roofopt_rl.deploy.runlog import read_log
     from roofopt_rl.deploy.safety import Mode
