@@ -38,8 +38,8 @@ COLUMNS = ["clip", "noise_scale", "joint_noise_rad", "episodes", "completed", "f
            "of_frames"]
 
 
-def run_settings(run: Path, noise_scales, joint_noises, episodes: int, seed: int, keep_dr: bool) -> tuple[list, dict]:
-    """(rows, the run's config) for every (clip, noise scale, joint noise) of the run."""
+def run_settings(run: Path, noise_scales, joint_noises, episodes: int, seed: int, keep_dr: bool) -> list[dict]:
+    """One row per (clip, noise scale, joint noise) of the run."""
     from roofopt_rl.learn import learning
     from roofopt_rl.learn.evaluation import perturbed_rollouts
     from roofopt_rl.tasks.tracking.env import env_config_from_dict
@@ -64,7 +64,7 @@ def run_settings(run: Path, noise_scales, joint_noises, episodes: int, seed: int
                              "frames_min": int(frames.min()), "frames_median": float(np.median(frames)),
                              "of_frames": int(ref.num_frames - 1),
                              "synthetic": bool(ref.meta.get("synthetic", False))})
-    return rows, config
+    return rows
 
 
 def write_table(rows: list[dict], run: Path, name: str, keep_dr: bool, seed: int, out_dir: Path) -> Path:
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"{run} is not a run folder (no config.json)")
     if args.episodes < 1 or any(v < 0 for v in args.noise + args.joint_noise):
         raise SystemExit("--episodes must be >= 1 and noise levels >= 0")
-    rows, _ = run_settings(run, args.noise, args.joint_noise, args.episodes, args.seed, args.keep_dr)
+    rows = run_settings(run, args.noise, args.joint_noise, args.episodes, args.seed, args.keep_dr)
     md = write_table(rows, run, args.name or run.name, args.keep_dr, args.seed, Path(args.out))
     out = {"table": str(md), "rows": [{k: r[k] for k in COLUMNS} for r in rows]}
     print(json.dumps(out) if args.json else md.read_text())

@@ -48,6 +48,7 @@ HOIST_MODES = ("on", "off", "until-start")
 HOIST_NOTE = {"on": "hoisted", "off": "free-standing",
               "until-start": "hoisted until the policy starts, free-standing under the policy"}
 SETTLE_TICKS = 3          # state flowing before the operator asks for the default pose
+COMPLETED = "reference completed"   # how a trial whose policy ran to the reference's end ends
 STOP_TICKS = 10           # HOLD after the policy is stopped, logged
 
 
@@ -211,7 +212,7 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
                 bridge.release()
         elif mode is Mode.POLICY and runner.k >= ref.num_frames - 1:
             runner.operator("stop")
-            script["stopped_at"], script["end"] = script["ticks"], "reference completed"
+            script["stopped_at"], script["end"] = script["ticks"], COMPLETED
         elif mode is Mode.DAMPING and script["end"] is None:      # latched: the trial is over
             why = next((tr.reason for tr in reversed(runner.monitor.transitions) if tr.target is mode), "")
             where = "" if script["started"] else " before the policy started"
@@ -327,7 +328,7 @@ def main(argv=None) -> int:
                                         hold_s=args.hold_s, interpolation_s=args.interpolation_s)})
             paths.append(str(path))
         groups[motion] = paths
-    done = {m: sum(t["end"] == "reference completed" for t in trials if t["motion"] == m) for m in groups}
+    done = {m: sum(t["end"] == COMPLETED for t in trials if t["motion"] == m) for m in groups}
     tries = {m: sum(t["motion"] == m for t in trials) for m in groups}
     notes = ["- Trials that completed their reference under the policy: "
              + ", ".join(f"{m} {done[m]}/{tries[m]}" for m in groups)

@@ -44,13 +44,18 @@ def reference_task_spec(ref: TrackingReference) -> TaskSpec:
 
 
 def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None,
-                   seed: int = 0, max_steps: int | None = None, policy_for_env=None, on_step=None):
+                   seed: int = 0, max_steps: int | None = None, policy_for_env=None, on_step=None,
+                   perturbed: bool = False):
     """Run ``episodes`` deterministic episodes from frame 0; returns per episode the executed
     RobotMotion and whether it completed the clip. ``policy_for_env(env) -> policy_fn``
     instead of ``policy_fn``: a controller that reads the env's state, not its observation.
     ``on_step(core, alive)`` is called after every step that leaves an episode running, with
-    the env's core and the running episodes' mask (a recorder of the executed states)."""
-    cfg = replace(cfg or EnvConfig(), evaluation=True, episode_s=ref.duration_s + 1.0)
+    the env's core and the running episodes' mask (a recorder of the executed states).
+    ``perturbed``: keep the config's training perturbations (actor-input noise, first-frame
+    joint noise, domain randomization as configured), every episode still from frame 0."""
+    cfg = cfg or EnvConfig()
+    cfg = replace(cfg, evaluation=not perturbed, episode_s=ref.duration_s + 1.0,
+                  first_frame_share=1.0 if perturbed else cfg.first_frame_share)
     env = TrackingVecEnv([ref], episodes, cfg, seed)
     obs = env.reset()
     if policy_for_env is not None:
@@ -85,26 +90,11 @@ def rollout_policy(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: En
 
 def perturbed_rollouts(policy_fn, ref: TrackingReference, cfg: EnvConfig, episodes: int, seed: int = 0
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Episodes from frame 0 with the perturbations of a training config kept (its actor-input
-    noise, first-frame joint noise, domain randomization as configured), each to the clip's
-    end or a fall: (frames executed (episodes,), completed (episodes,) bool). How robust a
-    policy that completes the deterministic evaluation is to what a robot adds."""
-    cfg = replace(cfg, evaluation=False, first_frame_share=1.0, episode_s=ref.duration_s + 1.0)
-    env = TrackingVecEnv([ref], episodes, cfg, seed)
-    obs = env.reset()
-    frames = np.zeros(episodes, int)
-    completed = np.zeros(episodes, bool)
-    alive = np.ones(episodes, bool)
-    for t in range(ref.num_frames):
-        obs, _, done, infos = env.step(policy_fn(obs))
-        frames[alive] = t + 1
-        for i in np.flatnonzero(done & alive):
-            alive[i] = False
-            completed[i] = bool(infos[i].get("completed") or infos[i].get("TimeLimit.truncated"))
-        if not alive.any():
-            break
-    completed |= alive
-    return frames, completed
+    """:func:`rollout_policy` with the training perturbations of ``cfg`` kept: (frames executed
+    (episodes,), completed (episodes,) bool). How robust a policy that completes the
+    deterministic evaluation is to what a robot adds."""
+    motions, completed = rollout_policy(policy_fn, ref, episodes, cfg, seed, perturbed=True)
+    return np.array([m.num_frames for m in motions]), completed
 
 
 def evaluate(policy_fn, ref: TrackingReference, episodes: int = 1, cfg: EnvConfig | None = None, seed: int = 0) -> dict:

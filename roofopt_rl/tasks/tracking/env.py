@@ -33,6 +33,7 @@ from roofopt.motion import TrackingReference
 from roofopt.robot import constants, contract
 from roofopt.spatial import angular_velocity_between, quat_apply, quat_apply_inverse, quat_mul, rpy_to_quat
 
+from roofopt_rl.deploy.safety import torque_limited_target
 from roofopt_rl.tasks.tracking import observations as obs_terms
 from roofopt_rl.tasks.tracking import rewards as reward_terms
 from roofopt_rl.sim import scene as scene_mod
@@ -338,6 +339,10 @@ class TrackingCore:
         self._target_limits = (None if self.cfg.target_limit_fraction is None else
                                constants.soft_joint_limits(self.info.joint_lo, self.info.joint_hi,
                                                            self.cfg.target_limit_fraction))
+        # (kp, kd, effort) per env and joint, as torque_limited_target takes them
+        self._torque_limit_args = (None if not self.cfg.torque_limited_targets else
+                                   tuple(np.tile(np.asarray(v, float), (self.N, 1)) for v in
+                                         (scene_info.kp, scene_info.kd, scene_info.effort_limit)))
         self.clip_id = np.zeros(self.N, int)
         self.frame = np.zeros(self.N, int)
         self.steps = np.zeros(self.N, int)
@@ -413,6 +418,36 @@ class TrackingCore:
                 frames[k] = self.rng.integers(0, max(1, ref.num_frames - 2))
         return clip, frames, first, recorded
 
+    def _reference_start(self, c: int, f: int, first: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) of a start at frame ``f`` of clip ``c``: the reference's state, with the
+        reset noise unless ``first`` (started as evaluation), at rest if so configured."""
+        ref, info, noise = self.refs[c], self.info, self.cfg.reset_noise
+        qpos = np.zeros(self.model.nq)
+        qvel = np.zeros(self.model.nv)
+        p = ref.root_pos[f].copy()
+        q = ref.root_quat[f].copy()
+        joints = ref.joint_pos[f].copy()
+        if not first:
+            p[:2] += self.rng.uniform(-noise.pos_xy_m, noise.pos_xy_m, 2)
+            p[2] += self.rng.uniform(0.0, noise.pos_z_m)   # never start inside the roof
+            rpy = self.rng.uniform(-1, 1, 3) * [noise.roll_pitch_rad, noise.roll_pitch_rad, noise.yaw_rad]
+            q = quat_mul(rpy_to_quat(rpy), q)
+            joints = np.clip(joints + self.rng.uniform(-noise.joint_rad, noise.joint_rad, self.J),
+                             info.joint_lo, info.joint_hi)
+        elif not self.cfg.evaluation and self.cfg.first_frame_joint_noise_rad > 0:
+            a = self.cfg.first_frame_joint_noise_rad
+            joints = np.clip(joints + self.rng.uniform(-a, a, self.J), info.joint_lo, info.joint_hi)
+        q = q / np.linalg.norm(q)
+        qpos[info.free_qpos_adr:info.free_qpos_adr + 3] = p
+        qpos[info.free_qpos_adr + 3:info.free_qpos_adr + 7] = q
+        qpos[info.joint_qpos_adr] = joints
+        if not (first and self.cfg.start_at_rest):
+            qvel[info.free_dof_adr:info.free_dof_adr + 3] = ref.root_lin_vel[f]
+            # MuJoCo's free-joint angular velocity is in the body frame
+            qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = quat_apply_inverse(q, ref.root_ang_vel[f])
+            qvel[info.joint_dof_adr] = ref.joint_vel[f]
+        return qpos, qvel
+
     def reset(self, env_ids) -> StepBatch | None:
         """Start new episodes in ``env_ids``; returns their batch (what :meth:`observe` needs
         with the same ``env_ids``), or None for no ids."""
@@ -420,48 +455,21 @@ class TrackingCore:
         if len(env_ids) == 0:
             return None
         clip, frames, first, recorded = self._sample_start(env_ids)
-        noise = self.cfg.reset_noise
         ev = self.cfg.evaluation
         info = self.info
         for k, i in enumerate(env_ids):
-            ref, f = self.refs[clip[k]], frames[k]
-            qpos = np.zeros(self.model.nq)
-            qvel = np.zeros(self.model.nv)
-            p = ref.root_pos[f].copy()
-            q = ref.root_quat[f].copy()
-            joints = ref.joint_pos[f].copy()
-            if not first[k]:
-                p[:2] += self.rng.uniform(-noise.pos_xy_m, noise.pos_xy_m, 2)
-                p[2] += self.rng.uniform(0.0, noise.pos_z_m)   # never start inside the roof
-                rpy = self.rng.uniform(-1, 1, 3) * [noise.roll_pitch_rad, noise.roll_pitch_rad, noise.yaw_rad]
-                q = quat_mul(rpy_to_quat(rpy), q)
-                joints = np.clip(joints + self.rng.uniform(-noise.joint_rad, noise.joint_rad, self.J),
-                                 info.joint_lo, info.joint_hi)
-            elif not ev and self.cfg.first_frame_joint_noise_rad > 0:
-                a = self.cfg.first_frame_joint_noise_rad
-                joints = np.clip(joints + self.rng.uniform(-a, a, self.J), info.joint_lo, info.joint_hi)
-            at_rest = first[k] and self.cfg.start_at_rest
-            qpos[info.free_qpos_adr:info.free_qpos_adr + 3] = p
-            qpos[info.free_qpos_adr + 3:info.free_qpos_adr + 7] = q / np.linalg.norm(q)
-            qpos[info.joint_qpos_adr] = joints
-            if not at_rest:
-                qvel[info.free_dof_adr:info.free_dof_adr + 3] = ref.root_lin_vel[f]
-                # MuJoCo's free-joint angular velocity is in the body frame
-                qvel[info.free_dof_adr + 3:info.free_dof_adr + 6] = quat_apply_inverse(q / np.linalg.norm(q),
-                                                                                        ref.root_ang_vel[f])
-                qvel[info.joint_dof_adr] = ref.joint_vel[f]
-            self.state[i] = 0.0
-            self.state[i, self._qpos] = qpos
-            self.state[i, self._qvel] = qvel
-            self.clip_id[i], self.frame[i], self.steps[i] = clip[k], f, 0
-            self.action[i] = self.prev_action[i] = 0.0
-            self.applied_target[i] = info.default_joint_pos
             if recorded[k] >= 0:
                 j = recorded[k]
                 self.state[i] = self.start_states.state[j]
                 self.state[i, 0] = 0.0      # time: every episode starts its clock at zero
                 self.action[i] = self.prev_action[i] = self.start_states.action[j]
                 self.applied_target[i] = self.start_states.applied_target[j]
+            else:
+                self.state[i] = 0.0
+                self.state[i, self._qpos], self.state[i, self._qvel] = self._reference_start(clip[k], frames[k], first[k])
+                self.action[i] = self.prev_action[i] = 0.0
+                self.applied_target[i] = info.default_joint_pos
+            self.clip_id[i], self.frame[i], self.steps[i] = clip[k], frames[k], 0
             self.delay[i] = (self.cfg.evaluation_delay_steps if ev else 0 if not self.cfg.dr.enabled
                              else self.rng.integers(self.cfg.dr.action_delay_steps[0],
                                                     self.cfg.dr.action_delay_steps[1] + 1))
@@ -599,22 +607,13 @@ class TrackingCore:
         target = base + info.action_scale * self.action
         if self._target_limits is not None:
             target = np.clip(target, *self._target_limits)
-        if cfg.torque_limited_targets:
-            target = self._torque_limited(target)
+        if self._torque_limit_args is not None:
+            # as the deployed safety layer sends it: the nominal PD torque at this state within the limits
+            kp, kd, effort = self._torque_limit_args
+            q = self.state[:, self._qpos][:, info.joint_qpos_adr]
+            dq = self.state[:, self._qvel][:, info.joint_dof_adr]
+            target, _, _ = torque_limited_target(target, kp, kd, q, dq, effort)
         return target
-
-    def _torque_limited(self, target: np.ndarray) -> np.ndarray:
-        """``target`` as the deployed safety layer sends it: the nominal PD torque
-        kp (target - q) - kd dq at this state within the effort limits."""
-        from roofopt_rl.deploy.safety import torque_limited_target
-
-        si, info = self.scene_info, self.info
-        shape = target.shape
-        q = self.state[:, self._qpos][:, info.joint_qpos_adr]
-        dq = self.state[:, self._qvel][:, info.joint_dof_adr]
-        tile = lambda v: np.broadcast_to(np.asarray(v, float), shape)
-        out, _, _ = torque_limited_target(target, tile(si.kp), tile(si.kd), q, dq, tile(si.effort_limit))
-        return out
 
     def _simulate(self, target: np.ndarray) -> None:
         """The DECIMATION physics substeps of one policy step toward ``target`` (with the
