@@ -59,6 +59,83 @@ def test_frame_zero_starts_can_be_at_rest_and_near_the_pose_as_a_robot_leaves_ho
         EnvConfig(first_frame_joint_noise_rad=-0.1)
 
 
+ROBOT_PLANT = dict(timestep_s=0.001, integrator="euler")   # the sim bridge's: the drivers' PD each ms
+
+
+def _bridge_at(reference, core, hoist: bool, target=None):
+    """A sim bridge (training collision) at the reference's first pose, commanded to ``target``
+    (default: the pose itself, HOLD's command) with the env's gains."""
+    from roofopt_rl.deploy import sim_bridge as sb
+    from roofopt_rl.deploy import unitree_msgs as um
+
+    bridge = sb.BridgeCore(reference.roof(), sb.SimPhysics(collision="training"), hoist=hoist)
+    bridge.set_base_pose(reference.root_pos[0], reference.root_quat[0], reference.joint_pos[0])
+    si = core.scene_info
+    target = reference.joint_pos[0] if target is None else target
+    bridge.apply(um.lowcmd_from_targets(target, dq=0.0, kp=np.asarray(si.kp),
+                                        kd=np.asarray(si.kd), tau=0.0, mode_machine=5))
+    return bridge
+
+
+def test_the_robot_plant_option_steps_as_the_sim_bridge_does(reference):
+    """timestep_s 0.001 with the explicit integrator: the env's position actuators give the
+    torque the bridge's drivers compute each ms, so one target held for five policy steps
+    moves the robot as on the bridge; the default 200 Hz implicit plant does not."""
+    rng = np.random.default_rng(0)
+    target = reference.joint_pos[0] + rng.uniform(-0.3, 0.3, 29)
+    after = {}
+    for name, extra in (("default", {}), ("robot", ROBOT_PLANT)):
+        core = TrackingVecEnv([reference], 1, EnvConfig(evaluation=True, start_at_rest=True, **extra), seed=0).core
+        core.reset(np.arange(1))
+        for _ in range(5):
+            core._simulate(target[None])
+        after[name] = core.state[0, core._qpos][core.info.joint_qpos_adr]
+    assert core.decimation == 20 and core.model.opt.timestep == 0.001
+    bridge = _bridge_at(reference, core, hoist=False, target=target)
+    bridge.step_ms(100)
+    q_bridge, _ = bridge.joint_state()
+    np.testing.assert_allclose(after["robot"], q_bridge, atol=1e-9)
+    assert np.abs(after["default"] - q_bridge).max() > 1e-3
+    with pytest.raises(ValueError, match="does not divide"):
+        EnvConfig(timestep_s=0.003)
+    with pytest.raises(ValueError, match="integrator"):
+        EnvConfig(integrator="rk5")
+
+
+def test_held_starts_are_where_the_hoisted_hold_leaves_the_robot(reference):
+    """start_hold: training's frame-0 starts are the state the bridge's hoisted HOLD reaches
+    from the reference's first pose (same hoist, same PD, to 1e-6 with no anchor tilt):
+    leaning in the straps and sagged, not the reference's exact pose; tilted anchors give
+    each env its own lean, and evaluation still starts exactly at the reference."""
+    from roofopt.spatial import quat_conj, quat_mul, quat_to_rotvec
+    from roofopt_rl.tasks.tracking.env import StartHold
+
+    cfg = EnvConfig(first_frame_share=1.0, start_at_rest=True, start_hold=StartHold(hold_s=0.5, tilt_rad=0.0),
+                    dr=replace(EnvConfig().dr, enabled=False), **ROBOT_PLANT)
+    core = TrackingVecEnv([reference], 1, cfg, seed=0).core
+    core.reset(np.arange(1))
+    bridge = _bridge_at(reference, core, hoist=True)
+    bridge.step_ms(500)
+    np.testing.assert_allclose(core.state[0, core._qpos], bridge.data.qpos, atol=1e-6)
+    np.testing.assert_allclose(core.state[0, core._qvel], bridge.data.qvel, atol=1e-5)
+    ja, fa = core.info.joint_qpos_adr, core.info.free_qpos_adr
+    assert np.abs(core.state[0, core._qpos][ja] - reference.joint_pos[0]).max() > 0.01     # sagged
+    assert core.state[0, 0] == 0.0 and np.all(core.frame == 0)
+
+    tilted = TrackingVecEnv([reference], 6, replace(cfg, start_hold=StartHold(0.5, 0.06), timestep_s=0.005,
+                                                    integrator="implicitfast"), seed=1).core
+    tilted.reset(np.arange(6))
+    lean = np.array([quat_to_rotvec(quat_mul(q[fa + 3:fa + 7], quat_conj(reference.root_quat[0])))
+                     for q in tilted.state[:, tilted._qpos]])
+    assert np.ptp(lean[:, 0]) > 0.01 and np.ptp(lean[:, 1]) > 0.01                        # each its own lean
+    assert np.abs(tilted.state[:, tilted._qvel]).max() < 1.0                               # come to rest
+    ev = TrackingVecEnv([reference], 1, replace(cfg, evaluation=True), seed=1).core
+    ev.reset(np.arange(1))
+    np.testing.assert_array_equal(ev.state[0, ev._qpos][ja], reference.joint_pos[0])
+    with pytest.raises(ValueError, match="tilt_rad"):
+        StartHold(tilt_rad=-1.0)
+
+
 def test_an_episode_started_from_a_recorded_state_goes_on_as_the_recorded_run_did(reference):
     """StartStates: a training episode started from a state recorded mid-run (its frame, full
     physics state, last action and applied target) continues exactly as the run it came from;

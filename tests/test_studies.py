@@ -500,3 +500,7 @@ def test_policy_robustness_refuses_what_is_not_a_run(tmp_path):
     (tmp_path / "config.json").write_text("{}")
     with pytest.raises(SystemExit, match="noise levels"):
         policy_robustness.main(["--run", str(tmp_path), "--noise", "-0.1"])
+    with pytest.raises(SystemExit, match="hold-tilt"):
+        policy_robustness.main(["--run", str(tmp_path), "--hold-tilt", "tilted"])
+    with pytest.raises(SystemExit, match="hold-tilt"):
+        policy_robustness.main(["--run", str(tmp_path), "--hold-tilt", "-0.03"])

@@ -68,6 +68,7 @@ from roofopt.geometry import Roof
 from roofopt.spatial import quat_to_rpy as _quat_to_rpy
 from roofopt_rl.deploy import unitree_msgs as um
 from roofopt_rl.sim import randomization, scene
+from roofopt_rl.sim.hoist import HoistParams, apply_hoist_wrench, hoist_body_id
 
 SIM_TIMESTEP_S = 0.001        # one PD update per ms, as the bridge convention
 STATE_PERIOD_MS = 2           # LowState at 500 Hz, as the G1
@@ -110,29 +111,6 @@ class SimPhysics:
         """A sim-to-sim setting with plausible hardware imperfections."""
         return cls(friction=0.7, joint_friction_nm=0.3, command_delay_ms=2, q_noise_std_rad=0.005,
                    dq_noise_std_rads=0.05, gyro_noise_std_rads=0.02, mass_scale=(0.95, 1.05))
-
-
-@dataclass(frozen=True)
-class HoistParams:
-    """The safety hoist of the physical tests, as a soft spring-damper on one body.
-
-    The rope is preloaded: at the anchor pose it carries the robot's whole weight, and
-    deviations are resisted by the springs (translational, N/m and N s/m; rotational
-    towards the anchor orientation, N m/rad and N m s/rad), so the robot hangs with its
-    feet ``clearance_m`` above the ground at the default pose and can still swing.
-
-    ``body``: the torso by default, where the G1's hoist straps go. Held by the pelvis
-    (``body="pelvis"``) the robot folds at the waist under the training gains: the
-    waist pitch's kp (28.5 N m/rad) is below the m g h (~45 N m/rad) of the upper body
-    standing on it, so the torso tips over slowly.
-    """
-
-    stiffness_npm: float = 3000.0
-    damping_nspm: float = 400.0
-    rot_stiffness_nmprad: float = 300.0
-    rot_damping_nmsprad: float = 30.0
-    clearance_m: float = 0.10
-    body: str = "torso_link"
 
 
 def make_torque_motors(model: mujoco.MjModel) -> None:
@@ -193,9 +171,7 @@ class BridgeCore:
         self._effort = info.effort_limit
         self._fq = info.free_qpos_adr
         self._fd = info.free_dof_adr
-        self._hoist_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, hoist_params.body)
-        if self._hoist_body < 0:
-            raise ValueError(f"no body {hoist_params.body!r} to hoist by")
+        self._hoist_body = hoist_body_id(self.model, hoist_params)
         sensor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, IMU_ACCEL_SENSOR)
         if sensor < 0:
             raise RuntimeError(f"the G1 model has no {IMU_ACCEL_SENSOR!r} sensor")
@@ -329,20 +305,10 @@ class BridgeCore:
         return np.clip(tau, -self._effort, self._effort)
 
     def _hoist_wrench(self) -> None:
-        """Spring-damper of the hoist on its body, into qfrc_applied (the bridge's only user of it).
-
-        Uses the kinematics of the current state (after mj_step1)."""
-        hp, d, b = self.hoist_params, self.data, self._hoist_body
-        vel = np.zeros(6)
-        mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_BODY, b, vel, 0)   # [w, v] in W
-        w_W, v_W = vel[:3], vel[3:]
-        force_W = (hp.stiffness_npm * (self._anchor_p - d.xpos[b]) - hp.damping_nspm * v_W
-                   + np.array([0.0, 0.0, self.total_mass_kg * -self.model.opt.gravity[2]]))
-        err_B = np.zeros(3)
-        mujoco.mju_subQuat(err_B, self._anchor_quat, d.xquat[b])       # body-frame rotation to the anchor
-        torque_W = hp.rot_stiffness_nmprad * (d.xmat[b].reshape(3, 3) @ err_B) - hp.rot_damping_nmsprad * w_W
-        d.qfrc_applied[:] = 0.0
-        mujoco.mj_applyFT(self.model, d, force_W, torque_W, d.xpos[b].copy(), b, d.qfrc_applied)
+        """The hoist's wrench into qfrc_applied (the bridge's only user of it), on the
+        kinematics of the current state (after mj_step1)."""
+        apply_hoist_wrench(self.model, self.data, self._hoist_body, self._anchor_p, self._anchor_quat,
+                           self.hoist_params, self.total_mass_kg * -self.model.opt.gravity[2])
 
     def step_ms(self, n: int = 1) -> None:
         """Advance ``n`` ms: each ms, the latest due command's PD torque, then one physics step.

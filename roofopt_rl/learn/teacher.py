@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from roofopt_rl.control.executor import ExecutorConfig, WholeBodyExecutor
-from roofopt_rl.tasks.tracking.env import DECIMATION, POLICY_DT, TrackingCore
+from roofopt_rl.tasks.tracking.env import POLICY_DT, TrackingCore
 
 
 def pd_target(q: np.ndarray, dq: np.ndarray, qdd: np.ndarray, tau: np.ndarray, kp: np.ndarray,
@@ -102,7 +102,7 @@ class ExecutorTeacher:
         mujoco.mj_setState(m, d, core.state[i], core.spec_state)
         d.ctrl[:] = core.applied_target[i]
         d.xfrc_applied[:] = 0.0
-        mujoco.mj_step(m, d, DECIMATION)
+        mujoco.mj_step(m, d, core.decimation)
         return d.qpos.copy(), d.qvel.copy()
 
     def targets(self) -> np.ndarray:

@@ -208,13 +208,17 @@ class SceneInfo:
 
 def build_model(roof: Roof, collision: str = "training", camera: bool = False,
                 timestep: float = TIMESTEP_S, visuals: bool = True,
-                noslip_iterations: int = NOSLIP_ITERATIONS) -> tuple[mujoco.MjModel, SceneInfo]:
+                noslip_iterations: int = NOSLIP_ITERATIONS,
+                integrator: str = "implicitfast") -> tuple[mujoco.MjModel, SceneInfo]:
     """Compile the scene of one environment: the G1, the floor and ``roof``.
 
     collision: "training" (primitives + hand hulls, no self-collision) or "full"
                (Unitree's mesh collisions as in its XML).
     camera:    add the torso depth camera ``"d435"``.
     timestep:  physics step, s.
+    integrator: "implicitfast" (the actuators' kd integrated implicitly: stable at 200 Hz) or
+               "euler" (explicit: the PD torque as a motor driver computes it each step, which
+               needs a step of about 1 ms).
     noslip_iterations: MuJoCo's no-slip pass (:data:`NOSLIP_ITERATIONS`); 0: soft friction only.
     visuals:   keep the robot's visual meshes. A compiled G1 with them is ~80 MB
                (mostly ray-cast trees of the visual meshes); pass False for the many
@@ -227,7 +231,7 @@ def build_model(roof: Roof, collision: str = "training", camera: bool = False,
     points = g1.robot_points()
     joint_names = points.joint_names
 
-    _set_physics(spec, timestep, noslip_iterations)
+    _set_physics(spec, timestep, noslip_iterations, integrator)
     _replace_actuators(spec, joint_names)
     if collision == "training":
         _use_training_collisions(spec)
@@ -248,14 +252,21 @@ def build_model(roof: Roof, collision: str = "training", camera: bool = False,
     return model, info
 
 
-def _set_physics(spec: mujoco.MjSpec, timestep: float, noslip_iterations: int) -> None:
+INTEGRATORS = {"implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST, "euler": mujoco.mjtIntegrator.mjINT_EULER}
+
+
+def _set_physics(spec: mujoco.MjSpec, timestep: float, noslip_iterations: int, integrator: str) -> None:
     if noslip_iterations < 0:
         raise ValueError(f"noslip_iterations must be >= 0, got {noslip_iterations}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
+    if not timestep > 0.0:
+        raise ValueError(f"timestep must be > 0 s, got {timestep}")
     spec.option.timestep = float(timestep)
     spec.option.noslip_iterations = int(noslip_iterations)
     # implicitfast integrates the actuators' velocity feedback (kd) implicitly, so the
     # stiff PD of the light wrist joints is stable at 200 Hz.
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.integrator = INTEGRATORS[integrator]
 
 
 def _replace_actuators(spec: mujoco.MjSpec, joint_names) -> None:

@@ -37,6 +37,7 @@ from roofopt_rl.deploy.safety import torque_limited_target
 from roofopt_rl.tasks.tracking import observations as obs_terms
 from roofopt_rl.tasks.tracking import rewards as reward_terms
 from roofopt_rl.sim import scene as scene_mod
+from roofopt_rl.sim.hoist import held_start
 from roofopt_rl.tasks.tracking import terminations as term_mod
 from roofopt_rl.tasks.tracking.assist import AssistConfig, hoist_wrench, next_scale
 from roofopt_rl.tasks.tracking.balance import ANKLE_JOINTS, BalanceConfig, ankle_offsets, posture_offsets, reference_com
@@ -44,7 +45,6 @@ from roofopt_rl.tasks.tracking.batch import TRACKED_LINKS, StepBatch, replace_ro
 from roofopt_rl.sim.randomization import RandomizationConfig, randomized_models
 
 POLICY_DT = contract.CONTROL_DT_S
-DECIMATION = int(round(POLICY_DT / scene_mod.TIMESTEP_S))   # 4 physics steps per policy step
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,23 @@ class ResetNoise:
 
 
 @dataclass
+class StartHold:
+    """Training frame-0 starts as a deployed robot leaves HOLD: the reference's first pose at
+    rest, held by the joint PD on that pose for ``hold_s`` while the hoist carries the robot
+    (:func:`roofopt_rl.sim.hoist.held_start`), its anchor turned by a roll and a pitch drawn
+    uniformly within ``tilt_rad``; the rope is slackened as the episode starts."""
+
+    hold_s: float = 0.5
+    tilt_rad: float = 0.03
+
+    def __post_init__(self):
+        if not self.hold_s > 0.0:
+            raise ValueError(f"start_hold.hold_s must be > 0 s, got {self.hold_s}")
+        if not self.tilt_rad >= 0.0:
+            raise ValueError(f"start_hold.tilt_rad must be >= 0, got {self.tilt_rad}")
+
+
+@dataclass
 class EnvConfig:
     """Every option of the tracking environment, typed. A JSON/CLI dict becomes one through
     :func:`env_config_from_dict` (the only place dicts are accepted)."""
@@ -115,6 +132,8 @@ class EnvConfig:
                                                # (a held pose sags under gravity); evaluation stays exact. On the
                                                # legs it moves the feet against the roof: at 0.05 rad the teacher
                                                # fell in about half its nailgun episodes
+    start_hold: StartHold | None = None        # training frame-0 starts as the robot leaves the hoisted HOLD
+                                               # (evaluation stays exact): the start a deployed policy meets
     evaluation: bool = False                   # deterministic: no noise, pushes, delay, COM/friction variation
     evaluation_delay_steps: int = 0            # evaluation with this fixed action delay (0 or 1 policy step):
                                                # a latency check of a policy trained without one
@@ -127,6 +146,10 @@ class EnvConfig:
     balance: BalanceConfig | None = None       # reference_residual: ankle CoM feedback (roofopt_rl.tasks.tracking.balance)
     terminations: term_mod.TerminationConfig = field(default_factory=term_mod.TerminationConfig)
     noslip_iterations: int = scene_mod.NOSLIP_ITERATIONS  # MuJoCo's no-slip pass (0: soft friction creeps)
+    timestep_s: float = scene_mod.TIMESTEP_S   # physics step; the policy step (20 ms) must be a whole number of them
+    integrator: str = "implicitfast"           # "euler": the PD torque explicit at each step, as the G1's motor
+                                               # drivers (and the sim bridge's 1 ms PD) compute it; with
+                                               # timestep_s 0.001 the plant a deployed policy meets
     backend: str = "cpu"                       # "cpu": mujoco.rollout; "warp": MuJoCo Warp (roofopt_rl.sim.warp_backend)
     warp_device: str | None = None             # warp backend: "cuda", "cuda:1", "cpu" (None: CUDA if present)
 
@@ -150,12 +173,30 @@ class EnvConfig:
             raise ValueError(f"evaluation_delay_steps must be 0 or 1 (policy steps), got {self.evaluation_delay_steps}")
         if self.backend not in ("cpu", "warp"):
             raise ValueError(f"unknown backend {self.backend!r}: 'cpu' or 'warp'")
+        if self.integrator not in scene_mod.INTEGRATORS:
+            raise ValueError(f"unknown integrator {self.integrator!r}: one of {tuple(scene_mod.INTEGRATORS)}")
+        decimation(self.timestep_s)   # refuses a step that does not divide the policy step
+
+    @property
+    def decimation(self) -> int:
+        """Physics steps per policy step."""
+        return decimation(self.timestep_s)
+
+
+def decimation(timestep_s: float) -> int:
+    """How many physics steps of ``timestep_s`` make one policy step (an error unless a whole number)."""
+    if not timestep_s > 0.0:
+        raise ValueError(f"timestep_s must be > 0, got {timestep_s}")
+    n = int(round(POLICY_DT / timestep_s))
+    if n < 1 or abs(n * timestep_s - POLICY_DT) > 1e-9:
+        raise ValueError(f"timestep_s {timestep_s} s does not divide the policy step {POLICY_DT} s")
+    return n
 
 
 _NESTED = {"obs": obs_terms.ObservationConfig, "dr": RandomizationConfig, "reset_noise": ResetNoise,
            "assist": AssistConfig, "balance": BalanceConfig, "terminations": term_mod.TerminationConfig,
-           "rewards": reward_terms.RewardConfig}
-_OPTIONAL = ("assist", "balance", "rewards")       # None: the option is off (rewards: the condition's)
+           "rewards": reward_terms.RewardConfig, "start_hold": StartHold}
+_OPTIONAL = ("assist", "balance", "rewards", "start_hold")       # None: the option is off (rewards: the condition's)
 
 
 def _dataclass_from_dict(kind, values: dict, where: str):
@@ -290,7 +331,9 @@ class TrackingCore:
         # no visual meshes: each randomized copy then costs ~0.6 MB instead of ~74 MB
         self.model, scene_info = scene_mod.build_model(self.roof, collision="training", visuals=False,
                                                        camera=self.obs_cfg.include_depth,
-                                                       noslip_iterations=self.cfg.noslip_iterations)
+                                                       noslip_iterations=self.cfg.noslip_iterations,
+                                                       timestep=self.cfg.timestep_s, integrator=self.cfg.integrator)
+        self.decimation = self.cfg.decimation
         self.camera_id = scene_info.camera_id if self.obs_cfg.include_depth else None
         self.scene_info = scene_info
         self.info = EnvIndex.build(self.model, scene_info, self.roof)
@@ -327,8 +370,8 @@ class TrackingCore:
         self.nstate = mujoco.mj_stateSize(self.model, self.spec_state)
         self.state = np.zeros((self.N, self.nstate))
         # preallocated outputs: with skip_checks the rollout allocates nothing itself
-        self._state_out = np.zeros((self.N, DECIMATION, self.nstate))
-        self._sens_out = np.zeros((self.N, DECIMATION, self.model.nsensordata))
+        self._state_out = np.zeros((self.N, self.decimation, self.nstate))
+        self._sens_out = np.zeros((self.N, self.decimation, self.model.nsensordata))
         nq = self.model.nq
         self._qpos = slice(1, 1 + nq)
         self._qvel = slice(1 + nq, 1 + nq + self.model.nv)
@@ -448,6 +491,19 @@ class TrackingCore:
             qvel[info.joint_dof_adr] = ref.joint_vel[f]
         return qpos, qvel
 
+    def _held_start(self, i: int, c: int) -> np.ndarray:
+        """Env ``i``'s state (set at the reference's first pose) replaced by where the
+        hoisted HOLD leaves it on that env's model; returns HOLD's joint targets."""
+        hold, m = self.cfg.start_hold, self.models[i]
+        d = mujoco.MjData(m)
+        mujoco.mj_setState(m, d, self.state[i], self.spec_state)
+        target = self.refs[c].joint_pos[0].copy()
+        tilt = np.zeros(3)
+        tilt[:2] = self.rng.uniform(-hold.tilt_rad, hold.tilt_rad, 2)
+        held_start(m, d, target, hold.hold_s, tilt)
+        mujoco.mj_getState(m, d, self.state[i], self.spec_state)
+        return target
+
     def reset(self, env_ids) -> StepBatch | None:
         """Start new episodes in ``env_ids``; returns their batch (what :meth:`observe` needs
         with the same ``env_ids``), or None for no ids."""
@@ -469,6 +525,8 @@ class TrackingCore:
                 self.state[i, self._qpos], self.state[i, self._qvel] = self._reference_start(clip[k], frames[k], first[k])
                 self.action[i] = self.prev_action[i] = 0.0
                 self.applied_target[i] = info.default_joint_pos
+                if first[k] and not ev and self.cfg.start_hold is not None:
+                    self.applied_target[i] = self._held_start(i, clip[k])
             self.clip_id[i], self.frame[i], self.steps[i] = clip[k], frames[k], 0
             self.delay[i] = (self.cfg.evaluation_delay_steps if ev else 0 if not self.cfg.dr.enabled
                              else self.rng.integers(self.cfg.dr.action_delay_steps[0],
@@ -616,9 +674,10 @@ class TrackingCore:
         return target
 
     def _simulate(self, target: np.ndarray) -> None:
-        """The DECIMATION physics substeps of one policy step toward ``target`` (with the
+        """The physics substeps of one policy step toward ``target`` (with the
         action delay, pushes and hoist of the config), on the cpu or warp backend."""
-        control = np.empty((self.N, DECIMATION, self.model.nu))
+        n = self.decimation
+        control = np.empty((self.N, n, self.model.nu))
         # An action delay of one policy step applies the previous target first.
         delayed = self.delay > 0
         control[:] = target[:, None, :]
@@ -632,16 +691,16 @@ class TrackingCore:
             spec = spec | mujoco.mjtState.mjSTATE_XFRC_APPLIED
             xfrc = self._hoist_xfrc()
             self._last_xfrc = xfrc
-            control = np.concatenate([control, xfrc[:, None, :].repeat(DECIMATION, axis=1)], axis=2)
+            control = np.concatenate([control, xfrc[:, None, :].repeat(n, axis=1)], axis=2)
         if self.physics is not None:
             nu = self.model.nu
             qpos, qvel = self.physics.step(self.state[:, self._qpos], self.state[:, self._qvel], control[:, 0, :nu],
-                                           control[:, 0, nu:] if self.assist_active else None, DECIMATION)
+                                           control[:, 0, nu:] if self.assist_active else None, n)
             self.state[:, self._qpos], self.state[:, self._qvel] = qpos, qvel
-            self.state[:, 0] += DECIMATION * self.model.opt.timestep
+            self.state[:, 0] += n * self.model.opt.timestep
             self._warp_poses = self.physics.poses()
         else:
-            self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=DECIMATION,
+            self.runner.rollout(self.models, self.scratch, self.state, control, control_spec=spec, nstep=n,
                                 skip_checks=True, state=self._state_out, sensordata=self._sens_out)
             self.state = self._state_out[:, -1].copy()
 
