@@ -47,7 +47,8 @@ ENV = {"dr": {"enabled": False}, "obs": {"noise_scale": 0.0}, "first_frame_share
 SETTINGS = {"steps_per_round": 1000, "updates_per_round": 2000, "input_noise": 0.1, "weight_decay": 0.001,
             "beta_decay": 0.6, "student_noise": 0.05, "teacher_noise": 0.05, "teacher_blend": 0.5, "num_envs": 16}
 COLUMNS = ["round", "beta", "dataset", "falls", "mse", "validation_mse", "frames", "of_frames", "completed",
-           "success", "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "wall_s"]
+           "success", "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "held_completed",
+           "wall_s"]
 
 
 def run_config(tasks, variant: str, runs: Path, env: dict | None = None) -> dict:
@@ -71,14 +72,18 @@ def rows_of(report: dict) -> list[dict]:
     for e in report["rounds"]:
         evs = e.get("student_evaluation") or [{}]
         lates = e.get("student_evaluation_delayed") or []
+        held = e.get("student_evaluation_held")
         for c, ev in enumerate(evs):
             late = lates[c] if c < len(lates) else {}
+            mine = [h for h in held or [] if h["clip"] == ev.get("clip")]
             out.append({"clip": ev.get("clip"), "round": e["round"], "beta": round(e["beta"], 4),
                         "dataset": e["dataset"], "falls": e["falls"], "mse": e["mse"],
                         "validation_mse": e["validation_mse"],
                         **{k: ev.get(k) for k in ("frames", "of_frames", "completed", "success", "e_foot_cm",
                                                   "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm")},
-                        "frames_20ms_late": late.get("frames"), "wall_s": e["wall_s"]})
+                        "frames_20ms_late": late.get("frames"),
+                        "held_completed": f"{sum(h['completed'] for h in mine)}/{len(mine)}" if held else None,
+                        "wall_s": e["wall_s"]})
     return out
 
 
@@ -147,7 +152,9 @@ def write_table(report: dict, env: dict, name: str, source: str, out_dir: Path =
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "- `mse`, `validation_mse`: torque-weighted squared error of the actor's mean against the teacher's labels "
         "(action units), on the training envs' data and on held-out envs' data. `frames_20ms_late`: frames the "
-        "student executes with every action one policy step late (blank: not measured).",
+        "student executes with every action one policy step late (blank: not measured). `held_completed`: of the "
+        "episodes from held starts (where the hoisted HOLD leaves a deployed robot; `DistillSettings.evaluate_held`, "
+        "the same draws every round), those that completed (blank: not measured).",
     ]
     columns = COLUMNS if len(clips) == 1 else ["clip"] + COLUMNS
     grid.write_table(out_dir, name, lines, pd.DataFrame(rows, columns=columns), cell=fmt_cell)

@@ -359,7 +359,8 @@ def test_a_multi_clip_distillation_round_completes_only_when_every_clip_does(tmp
     a, b = {**ev, "clip": "a"}, {**ev, "clip": "b"}
     rnd = {"round": 0, "beta": 1.0, "dataset": 1000, "falls": 0, "mse": 0.01, "validation_mse": 0.02, "wall_s": 60.0,
            "student_evaluation": [a, {**b, "completed": False, "frames": 200}],
-           "student_evaluation_delayed": [{**a, "frames": 120}, {**b, "frames": 90}]}
+           "student_evaluation_delayed": [{**a, "frames": 120}, {**b, "frames": 90}],
+           "student_evaluation_held": [a, {**a, "completed": False}, {**b, "completed": False}, b]}
     report = {"clips": ["a", "b"], "seed": 1, "synthetic": True, "settings": {},
               "teacher_evaluation": [a, b], "teacher_evaluation_delayed": [a, {**b, "completed": False}],
               "rounds": [rnd, {**rnd, "round": 1, "student_evaluation": [a, b]}]}
@@ -371,6 +372,7 @@ def test_a_multi_clip_distillation_round_completes_only_when_every_clip_does(tmp
     df = pd.read_csv(tmp_path / "t.csv")
     assert list(df["clip"]) == ["a", "b", "a", "b"] and list(df["frames"]) == [500, 200, 500, 500]
     assert list(df["frames_20ms_late"]) == [120, 90, 120, 90]
+    assert list(df["held_completed"]) == ["1/2", "1/2", "1/2", "1/2"]   # per clip, of its own held episodes
 
 
 def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refined, nailgun_clip, tmp_path, capsys):

@@ -97,8 +97,11 @@ def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_
     config = {"motions": [{"motion": str(out_dir / "nailgun_C.npz"), "spec": str(out_dir / "nailgun_C.taskspec.npz")}],
               "condition": "C", "env": {"nthread": 1}}
     settings = DistillSettings(num_envs=2, rounds=2, steps_per_round=12, updates_per_round=60, batch_size=16,
-                               eval_every_round=False)
+                               eval_every_round=False, evaluate_held=2)
     rep = distill(config, learning.SMOKE, 3, tmp_path / "run", settings)
+    held = rep["rounds"][-1]["student_evaluation_held"]        # two episodes from held starts, per clip
+    assert len(held) == 2 and all(h["clip"] == rep["clips"][0] and h["frames"] > 0 for h in held)
+    assert "student_evaluation_held" not in rep["rounds"][0]
     assert [r["beta"] for r in rep["rounds"]] == [1.0, 0.5]
     assert [r["dataset"] for r in rep["rounds"]] == [24, 48]
     assert rep["rounds"][0]["teacher_executed"] == 24

@@ -64,6 +64,9 @@ class DistillSettings:
     eval_every_round: bool = True
     evaluate_delayed: bool = False    # each round's student also runs with every action one step late, and
                                       # the kept round is chosen over both evaluations
+    evaluate_held: int = 0            # each round's student also runs this many episodes from held starts (the
+                                      # env's start_hold, or StartHold()'s defaults; the same draws every round),
+                                      # where a deployed policy starts, and the kept round is chosen over both
     torch_threads: int = 1
     ignore_past_actions: bool = False  # True: the student's first layer reads no past action (see fit)
     teacher_noise: float = 0.1        # std of the noise on executed teacher actions (DART): the data
@@ -242,6 +245,22 @@ def evaluate_student(model, vecnorm, refs, env_cfg) -> list[dict]:
     return rows
 
 
+def evaluate_student_held(model, vecnorm, refs, env_cfg, episodes: int, seed: int = 0) -> list[dict]:
+    """Per clip, ``episodes`` deterministic episodes of the student from held starts (where the
+    hoisted HOLD leaves the robot: ``env_cfg.start_hold`` or its defaults), no other perturbation."""
+    from roofopt_rl.learn.evaluation import rollout_policy, score_rollouts
+    from roofopt_rl.learn.learning import policy_fn
+    from roofopt_rl.tasks.tracking.env import StartHold
+
+    cfg = replace(env_cfg, start_hold=env_cfg.start_hold or StartHold(), dr=replace(env_cfg.dr, enabled=False),
+                  obs=replace(env_cfg.obs, noise_scale=0.0), first_frame_joint_noise_rad=0.0)
+    rows = []
+    for ref in refs:
+        res = score_rollouts(ref, *rollout_policy(policy_fn(model, vecnorm), ref, episodes, cfg, seed, perturbed=True))
+        rows += [_row(ref, e) for e in res["per_episode"]]
+    return rows
+
+
 def teacher_run(ref, env_cfg, executor_cfg: ExecutorConfig = ExecutorConfig(), blend: float = 1.0,
                 predict_delay: bool = False) -> tuple[dict, dict]:
     """The teacher itself through the env's action space, deterministic, on one clip: its
@@ -384,6 +403,10 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
                     entry["student_evaluation_delayed"] = evaluate_student(
                         model, vecnorm, core.refs, replace(env_cfg, evaluation_delay_steps=1))
                     rows = rows + entry["student_evaluation_delayed"]
+                if settings.evaluate_held > 0:
+                    entry["student_evaluation_held"] = evaluate_student_held(model, vecnorm, core.refs, env_cfg,
+                                                                             settings.evaluate_held)
+                    rows = rows + entry["student_evaluation_held"]
                 score = evaluation_score(rows)
                 if best is None or score > best[0]:
                     best = (score, r, copy.deepcopy(model.policy.state_dict()), copy.deepcopy(vecnorm.obs_rms))
@@ -396,8 +419,10 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
             if progress:
                 ev = entry.get("student_evaluation", [])
                 late = [e["frames"] for e in entry.get("student_evaluation_delayed", [])]
+                held = [e["frames"] for e in entry.get("student_evaluation_held", [])]
                 print(f"round {r} beta {beta:.3f} data {entry['dataset']} mse {loss:.4f} val {val} falls {stats['falls']} "
-                      f"eval {[(e['frames'], e['of_frames']) for e in ev]} late {late} {entry['wall_s']} s", flush=True)
+                      f"eval {[(e['frames'], e['of_frames']) for e in ev]} late {late} held {held} {entry['wall_s']} s",
+                      flush=True)
         if best is not None:
             # DAgger returns the best policy of its sequence (Ross et al. 2011), not the last
             model.policy.load_state_dict(best[2])
