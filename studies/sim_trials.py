@@ -17,6 +17,7 @@ stooping clip at 17 deg; all refined (C).
 
 Usage: python studies/sim_trials.py --run RUN_DIR | MOTION=RUN_DIR ... [--motions nailgun ...] [--trials N]
        [--hoist on|off|until-start] [--hold-s S] [--start reference|default] [--collision full|training]
+       [--physics nominal|perturbed]
        [--clock real|lockstep] [--out paper_tables] [--json]
 (the paper's trial counts by default: uphill 1, the others 5.)
 """
@@ -45,6 +46,10 @@ MOTIONS = {
     "bending": ("stooping_17deg_rep1", 5),
 }
 HOIST_MODES = ("on", "off", "until-start")
+PHYSICS = ("nominal", "perturbed")
+PHYSICS_NOTE = {"nominal": "nominal physics (friction 1, no joint friction, delay or sensor noise)",
+                "perturbed": "perturbed physics (SimPhysics.perturbed: friction 0.7, joint friction 0.3 N m, "
+                             "2 ms command delay, joint/gyro noise, masses x0.95-1.05; drawn per trial)"}
 HOIST_NOTE = {"on": "hoisted", "off": "free-standing",
               "until-start": "hoisted until the policy starts, free-standing under the policy"}
 SETTLE_TICKS = 3          # state flowing before the operator asks for the default pose
@@ -73,17 +78,25 @@ def release_hoist_on(bridge, release, stop):
     return thread
 
 
+def bridge_physics(collision: str, physics: str):
+    """The bridge's SimPhysics: ``physics`` "nominal" or "perturbed", with ``collision``'s geometry."""
+    from roofopt_rl.deploy.sim_bridge import SimPhysics
+
+    base = SimPhysics.perturbed() if physics == "perturbed" else SimPhysics()
+    return dataclasses.replace(base, collision=collision)
+
+
 def serve_bridge(roof_spec: dict, pose: tuple, hoist: str, seed: int, ready, stop, release,
-                 collision: str = "full") -> None:
+                 collision: str = "full", physics: str = "nominal") -> None:
     """The sim bridge in its own process (as on the lab's machine the robot is its own
     computer), placed at ``pose`` = (p_W, quat_W, joints), real time until ``stop`` is set.
     ``hoist``: "on" held by the hoist throughout, "off" free-standing, "until-start" held
     until ``release`` is set (the operator slackens the rope as the policy starts).
     ``collision``: the bridge's contact geometry, "full" (Unitree's meshes) or "training"."""
     from roofopt.geometry import Roof
-    from roofopt_rl.deploy.sim_bridge import SimBridge, SimPhysics
+    from roofopt_rl.deploy.sim_bridge import SimBridge
 
-    bridge = SimBridge(Roof.from_spec(roof_spec), physics=SimPhysics(collision=collision), hoist=hoist != "off",
+    bridge = SimBridge(Roof.from_spec(roof_spec), physics=bridge_physics(collision, physics), hoist=hoist != "off",
                        seed=seed)
     bridge.set_base_pose(*pose)
     if hoist == "until-start":
@@ -102,11 +115,11 @@ class _LockstepBridge:
     process: the same robot, physics and hoist as :func:`serve_bridge`'s, with no DDS and no
     wall clock, so a loaded machine cannot make the policy late."""
 
-    def __init__(self, roof_spec: dict, pose: tuple, hoist: str, seed: int, collision: str):
+    def __init__(self, roof_spec: dict, pose: tuple, hoist: str, seed: int, collision: str, physics: str):
         from roofopt.geometry import Roof
-        from roofopt_rl.deploy.sim_bridge import BridgeCore, LockstepIO, SimPhysics
+        from roofopt_rl.deploy.sim_bridge import BridgeCore, LockstepIO
 
-        self.core = BridgeCore(Roof.from_spec(roof_spec), physics=SimPhysics(collision=collision),
+        self.core = BridgeCore(Roof.from_spec(roof_spec), physics=bridge_physics(collision, physics),
                                hoist=hoist != "off", seed=seed)
         self.core.set_base_pose(*pose)
         self.io = LockstepIO(self.core)
@@ -126,7 +139,7 @@ class _LockstepBridge:
 class _ServedBridge:
     """The sim bridge in its own process (:func:`serve_bridge`), real time, DDS over loopback."""
 
-    def __init__(self, roof_spec: dict, pose: tuple, hoist: str, seed: int, collision: str):
+    def __init__(self, roof_spec: dict, pose: tuple, hoist: str, seed: int, collision: str, physics: str):
         import multiprocessing as mp
 
         from roofopt_rl.deploy.runner import DdsIO
@@ -134,7 +147,7 @@ class _ServedBridge:
         ctx = mp.get_context("spawn")
         ready, self._stop, self._release = ctx.Event(), ctx.Event(), ctx.Event()
         self._proc = ctx.Process(target=serve_bridge,
-                                 args=(roof_spec, pose, hoist, seed, ready, self._stop, self._release, collision),
+                                 args=(roof_spec, pose, hoist, seed, ready, self._stop, self._release, collision, physics),
                                  daemon=True)
         self._proc.start()
         if not ready.wait(60.0):
@@ -166,7 +179,7 @@ CLOCKS = {"real": _ServedBridge, "lockstep": _LockstepBridge}
 
 def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: str = "on",
               start: str = "reference", collision: str = "full", clock: str = "real", hold_s: float = 0.0,
-              interpolation_s: float | None = None) -> dict:
+              interpolation_s: float | None = None, physics: str = "nominal") -> dict:
     """One trial on a fresh sim bridge; returns how it ended. The operator:
     interpolate after SETTLE_TICKS (to the reference's first pose with ``start="reference"``,
     where the tracking policy was trained to begin; to the robot's default pose with
@@ -180,6 +193,8 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
         raise ValueError(f"hoist must be one of {HOIST_MODES}, got {hoist!r}")
     if clock not in CLOCKS:
         raise ValueError(f"clock must be one of {tuple(CLOCKS)}, got {clock!r}")
+    if physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
     from roofopt.robot.contract import CONTROL_DT_S
     from roofopt_rl.deploy.runlog import RunLogWriter
     from roofopt_rl.deploy.runner import PolicyRunner
@@ -193,7 +208,7 @@ def run_trial(actor, deploy, ref, log_path: Path, meta: dict, seed: int, hoist: 
     elif start != "default":
         raise ValueError(f"start must be 'reference' or 'default', got {start!r}")
     pose = (np.asarray(ref.root_pos[0]), np.asarray(ref.root_quat[0]), np.asarray(ref.joint_pos[0]))
-    bridge = CLOCKS[clock](ref.roof_spec, pose, hoist, seed, collision)
+    bridge = CLOCKS[clock](ref.roof_spec, pose, hoist, seed, collision, physics)
     script = {"ticks": 0, "started": False, "stopped_at": None, "end": None, "hold_at": None}
     hold_ticks = round(hold_s / CONTROL_DT_S)
 
@@ -282,6 +297,9 @@ def main(argv=None) -> int:
                          "first frame (where the tracking policy begins in training) or the robot's default pose")
     ap.add_argument("--collision", default="full", choices=("full", "training"),
                     help="the bridge's contact geometry: Unitree's meshes with self-collision, or the training env's")
+    ap.add_argument("--physics", default="nominal", choices=PHYSICS,
+                    help="the bridge's physics: nominal, or perturbed (lower friction, joint friction, a 2 ms "
+                         "command delay, sensor noise, masses; seeded per trial)")
     ap.add_argument("--clock", default="real", choices=tuple(CLOCKS),
                     help="real: the bridge in its own process at real time over DDS (as the robot); lockstep: "
                          "the bridge stepped by the runner's clock, in-process, deterministic on a loaded machine")
@@ -321,11 +339,12 @@ def main(argv=None) -> int:
             path.unlink(missing_ok=True)
             meta = {"motion": motion, "reference": clip.name, "policy": run, "sim": True,
                     "source": "sim_bridge", "synthetic_reference": True, "hoisted": args.hoist == "on", "hoist": args.hoist,
-                    "start_pose": args.start, "collision": args.collision, "trial": k}
+                    "start_pose": args.start, "collision": args.collision, "physics": args.physics, "trial": k}
             trials.append({"motion": motion, "trial": k,
                            **run_trial(actor, deploy, ref, path, meta, seed=k, hoist=args.hoist,
                                         start=args.start, collision=args.collision, clock=args.clock,
-                                        hold_s=args.hold_s, interpolation_s=args.interpolation_s)})
+                                        hold_s=args.hold_s, interpolation_s=args.interpolation_s,
+                                        physics=args.physics)})
             paths.append(str(path))
         groups[motion] = paths
     done = {m: sum(t["end"] == COMPLETED for t in trials if t["motion"] == m) for m in groups}
@@ -337,16 +356,18 @@ def main(argv=None) -> int:
              f"policies {', '.join(f'{m} {r}' for m, r in policy_runs.items())}, {HOIST_NOTE[args.hoist]}, "
              "interpolated to the "
              f"{'reference first' if args.start == 'reference' else 'default'} pose before the policy starts, "
-             f"{args.collision} collision geometry on the bridge; "
+             f"{args.collision} collision geometry on the bridge, {PHYSICS_NOTE[args.physics]}; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
              f"(`python studies/sim_trials.py --run {' '.join(args.run)} --hoist {args.hoist} --start {args.start} "
-             f"--collision {args.collision} --clock {args.clock} --hold-s {args.hold_s:g}"
+             f"--collision {args.collision} --physics {args.physics} --clock {args.clock} --hold-s {args.hold_s:g}"
              + (f" --interpolation-s {args.interpolation_s:g}" if args.interpolation_s is not None else "") + "`).",
              "- How each trial ended: " + "; ".join(f"{t['motion']} {t['trial']}: {t['end']}" for t in trials) + ".",
              ("- The sim bridge runs in its own process, DDS over loopback, at real time on the same "
               f"{os.cpu_count()}-core machine as the runner" if args.clock == "real" else
               "- Lockstep: the sim bridge's core (the same robot, 1 kHz PD and physics) is stepped by the runner's "
-              "own clock in its process, with no DDS and no wall clock, so no tick is late")
+              "own clock in its process, with no DDS and no wall clock, so no tick is late"
+              + ("; with the nominal physics (no noise) a policy's trials from the same start repeat one another "
+                 "exactly: they count as one run, not as independent trials" if args.physics == "nominal" else ""))
              + "; the safety layer is the robot's, unrelaxed."]
     md, df = physical_table.write_table(groups, Path(args.out), args.stem, notes)
     print(json.dumps({"table": str(md), "rows": df.to_dict("records"), "trials": trials}, default=float)

@@ -113,6 +113,22 @@ def test_sim_trials_take_one_policy_or_one_per_motion():
             sim_trials.policy_runs_of(bad, ["nailgun", "bending"])
 
 
+def test_sim_trials_bridge_physics_is_nominal_or_the_perturbed_set():
+    """--physics: the nominal bridge, or SimPhysics.perturbed with the trial's collision geometry;
+    anything else is refused before a bridge is built."""
+    import sim_trials
+    from roofopt_rl.deploy.sim_bridge import SimPhysics
+
+    assert sim_trials.bridge_physics("training", "nominal") == SimPhysics(collision="training")
+    pert = sim_trials.bridge_physics("training", "perturbed")
+    assert pert.collision == "training" and pert.command_delay_ms == SimPhysics.perturbed().command_delay_ms > 0
+    assert pert.dq_noise_std_rads > 0 and pert.friction < 1.0
+    with pytest.raises(ValueError, match="physics"):
+        sim_trials.run_trial(None, None, None, Path("x.log"), {}, seed=0, physics="windy")
+    with pytest.raises(SystemExit):
+        sim_trials.main(["--run", "r", "--physics", "windy"])
+
+
 def test_sim_trials_in_lockstep_are_deterministic_and_run_the_policy(runs, ablation_d_run, tmp_path):
     """``--clock lockstep``: the bridge's core stepped by the runner's clock, so the policy runs
     whatever the machine's load, and two trials with the same seed log the same motion."""
