@@ -137,11 +137,16 @@ def test_a_raised_heel_bears_no_weight():
 
 # ------------------------------------------------------------------ generated clips
 
+# the tests that read the generated task clips share one xdist worker, so they are generated once
+TASK_CLIPS = pytest.mark.xdist_group("demonstration_task_clips")
+
+
 @pytest.fixture(scope="module")
 def task_clips():
     return {task: S.generate_task_clip(task) for task in S.TASKS}
 
 
+@TASK_CLIPS
 @pytest.mark.parametrize("task", S.TASKS)
 def test_every_task_clip_passes_the_balance_test(task_clips, task):
     trace, ok = B.demonstration_balance(task_clips[task])
@@ -168,6 +173,7 @@ def test_two_knee_kneel_passes_the_balance_test():
     assert ok.all()
 
 
+@TASK_CLIPS
 def test_bending_sends_the_hips_back_over_the_heels(task_clips):
     demo = task_clips["bending"]
     ann, tr = demo.annotation, demo.truth
@@ -182,6 +188,7 @@ def test_bending_sends_the_hips_back_over_the_heels(task_clips):
     assert np.all((com[:, 0] > heel[:, 0])[hold] & (com[:, 0] < toe[:, 0])[hold])
 
 
+@TASK_CLIPS
 def test_walking_puts_the_weight_over_the_stance_foot(task_clips):
     demo = task_clips["nailgun"]
     tr = demo.truth

@@ -13,6 +13,11 @@ from roofopt.pipeline import load_annotation, roof_of, run_clip, task_spec_for
 from roofopt.semantics import _crossing, infer_work_phases, mask_to_intervals
 
 
+# one worker for the module: its clips fixture (every task clip generated and registered) is
+# computed once, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("work_inference")
+
+
 def interval_iou(a: np.ndarray, b: np.ndarray) -> float:
     union = (a | b).sum()
     return 1.0 if union == 0 else float((a & b).sum() / union)
