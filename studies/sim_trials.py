@@ -47,9 +47,6 @@ MOTIONS = {
 }
 HOIST_MODES = ("on", "off", "until-start")
 PHYSICS = ("nominal", "perturbed")
-PHYSICS_NOTE = {"nominal": "nominal physics (friction 1, no joint friction, delay or sensor noise)",
-                "perturbed": "perturbed physics (SimPhysics.perturbed: friction 0.7, joint friction 0.3 N m, "
-                             "2 ms command delay, joint/gyro noise, masses x0.95-1.05; drawn per trial)"}
 HOIST_NOTE = {"on": "hoisted", "off": "free-standing",
               "until-start": "hoisted until the policy starts, free-standing under the policy"}
 SETTLE_TICKS = 3          # state flowing before the operator asks for the default pose
@@ -84,6 +81,15 @@ def bridge_physics(collision: str, physics: str):
 
     base = SimPhysics.perturbed() if physics == "perturbed" else SimPhysics()
     return dataclasses.replace(base, collision=collision)
+
+
+def physics_note(physics: str) -> str:
+    """The bridge physics a table ran under, in words, read from the SimPhysics it used."""
+    p = bridge_physics("training", physics)
+    return (f"{physics} physics (friction {p.friction:g}, joint friction {p.joint_friction_nm:g} N m, command delay "
+            f"{p.command_delay_ms} ms, noise std q {p.q_noise_std_rad:g} rad / dq {p.dq_noise_std_rads:g} rad/s / "
+            f"gyro {p.gyro_noise_std_rads:g} rad/s, mass scale {p.mass_scale}"
+            + ("; drawn per trial)" if physics == "perturbed" else ")"))
 
 
 def serve_bridge(roof_spec: dict, pose: tuple, hoist: str, seed: int, ready, stop, release,
@@ -356,7 +362,7 @@ def main(argv=None) -> int:
              f"policies {', '.join(f'{m} {r}' for m, r in policy_runs.items())}, {HOIST_NOTE[args.hoist]}, "
              "interpolated to the "
              f"{'reference first' if args.start == 'reference' else 'default'} pose before the policy starts, "
-             f"{args.collision} collision geometry on the bridge, {PHYSICS_NOTE[args.physics]}; "
+             f"{args.collision} collision geometry on the bridge, {physics_note(args.physics)}; "
              f"{len(trials)} trials, wall-clock {time.time() - t0:.0f} s "
              f"(`python studies/sim_trials.py --run {' '.join(args.run)} --hoist {args.hoist} --start {args.start} "
              f"--collision {args.collision} --physics {args.physics} --clock {args.clock} --hold-s {args.hold_s:g}"

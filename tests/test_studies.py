@@ -123,6 +123,9 @@ def test_sim_trials_bridge_physics_is_nominal_or_the_perturbed_set():
     pert = sim_trials.bridge_physics("training", "perturbed")
     assert pert.collision == "training" and pert.command_delay_ms == SimPhysics.perturbed().command_delay_ms > 0
     assert pert.dq_noise_std_rads > 0 and pert.friction < 1.0
+    # the tables' words come from the physics used, not from a copy of its numbers
+    assert f"friction {pert.friction:g}," in sim_trials.physics_note("perturbed")
+    assert f"command delay {pert.command_delay_ms} ms" in sim_trials.physics_note("perturbed")
     with pytest.raises(ValueError, match="physics"):
         sim_trials.run_trial(None, None, None, Path("x.log"), {}, seed=0, physics="windy")
     with pytest.raises(SystemExit):

@@ -524,9 +524,8 @@ class TrackingCore:
                 self.state[i] = 0.0
                 self.state[i, self._qpos], self.state[i, self._qvel] = self._reference_start(clip[k], frames[k], first[k])
                 self.action[i] = self.prev_action[i] = 0.0
-                self.applied_target[i] = info.default_joint_pos
-                if first[k] and not ev and self.cfg.start_hold is not None:
-                    self.applied_target[i] = self._held_start(i, clip[k])
+                held = first[k] and not ev and self.cfg.start_hold is not None
+                self.applied_target[i] = self._held_start(i, clip[k]) if held else info.default_joint_pos
             self.clip_id[i], self.frame[i], self.steps[i] = clip[k], frames[k], 0
             self.delay[i] = (self.cfg.evaluation_delay_steps if ev else 0 if not self.cfg.dr.enabled
                              else self.rng.integers(self.cfg.dr.action_delay_steps[0],
