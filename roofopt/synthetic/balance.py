@@ -17,6 +17,7 @@ the roof plane, not a horizontal one.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -184,35 +185,57 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     def half(seq):
         out = []
         for p in seq:
-            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
-                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 1e-12:
+            px, py = p
+            while len(out) >= 2:
+                (ox, oy), (ax, ay) = out[-2], out[-1]
+                if (ax - ox) * (py - oy) - (ay - oy) * (px - ox) > 1e-12:
+                    break
                 out.pop()
             out.append(p)
         return out[:-1]
     return np.array(half(pts) + half(pts[::-1]), float)
 
 
+# The polygons here have at most 16 vertices and are met once per frame per balance pass, so
+# the edge loops below run on plain floats: numpy's per-call overhead is most of their cost.
+
+def _edge_offsets(px: float, py: float, hull: list) -> list[tuple[float, float, float, float, float]]:
+    """Per edge of a counter-clockwise polygon: (a_x, a_y, e_x, e_y, the point's signed distance
+    along the edge's outward normal)."""
+    out = []
+    for (ax, ay), (bx, by) in zip(hull, hull[1:] + hull[:1]):
+        ex, ey = bx - ax, by - ay
+        length = math.sqrt(ex * ex + ey * ey)
+        out.append((ax, ay, ex, ey, ((px - ax) * ey - (py - ay) * ex) / length))
+    return out
+
+
+def _nearest_on_boundary(px: float, py: float, edges) -> tuple[float, float, float]:
+    """The polygon boundary's point nearest to (px, py) and its distance: (x, y, d)."""
+    best = (px, py, math.inf)
+    for ax, ay, ex, ey, _ in edges:
+        u = min(max(((px - ax) * ex + (py - ay) * ey) / max(ex * ex + ey * ey, 1e-18), 0.0), 1.0)
+        qx, qy = ax + u * ex, ay + u * ey
+        d = math.hypot(px - qx, py - qy)
+        if d < best[2]:
+            best = (qx, qy, d)
+    return best
+
+
 def signed_margin(point: np.ndarray, hull: np.ndarray) -> float:
     """Distance (m) of a 2-D point inside a convex polygon's boundary (> 0 inside, < 0 outside)."""
     if len(hull) == 0:
         return -np.inf
-    if len(hull) < 3:           # a point or a segment: no area, the point is at best on it
-        if len(hull) == 1:
-            return -float(np.linalg.norm(point - hull[0]))
-        a, b = hull
-        u = np.clip((point - a) @ (b - a) / max((b - a) @ (b - a), 1e-18), 0.0, 1.0)
-        return -float(np.linalg.norm(point - (a + u * (b - a))))
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.column_stack([edges[:, 1], -edges[:, 0]]) / np.linalg.norm(edges, axis=1)[:, None]
-    d = np.einsum("kj,kj->k", point[None] - hull, normals)
-    if np.all(d <= 0.0):
-        return float(-d.max())
-    # Outside: distance to the nearest edge segment.
-    best = np.inf
-    for a, e in zip(hull, edges):
-        u = np.clip((point - a) @ e / (e @ e), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(point - (a + u * e))))
-    return -best
+    px, py = float(point[0]), float(point[1])
+    h = [tuple(v) for v in np.asarray(hull, float).tolist()]
+    if len(h) < 3:           # a point or a segment: no area, the point is at best on it
+        (ax, ay), (bx, by) = h[0], h[-1]
+        return -_nearest_on_boundary(px, py, [(ax, ay, bx - ax, by - ay, 0.0)])[2]
+    edges = _edge_offsets(px, py, h)
+    d_max = max(e[4] for e in edges)
+    if d_max <= 0.0:
+        return -d_max
+    return -_nearest_on_boundary(px, py, edges)[2]
 
 
 def project_into(point: np.ndarray, hull: np.ndarray, inset_m: float) -> np.ndarray:
@@ -222,26 +245,21 @@ def project_into(point: np.ndarray, hull: np.ndarray, inset_m: float) -> np.ndar
     support (one foot's toes) keeps a region around its middle."""
     if len(hull) < 3:
         return hull.mean(axis=0) if len(hull) else point
-    centre = hull.mean(axis=0)
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.column_stack([edges[:, 1], -edges[:, 0]]) / np.linalg.norm(edges, axis=1)[:, None]
-    inradius = float(np.min(np.einsum("kj,kj->k", hull - centre, normals)))
-    inset = min(inset_m, 0.5 * inradius)
+    h = [tuple(v) for v in np.asarray(hull, float).tolist()]
+    cx, cy = sum(v[0] for v in h) / len(h), sum(v[1] for v in h) / len(h)
+    # The centroid's distance inside each edge (its offsets are negative inside).
+    dist = [-e[4] for e in _edge_offsets(cx, cy, h)]
+    inset = min(inset_m, 0.5 * min(dist))
     # Shrink toward the centroid so that every edge moves in by the inset (convex: a scaling about
     # an interior point moves edge k by (1 - s) * its distance; take the smallest s that suffices).
-    dist = np.einsum("kj,kj->k", hull - centre, normals)
-    s = 1.0 - inset / np.maximum(dist, 1e-9)
-    shrunk = centre + (hull - centre) * s[:, None].min()
-    if signed_margin(point, shrunk) >= 0.0:
+    s = min(1.0 - inset / max(d, 1e-9) for d in dist)
+    shrunk = [(cx + (x - cx) * s, cy + (y - cy) * s) for x, y in h]
+    px, py = float(point[0]), float(point[1])
+    edges = _edge_offsets(px, py, shrunk)
+    if max(e[4] for e in edges) <= 0.0:
         return point
-    best, best_d = point, np.inf
-    for a, e in zip(shrunk, np.roll(shrunk, -1, axis=0) - shrunk):
-        u = np.clip((point - a) @ e / max(e @ e, 1e-18), 0.0, 1.0)
-        q = a + u * e
-        d = float(np.linalg.norm(point - q))
-        if d < best_d:
-            best, best_d = q, d
-    return best
+    qx, qy, _ = _nearest_on_boundary(px, py, edges)
+    return np.array([qx, qy])
 
 
 @dataclass
