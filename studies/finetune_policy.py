@@ -3,7 +3,8 @@
 Starts from the kept student of a distillation run (``studies/distill_policy.py``'s run
 directory: its iteration-0 checkpoint), trains the paper's PPO (rsl_rl settings, SB3) with
 condition D (or C) in that run's env options, and evaluates the policy deterministically from
-frame 0 every ``--every`` iterations with the metrics of ``roofopt.metrics``. Writes
+frame 0 every ``--every`` iterations with the metrics of ``roofopt.metrics`` (and, with
+``--evaluate-held N``, from N held starts: where the hoisted HOLD leaves a deployed robot). Writes
 ``paper_tables/finetune_<task>_<condition>_seed<S>.{md,csv}``.
 
 What keeps the cloned actor what it is while PPO moves it (measured on the SYNTHETIC nailgun
@@ -16,7 +17,7 @@ deterministic policy fell in 6/11 evaluations of the seed 42 run; at 0.02 in 1/1
 
 Usage: python studies/finetune_policy.py --from-run runs/distill_policy/distill_nailgun_C_seed42
        [--condition D] [--iterations 200] [--every 20] [--anchor 1.0] [--lr 1e-3] [--std 0.02]
-       [--env JSON] [--runs runs/finetune_policy] [--json]
+       [--env JSON] [--evaluate-held N] [--runs runs/finetune_policy] [--json]
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ DEFAULT_ANCHOR = 1.0     # KL weight toward the student
 DEFAULT_LR = 1e-3        # the paper's initial lr (then KL-adaptive)
 DEFAULT_STD = 0.02       # action std PPO explores with
 COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", "frames", "of_frames", "completed", "success",
-           "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm"]
+           "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "held_completed"]
 
 
 def finetune_settings(anchor: float, lr: float, std: float | None = None):
@@ -58,12 +59,14 @@ def finetune_settings(anchor: float, lr: float, std: float | None = None):
 
 
 def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: int, every: int, anchor: float,
-             lr: float, progress: bool = True, std: float | None = None, env: dict | None = None) -> dict:
+             lr: float, progress: bool = True, std: float | None = None, env: dict | None = None,
+             evaluate_held: int = 0) -> dict:
     """Train from ``distilled``'s student into ``out`` (resumable), evaluating every ``every``
     iterations; returns the record (also ``out/finetune.json``). ``env``: env options laid over
-    the distillation run's (e.g. ``{"first_frame_share": 0.5}``)."""
+    the distillation run's (e.g. ``{"first_frame_share": 0.5}``); ``evaluate_held``: episodes
+    from held starts per evaluation (the same draws each time; 0: none)."""
     from roofopt_rl.learn import learning
-    from roofopt_rl.learn.distill import evaluate_student
+    from roofopt_rl.learn.distill import evaluate_student, evaluate_student_held
     from roofopt_rl.tasks.tracking.env import env_config_from_dict, merge_env_options
     from roofopt_rl.tasks.tracking.reference import load_reference
 
@@ -91,8 +94,12 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     def evaluate(it: int, samples: int, wall: float, lr_now: float) -> None:
         model, vecnorm = learning.load(out)
         ev = evaluate_student(model, vecnorm, refs, env_cfg)[0]
-        record["rows"].append({"iteration": it, "ppo_samples": samples, "wall_s": round(wall, 1),
-                               "learning_rate": lr_now, **{k: ev[k] for k in COLUMNS[4:]}})
+        row = {"iteration": it, "ppo_samples": samples, "wall_s": round(wall, 1), "learning_rate": lr_now,
+               **{k: ev[k] for k in COLUMNS[4:-1]}, "held_completed": None}
+        if evaluate_held > 0:
+            held = evaluate_student_held(model, vecnorm, refs, env_cfg, evaluate_held)
+            row["held_completed"] = f"{sum(h['completed'] for h in held)}/{len(held)}"
+        record["rows"].append(row)
         atomic_write_text(record_file, json.dumps(record, indent=2))
         if progress:
             print(json.dumps(record["rows"][-1]), flush=True)
@@ -158,6 +165,9 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
         f"with KL weight {record['anchor']:g}, action std "
         + (f"{record['std']:g}." if record.get("std") else "the student's."),
         latency_line(record),
+        "- `held_completed`: of the episodes from held starts (where the hoisted HOLD of the robot's runner "
+        "leaves the robot before it starts the policy: leaning in the straps, joints sagged; deterministic, no "
+        "other perturbation), those that completed the clip (blank: not measured).",
         f"- Env options: {json.dumps(record['env'], sort_keys=True)}.",
         f"- Source: studies/finetune_policy.py; machine {platform.node()} ({os.cpu_count()} cores, shared with other "
         f"jobs: wall-clock is not comparable across runs), tabulated at commit {git_commit()}, "
@@ -181,6 +191,8 @@ def main(argv=None) -> int:
     ap.add_argument("--env", type=json.loads, default=None,
                     help="env options (JSON) laid over the distillation's, e.g. '{\"first_frame_share\": 0.5}' "
                          "(half the PPO episodes at random phases with reset noise)")
+    ap.add_argument("--evaluate-held", type=int, default=0,
+                    help="episodes from held starts (where the hoisted HOLD leaves a deployed robot) per evaluation")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
     ap.add_argument("--json", action="store_true")
@@ -195,7 +207,7 @@ def main(argv=None) -> int:
     name = f"finetune_{args.task}_{args.condition}_seed{seed}"
     record = finetune(distilled, args.condition, seed, Path(args.runs) / name, args.iterations, args.every,
                       args.anchor, args.lr, progress=not args.json, std=args.std or None,
-                      env=args.env)
+                      env=args.env, evaluate_held=args.evaluate_held)
     summary = write_table(record, name, Path(args.out))
     if args.json:
         print(json.dumps(summary))

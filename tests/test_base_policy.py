@@ -1,6 +1,7 @@
 """The base policy's committed state: a segment commits, the next continues from it."""
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -25,8 +26,13 @@ def test_segments_continue_from_the_committed_state(tmp_path):
     # Adam's moments are not committed: the committed model is smaller than the run's
     run_ck = latest_checkpoint(runs)
     assert (committed / "checkpoint" / MODEL_FILE).stat().st_size < 0.6 * (run_ck / MODEL_FILE).stat().st_size
-    # a fresh run directory (another machine, a later session) continues from the committed state
-    second = base_policy.train(10.0, **{**kw, "runs": tmp_path / "elsewhere"})
+    # a fresh run directory (another machine, a later session) continues from the committed state;
+    # its clip cache is copied over, so that only the training state has to come from the commit
+    elsewhere = tmp_path / "elsewhere"
+    for cache in ("library_logs", "references"):
+        shutil.copytree(runs / cache, elsewhere / cache)
+    assert latest_checkpoint(elsewhere) is None
+    second = base_policy.train(10.0, **{**kw, "runs": elsewhere})
     assert second["started_from_committed"] and second["segment"] == 1
     assert second["total_steps"] == state["num_timesteps"] + second["steps"]
     record = json.loads((committed / "record.json").read_text())

@@ -409,7 +409,7 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
     settings = DistillSettings(num_envs=2, rounds=1, steps_per_round=12, updates_per_round=20, batch_size=16)
     distill(config, learning.SMOKE, 3, tmp_path / "student", settings)
     args = ["--from-run", str(tmp_path / "student"), "--iterations", "2", "--every", "1", "--env", '{"first_frame_share": 0.5}',
-            "--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--json"]
+            "--evaluate-held", "2", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path), "--json"]
     assert finetune_policy.main(args) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     df = pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")
@@ -417,6 +417,8 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
     assert list(df["iteration"]) == [0, 1, 2]
     assert list(df["ppo_samples"]) == [0, learning.SMOKE.steps_per_iteration, 2 * learning.SMOKE.steps_per_iteration]
     assert df["frames"].nunique() == 1                       # the critic warms up alone
+    assert all(h in ("0/2", "1/2", "2/2") for h in df["held_completed"])    # from held starts
+    assert df["held_completed"].nunique() == 1                             # the same draws each time
     assert summary["ppo_samples"] == 2 * learning.SMOKE.steps_per_iteration
     md = (tmp_path / "finetune_nailgun_D_seed3.md").read_text()
     assert "SYNTHETIC" in md.splitlines()[2] and "KL weight 1" in md
