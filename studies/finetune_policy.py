@@ -87,7 +87,9 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     record = json.loads(record_file.read_text()) if record_file.exists() else {
         "distilled_from": str(distilled), "condition": condition, "seed": seed, "anchor": anchor,
         "learning_rate": lr, "std": std, "settings": dataclasses.asdict(settings), "env": config["env"],
-        "teacher_samples": distill_report.get("teacher_samples"), "distill_wall_s": distill_report.get("wall_s"),
+        # a run copied while it distilled has no totals yet: its student's checkpoint has them
+        "teacher_samples": distill_report.get("teacher_samples", learning.read_state(student).get("teacher_samples")),
+        "distill_wall_s": distill_report.get("wall_s", distill_wall),
         "synthetic": bool(distill_report.get("synthetic")), "clip": distill_report["clips"][0], "rows": []}
     done = {r["iteration"] for r in record["rows"]}
 
@@ -156,7 +158,8 @@ def write_table(record: dict, name: str, out_dir: Path = ROOT / "paper_tables") 
                  + f" {len(done)}/{len(rows)} evaluated policies completed, {len(won)}/{len(rows)} succeeded.")
     lines += [
         "",
-        f"- Budget: {record['teacher_samples']} teacher-labelled samples ({fmt_cell(record.get('distill_wall_s'))} s "
+        f"- Budget: {record['teacher_samples'] or 'unrecorded'} teacher-labelled samples "
+        f"({fmt_cell(record.get('distill_wall_s'))} s "
         f"distillation) + {last['ppo_samples']} PPO samples ({last['wall_s']:.0f} s, evaluations not counted): "
         f"{summary['wall_s']:.0f} s in all, against the paper's {PAPER_STEPS:.2e} PPO steps per clip.",
         f"- Start: the distilled student of `{Path(record['distilled_from']).name}` (row 0). PPO: the paper's "

@@ -104,6 +104,8 @@ def test_distilled_student_is_a_run_that_train_resumes(nailgun_refined, nailgun_
     assert "student_evaluation_held" not in rep["rounds"][0]
     assert [r["beta"] for r in rep["rounds"]] == [1.0, 0.5]
     assert [r["dataset"] for r in rep["rounds"]] == [24, 48]
+    # labelled so far, per round (no validation envs at this size): a copy made mid-run says its budget
+    assert [r["teacher_samples"] for r in rep["rounds"]] == [24, 48] and rep["teacher_samples"] == 48
     assert rep["rounds"][0]["teacher_executed"] == 24
     assert 0 < rep["rounds"][1]["teacher_executed"] < 24
     assert rep["teacher_evaluation"][0]["completed"]          # the teacher, through the env's PD targets

@@ -393,7 +393,9 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
             t_fit = time.monotonic()
             loss, val = fit(model, vecnorm, np.concatenate(data_obs), np.concatenate(data_act), weights, settings,
                             rng, ignore, (np.concatenate(val_obs), np.concatenate(val_act)))
+            labelled = int(sum(len(x) for x in data_obs + val_obs))
             entry = {"round": r, "beta": beta, **stats, "dataset": int(sum(len(x) for x in data_obs)),
+                     "teacher_samples": labelled,
                      "mse": loss, "validation_mse": val, "collect_s": round(t_fit - t_round, 1), "fit_s": round(time.monotonic() - t_fit, 1),
                      "wall_s": round(time.monotonic() - t0, 1)}
             if settings.eval_every_round or r == settings.rounds - 1:
@@ -415,7 +417,7 @@ def distill(config: dict, budget: Budget | str, seed: int, out_dir: str | Path,
             atomic_write_text(Path(out_dir) / REPORT_FILE, json.dumps(report, indent=2))  # progress so far
             # the student so far, inspectable (and evaluable) while later rounds run
             initial_checkpoint(model, vecnorm, out_dir, config, budget, ppo, seed, time.monotonic() - t0,
-                               extra={"distilled": True, "round": r, "final": False})
+                               extra={"distilled": True, "round": r, "final": False, "teacher_samples": labelled})
             if progress:
                 ev = entry.get("student_evaluation", [])
                 late = [e["frames"] for e in entry.get("student_evaluation_delayed", [])]
