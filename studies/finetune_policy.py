@@ -17,7 +17,7 @@ deterministic policy fell in 6/11 evaluations of the seed 42 run; at 0.02 in 1/1
 
 Usage: python studies/finetune_policy.py --from-run runs/distill_policy/distill_nailgun_C_seed42
        [--condition D] [--iterations 200] [--every 20] [--anchor 1.0] [--lr 1e-3] [--std 0.02]
-       [--env JSON] [--evaluate-held N] [--runs runs/finetune_policy] [--json]
+       [--env JSON] [--evaluate-held N] [--name NAME] [--runs runs/finetune_policy] [--json]
 """
 
 from __future__ import annotations
@@ -196,6 +196,7 @@ def main(argv=None) -> int:
                          "(half the PPO episodes at random phases with reset noise)")
     ap.add_argument("--evaluate-held", type=int, default=0,
                     help="episodes from held starts (where the hoisted HOLD leaves a deployed robot) per evaluation")
+    ap.add_argument("--name", help="the run's and table's name (default finetune_<task>_<condition>_seed<S>)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "finetune_policy"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"), help="where the table goes")
     ap.add_argument("--json", action="store_true")
@@ -203,11 +204,13 @@ def main(argv=None) -> int:
 
     if args.env is not None and not isinstance(args.env, dict):
         ap.error(f"--env must be a JSON object of env options, got {args.env!r}")
+    if args.name is not None and (not args.name or Path(args.name).name != args.name):
+        ap.error(f"--name must be a plain file name, got {args.name!r}")
     distilled = Path(args.from_run)
     if not (distilled / "distill.json").exists():
         ap.error(f"{distilled} has no distill.json")
     seed = args.seed if args.seed is not None else int(json.loads((distilled / "distill.json").read_text())["seed"])
-    name = f"finetune_{args.task}_{args.condition}_seed{seed}"
+    name = args.name or f"finetune_{args.task}_{args.condition}_seed{seed}"
     record = finetune(distilled, args.condition, seed, Path(args.runs) / name, args.iterations, args.every,
                       args.anchor, args.lr, progress=not args.json, std=args.std or None,
                       env=args.env, evaluate_held=args.evaluate_held)
