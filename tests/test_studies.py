@@ -437,6 +437,8 @@ def test_finetune_study_trains_from_a_distilled_student_and_resumes(nailgun_refi
     assert len(pd.read_csv(tmp_path / "finetune_nailgun_D_seed3.csv")) == 3
     with pytest.raises(SystemExit):
         finetune_policy.main(["--from-run", str(tmp_path / "runs")])
+    with pytest.raises(SystemExit):                        # a name, not a path out of --runs
+        finetune_policy.main(["--from-run", str(tmp_path / "student"), "--name", "../elsewhere"])
 
 
 def _finetune_record(runs: Path, cond: str, seed: int, last_it: int, e_work: float, task: str = "nailgun"):
