@@ -191,7 +191,10 @@ def run_grid(jobs: list[Job], runs: str | Path, backend: str = "serial", address
         raise ImportError("backend='ray' needs the ray package (pip install 'ray>=2.40')") from e
     started = not ray.is_initialized()
     if started:
+        # Ray starts its workers at nice 15: the jobs are the work here, and at that niceness they
+        # yield to every other process (a one-job grid ran 20x slower on a loaded 2-core machine)
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 _system_config=None if address else {"worker_niceness": 0},
                  runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "studies")])}})
     try:
         task = ray.remote(num_cpus=min(cpus_per_job, int(ray.available_resources().get("CPU", 1)) or 1))(_attempt)
