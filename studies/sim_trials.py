@@ -277,18 +277,32 @@ def policy_runs_of(items: list[str], motions) -> dict[str, str]:
     return {m: runs[m] for m in motions}
 
 
+def load_actor(policy: str | Path, export_to: Path):
+    """The deployable actor of ``policy``: an exported ONNX file as it is (its metadata inside),
+    or a training run folder's newest checkpoint, exported to ``export_to`` (an .onnx path)."""
+    from roofopt_rl.deploy.onnx_actor import onnx_actor
+    from roofopt_rl.learn.export import export_run
+
+    policy = Path(policy)
+    if policy.suffix == ".onnx":
+        if not policy.is_file():
+            raise FileNotFoundError(f"{policy}: no such exported policy")
+        return onnx_actor(policy)
+    if not policy.is_dir():
+        raise FileNotFoundError(f"{policy}: neither a training run folder nor an exported .onnx policy")
+    return onnx_actor(export_run(policy, export_to))
+
+
 def main(argv=None) -> int:
     import physical_table
 
-    from roofopt_rl.deploy.onnx_actor import onnx_actor
     from roofopt_rl.deploy.runner import DeployConfig
-    from roofopt_rl.learn.export import export_run
     from roofopt_rl.tasks.tracking.reference import reference_from_entry
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", required=True, nargs="+",
-                    help="a training run folder for every motion, or MOTION=RUN per motion (paper actions: the "
-                         "runner refuses residual ones)")
+                    help="a policy for every motion, or MOTION=POLICY per motion; a policy is a training run "
+                         "folder or an exported .onnx file (paper actions: the runner refuses residual ones)")
     ap.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=list(MOTIONS))
     ap.add_argument("--trials", type=int, default=None, help="trials per motion (default: the paper's)")
     ap.add_argument("--hoist", default="on", choices=HOIST_MODES,
@@ -331,7 +345,10 @@ def main(argv=None) -> int:
     actors = {}
     with tempfile.TemporaryDirectory() as tmp:
         for k, run in enumerate(sorted(set(policy_runs.values()))):
-            actors[run] = onnx_actor(export_run(run, Path(tmp) / f"actor{k}.onnx"))
+            try:
+                actors[run] = load_actor(run, Path(tmp) / f"actor{k}.onnx")
+            except FileNotFoundError as e:
+                ap.error(str(e))
     trials, groups = [], {}
     for motion in args.motions:
         run = policy_runs[motion]

@@ -134,16 +134,22 @@ def test_sim_trials_bridge_physics_is_nominal_or_the_perturbed_set():
 
 def test_sim_trials_in_lockstep_are_deterministic_and_run_the_policy(runs, ablation_d_run, tmp_path):
     """``--clock lockstep``: the bridge's core stepped by the runner's clock, so the policy runs
-    whatever the machine's load, and two trials with the same seed log the same motion."""
+    whatever the machine's load, and two trials with the same seed log the same motion: the
+    second from the run's policy exported to ONNX beforehand, as a policy is handed over."""
     import sim_trials
 
     from roofopt_rl.deploy.runlog import read_log
     from roofopt_rl.deploy.safety import Mode
+    from roofopt_rl.learn.export import export_run
 
+    exported = export_run(ablation_d_run, tmp_path / "nailgun_D.onnx")
+    with pytest.raises(SystemExit):
+        sim_trials.main(["--run", str(tmp_path / "missing.onnx"), "--motions", "nailgun", "--runs", str(runs),
+                         "--out", str(tmp_path)])
     logs = []
-    for k in range(2):
+    for k, policy in enumerate((ablation_d_run, exported)):
         out = tmp_path / f"try{k}"
-        assert sim_trials.main(["--run", str(ablation_d_run), "--motions", "nailgun", "--trials", "1",
+        assert sim_trials.main(["--run", str(policy), "--motions", "nailgun", "--trials", "1",
                                 "--runs", str(runs), "--hoist", "until-start", "--clock", "lockstep", "--hold-s", "0.3",
                                 "--interpolation-s", "0.4",
                                 "--logs", str(out / "logs"), "--out", str(out), "--json"]) == 0
