@@ -204,8 +204,10 @@ def main(argv=None) -> int:
 
     if args.env is not None and not isinstance(args.env, dict):
         ap.error(f"--env must be a JSON object of env options, got {args.env!r}")
-    if args.name is not None and (not args.name or Path(args.name).name != args.name):
+    if args.name is not None and (Path(args.name).name != args.name or args.name in ("", ".", "..")):
         ap.error(f"--name must be a plain file name, got {args.name!r}")
+    if args.evaluate_held < 0:
+        ap.error(f"--evaluate-held must be >= 0, got {args.evaluate_held}")
     distilled = Path(args.from_run)
     if not (distilled / "distill.json").exists():
         ap.error(f"{distilled} has no distill.json")
