@@ -2,7 +2,7 @@
 
 The paper's Table 6 comes from trials on a real G1 (hoisted, on the lab platform). This
 script runs the same chain in simulation so that every link before the robot is
-exercised with a trained policy: export the run's actor to ONNX, start the sim bridge
+exercised with a trained policy: export the run's actor to ONNX (or take an exported one), start the sim bridge
 (DDS over loopback, hoisted like the physical tests) at each reference's first pose, and
 drive the hardware runner (roofopt_rl.deploy.runner.PolicyRunner, the default safety layer; the
 bridge in its own process, as the robot is its own computer)
@@ -15,11 +15,12 @@ Motions (the paper's four, mapped to the synthetic clips): uphill walking -> the
 uphill clip at 17 deg, nailgun / hammering -> the task clips, bending -> the library
 stooping clip at 17 deg; all refined (C).
 
-Usage: python studies/sim_trials.py --run RUN_DIR | MOTION=RUN_DIR ... [--motions nailgun ...] [--trials N]
+Usage: python studies/sim_trials.py --run POLICY | MOTION=POLICY ... [--motions nailgun ...] [--trials N]
        [--hoist on|off|until-start] [--hold-s S] [--start reference|default] [--collision full|training]
        [--physics nominal|perturbed]
        [--clock real|lockstep] [--out paper_tables] [--json]
-(the paper's trial counts by default: uphill 1, the others 5.)
+(POLICY: a training run folder or an exported .onnx; the paper's trial counts by default: uphill 1,
+the others 5.)
 """
 
 from __future__ import annotations
