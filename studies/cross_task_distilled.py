@@ -58,7 +58,7 @@ def write_table(rows: list[dict], tasks, conditions, seeds, out_dir: Path = ROOT
     rows.sort(key=lambda r: (tasks.index(r["task"]), conditions.index(r["condition"]), r["seed"]))
     summary = {f"{t} {c}": nad.tally([r for r in rows if r["task"] == t and r["condition"] == c])
                for t in tasks for c in conditions}
-    missing = [f"{t} {c} seed {s}" for t in tasks for c in conditions for s in seeds
+    missing = [f"{t} {c} seed {s}" for t in tasks for c in conditions for s in nad.table_seeds(seeds, rows)
                if not any(r["task"] == t and r["condition"] == c and r["seed"] == s for r in rows)]
     first = nad.synthetic_prefix(rows) + "; ".join(nad.tally_text(k, v) for k, v in summary.items() if v["jobs"])
     lines = ["# Table 4 (cross-task C vs D), distilled recipe at CPU budget", "", (first or "No job has finished.") + ".",

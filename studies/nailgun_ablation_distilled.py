@@ -35,6 +35,13 @@ import pandas as pd  # noqa: E402
 
 PAPER_STEPS = 2.95e9
 PAPER = {"A": "fails", "M": "fails", "B": "fails", "C": "misses E_work", "D": "succeeds"}
+PAPER_SEEDS = (42, 123, 456)
+
+
+def table_seeds(seeds, rows: list[dict]) -> list[int]:
+    """The seeds a table answers for: the paper's three, those asked and those tabulated (a run
+    that asked for one seed leaves the table's other missing jobs named)."""
+    return sorted({*PAPER_SEEDS, *seeds, *(int(r["seed"]) for r in rows)})
 COLUMNS = ["condition", "seed", "reference", "rewards", "completed", "success", "frames", "of_frames", "e_foot_cm",
            "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "teacher_samples", "ppo_samples", "std",
            "wall_s"]
@@ -168,7 +175,7 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
     rows.sort(key=lambda r: ("AMBCD".index(r["condition"]), r["seed"]))
     conditions = [c for c in "AMBCD" if c in conditions or any(r["condition"] == c for r in rows)]
     summary = {c: tally([r for r in rows if r["condition"] == c]) for c in conditions}
-    missing = [f"{c} seed {s}" for c in conditions for s in seeds
+    missing = [f"{c} seed {s}" for c in conditions for s in table_seeds(seeds, rows)
                if not any(r["condition"] == c and r["seed"] == s for r in rows)]
     missing += [f"{c} (every seed)" for c in "AMBCD" if c not in conditions]
     first = synthetic_prefix(rows) + "; ".join(tally_text(c, t) for c, t in summary.items() if t["jobs"])

@@ -478,7 +478,8 @@ def test_distilled_cross_task_table_keeps_tasks_apart(tmp_path):
                                                                         ("hammering", "D", True)]
     md = (tmp_path / "cross_task_distilled_cpu.md").read_text()
     assert md.splitlines()[2].startswith("SYNTHETIC") and "hammering D: 1/1 seeds complete with success" in md
-    assert "Not run: pushing D seed 42, pushing C seed 42." in md
+    assert ("Not run: hammering D seed 123, hammering D seed 456, hammering C seed 123, hammering C seed 456, "
+            "pushing D seed 42, pushing D seed 123, pushing D seed 456, pushing C seed 42," in md)
     assert "hammering D 3/3 (E_work 0.256 cm)" in md                  # the paper's, from paper_numbers.json
 
 
@@ -493,10 +494,12 @@ def test_distilled_ablation_tabulates_finished_jobs_and_names_the_rest(tmp_path)
     assert rows[0]["wall_s"] == 1100.0 and rows[0]["reference"] == "C" and rows[0]["rewards"] == "D"
     s = nad.write_table(rows, ["D", "C"], [42, 123], tmp_path)
     assert s["conditions"]["D"] == {"jobs": 2, "completed": 2, "success": 1}
-    assert s["missing"] == ["C seed 42", "C seed 123", "A (every seed)", "M (every seed)", "B (every seed)"]
+    # the rest of the table's grid, the paper's seeds included though this run asked for two
+    assert s["missing"] == ["C seed 42", "C seed 123", "C seed 456", "D seed 456",
+                            "A (every seed)", "M (every seed)", "B (every seed)"]
     md = (tmp_path / "nailgun_ablation_distilled_cpu.md").read_text()
     assert md.splitlines()[2].startswith("SYNTHETIC") and "D: 1/2 seeds complete with success" in md
-    assert "Not run: C seed 42, C seed 123, A (every seed)" in md
+    assert "Not run: C seed 42, C seed 123, C seed 456, D seed 456, A (every seed)" in md
     assert "exploring with action std 0.02 / the student's)" in md
     df = pd.read_csv(tmp_path / "nailgun_ablation_distilled_cpu.csv")
     assert list(df.columns) == nad.COLUMNS and list(df["frames_20ms_late"]) == [160, 160]
