@@ -473,7 +473,10 @@ def balance_pelvis(plan: _Plan, base: dict) -> dict:
         for k in range(len(tb)):
             on = lasting[k] if lasting[k].any() else trace.contacts[k]
             if on.any() and np.all(np.isfinite(goal[k])):
-                goal[k] = project_into(goal[k], convex_hull(trace.points_2d[k][on]), _ZMP_INSET_M)
+                # the support that lasts is most often the frame's own: its hull is the trace's
+                hull = (trace.hulls_2d[k] if np.array_equal(on, trace.contacts[k])
+                        else convex_hull(trace.points_2d[k][on]))
+                goal[k] = project_into(goal[k], hull, _ZMP_INSET_M)
         miss = np.nan_to_num(goal - trace.zmp_2d)
         e1, e2 = plane_basis(trace.plane_normal_W)
         # A horizontal CoM shift moves the ZMP (a vertical projection, static) by the in-plane
