@@ -47,8 +47,8 @@ PAPER_STEPS = 2.95e9
 DEFAULT_ANCHOR = 1.0     # KL weight toward the student
 DEFAULT_LR = 1e-3        # the paper's initial lr (then KL-adaptive)
 DEFAULT_STD = 0.02       # action std PPO explores with
-COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", "frames", "of_frames", "completed", "success",
-           "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "held_completed"]
+EVALUATED = ["frames", "of_frames", "completed", "success", "e_foot_cm", "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm"]
+COLUMNS = ["iteration", "ppo_samples", "wall_s", "learning_rate", *EVALUATED, "held_completed"]
 
 
 def finetune_settings(anchor: float, lr: float, std: float | None = None):
@@ -73,22 +73,23 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
     config = {**json.loads((distilled / "config.json").read_text()), "condition": condition}
     config["env"] = merge_env_options(config.get("env", {}), env)
     student = learning.latest_checkpoint(distilled)
-    if student is None or learning.read_state(student)["iterations"] != 0:
+    student_state = learning.read_state(student) if student is not None else None
+    if student_state is None or student_state["iterations"] != 0:
         raise ValueError(f"{distilled} holds no distilled student (an iteration-0 checkpoint)")
     distill_report = json.loads((distilled / "distill.json").read_text())
     learning.start_from_checkpoint(out, student)
-    distill_wall = float(learning.read_state(student)["wall_clock_s"])   # a run's wall-clock counts from distillation
+    distill_wall = float(student_state["wall_clock_s"])   # a run's wall-clock counts from distillation
     settings = finetune_settings(anchor, lr, std)
     refs = [load_reference(m["motion"], m["spec"]) for m in config["motions"]]
     env_cfg = env_config_from_dict(config["env"], condition)
     # PPO resumes the student's run: its env count and rollout length
-    budget = dataclasses.replace(learning.Budget(**learning.read_state(student)["budget"]), time_limit_s=None)
+    budget = dataclasses.replace(learning.Budget(**student_state["budget"]), time_limit_s=None)
     record_file = out / "finetune.json"
     record = json.loads(record_file.read_text()) if record_file.exists() else {
         "distilled_from": str(distilled), "condition": condition, "seed": seed, "anchor": anchor,
         "learning_rate": lr, "std": std, "settings": dataclasses.asdict(settings), "env": config["env"],
         # a run copied while it distilled has no totals yet: its student's checkpoint has them
-        "teacher_samples": distill_report.get("teacher_samples", learning.read_state(student).get("teacher_samples")),
+        "teacher_samples": distill_report.get("teacher_samples", student_state.get("teacher_samples")),
         "distill_wall_s": distill_report.get("wall_s", distill_wall),
         "synthetic": bool(distill_report.get("synthetic")), "clip": distill_report["clips"][0], "rows": []}
     done = {r["iteration"] for r in record["rows"]}
@@ -97,7 +98,7 @@ def finetune(distilled: Path, condition: str, seed: int, out: Path, iterations: 
         model, vecnorm = learning.load(out)
         ev = evaluate_student(model, vecnorm, refs, env_cfg)[0]
         row = {"iteration": it, "ppo_samples": samples, "wall_s": round(wall, 1), "learning_rate": lr_now,
-               **{k: ev[k] for k in COLUMNS[4:-1]}, "held_completed": None}
+               **{k: ev[k] for k in EVALUATED}, "held_completed": None}
         if evaluate_held > 0:
             held = evaluate_student_held(model, vecnorm, refs, env_cfg, evaluate_held)
             row["held_completed"] = f"{sum(h['completed'] for h in held)}/{len(held)}"

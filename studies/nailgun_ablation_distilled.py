@@ -36,12 +36,6 @@ import pandas as pd  # noqa: E402
 PAPER_STEPS = 2.95e9
 PAPER = {"A": "fails", "M": "fails", "B": "fails", "C": "misses E_work", "D": "succeeds"}
 PAPER_SEEDS = (42, 123, 456)
-
-
-def table_seeds(seeds, rows: list[dict]) -> list[int]:
-    """The seeds a table answers for: the paper's three, those asked and those tabulated (a run
-    that asked for one seed leaves the table's other missing jobs named)."""
-    return sorted({*PAPER_SEEDS, *seeds, *(int(r["seed"]) for r in rows)})
 COLUMNS = ["condition", "seed", "reference", "rewards", "completed", "success", "frames", "of_frames", "e_foot_cm",
            "e_work_cm", "d_handmesh_cm", "mpjpe_b_mm", "frames_20ms_late", "teacher_samples", "ppo_samples", "std",
            "wall_s"]
@@ -127,6 +121,12 @@ def kept_line(kept: list[dict], key=("condition", "seed")) -> list[str]:
     return [f"- Kept as tabulated before (their runs are not on the machine that made this table): {jobs}."]
 
 
+def table_seeds(seeds, rows: list[dict]) -> list[int]:
+    """The seeds a table answers for: the paper's three, those asked and those tabulated (a run
+    that asked for one seed leaves the table's other missing jobs named)."""
+    return sorted({*PAPER_SEEDS, *seeds, *(int(r["seed"]) for r in rows)})
+
+
 def tally(rows: list[dict]) -> dict:
     return {"jobs": len(rows), "completed": sum(r["completed"] for r in rows), "success": sum(r["success"] for r in rows)}
 
@@ -197,7 +197,7 @@ def write_table(rows: list[dict], conditions, seeds, out_dir: Path = ROOT / "pap
 def job_arguments(ap: argparse.ArgumentParser, conditions) -> argparse.ArgumentParser:
     """The options every distilled-table study takes (its jobs, where they run, the table)."""
     ap.add_argument("--conditions", nargs="+", default=["D", "C"], choices=list(conditions))
-    ap.add_argument("--seeds", nargs="+", type=int, default=[42, 123, 456])
+    ap.add_argument("--seeds", nargs="+", type=int, default=list(PAPER_SEEDS))
     ap.add_argument("--run", action="store_true", help="run the jobs that have not finished first")
     ap.add_argument("--iterations", type=int, default=200, help="PPO iterations per job")
     ap.add_argument("--every", type=int, default=20, help="PPO iterations between evaluations")
