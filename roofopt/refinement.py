@@ -276,9 +276,12 @@ class DynamicsTerm:
 
         s = T'(c_t - p0) - T'f h / (n . f),   h = n . (c_t - p0),   T = (t_u, t_v)
 
-    and the residuals are two hinges (zero when met, squared by the least-squares form):
-    the polygon's most violated edge line plus ``margin_m`` (m), and |f_t| - mu f_n over
-    m g (dimensionless). Angular momentum is left out: the pose's rotational inertia is
+    and the residuals (zero when met, squared by the least-squares form) are one hinge per
+    edge of the polygon, each edge line plus ``margin_m`` (m), then the friction hinge
+    |f_t| - mu f_n over m g (dimensionless). A hinge on the most violated edge alone would
+    make the cost's gradient jump where the nearest edge changes (past a corner); on the
+    synthetic nailgun clip LM then rejected 9 of its 17 trials, against none with every
+    edge's hinge. Residuals per frame: E + 1, E the most edges of any support polygon. Angular momentum is left out: the pose's rotational inertia is
     what the refinement may change without moving the pivot. Frames with no support (flight)
     and the clip's first and last k frames (no central difference) are off.
 
@@ -369,8 +372,9 @@ class DynamicsTerm:
         return r, self.w_acc * coef[:, None, None] * Jc
 
     def residual(self, t: int, c_W: np.ndarray, Jc: np.ndarray | None = None):
-        """Weighted residuals (2,) from the CoM at t-k, t, t+k (3, 3), and with their Jacobians
-        (3, 3, nx) the blocks d r / d delta at those frames (3, 2, nx)."""
+        """Weighted residuals (E_t + 1,) from the CoM at t-k, t, t+k (3, 3): frame t's edge
+        hinges, then its friction hinge; and with their Jacobians (3, 3, nx) the blocks
+        d r / d delta at those frames (3, E_t + 1, nx)."""
         plane = self.planes[t]
         r, dr_dc = _pivot_friction_residuals(
             np.asarray(c_W, float)[None], plane.p0_W[None], plane.R_WP[None], plane.A[None], plane.b[None],
@@ -383,8 +387,8 @@ class DynamicsTerm:
         """Every residual of the term from the CoM of all frames c_W (T, 3) (the low-pass offset
         added), in CoM space, batched over frames:
 
-        - ``r`` (F, 2) at the active frames ``frames`` (F,), with ``dr_dc`` (F, 3, 2, 3): d r /
-          d c at t-k, t, t+k;
+        - ``r`` (F, E + 1) at the active frames ``frames`` (F,): the edge hinges, then the
+          friction hinge; with ``dr_dc`` (F, 3, E + 1, 3): d r / d c at t-k, t, t+k;
         - ``r_smooth`` (S, 3), the priced differences of the CoM change (``smooth_D`` @ (c - c0)).
 
         Its Gauss-Newton contribution through the CoM Jacobians is :meth:`com_normal_equations`.
@@ -413,21 +417,22 @@ class DynamicsTerm:
 
 
 def _pivot_friction_residuals(c3_W, p0_W, R_WP, A, b, mass_kg, dt_s, mu, margin_m, w_cop, w_fric):
-    """The dynamics term's two hinges at F frames, batched: CoM samples c3_W (F, 3, 3) at
+    """The dynamics term's hinges at F frames, batched: CoM samples c3_W (F, 3, 3) at
     t-k, t, t+k, each frame's support plane (p0 (F, 3), R_WP (F, 3, 3) columns t_u, t_v, n)
     and polygon half-planes (A (F, E, 2), b (F, E); padding rows b = -inf). Returns the
-    weighted residuals (F, 2) and d r / d c (F, 3, 2, 3) at the three samples."""
+    weighted residuals (F, E + 1), the E edge hinges then the friction hinge, and
+    d r / d c (F, 3, E + 1, 3) at the three samples."""
     from .balance import GRAVITY_W
 
-    F = len(c3_W)
+    F, E = A.shape[:2]
     n, Tb = R_WP[:, :, 2], R_WP[:, :, :2]                 # (F, 3), (F, 3, 2)
     kk = mass_kg / dt_s ** 2
     f = kk * (c3_W[:, 2] - 2 * c3_W[:, 1] + c3_W[:, 0]) - mass_kg * GRAVITY_W
     fn = np.einsum("fi,fi->f", f, n)
     mg = mass_kg * 9.81
-    r = np.zeros((F, 2))
-    g_f = np.zeros((F, 2, 3))                             # d r / d f
-    g_c = np.zeros((F, 2, 3))                             # d r / d c_t beyond its part through f
+    r = np.zeros((F, E + 1))
+    g_f = np.zeros((F, E + 1, 3))                         # d r / d f
+    g_c = np.zeros((F, E + 1, 3))                         # d r / d c_t beyond its part through f
     # pivot: only where the contacts push (a pull is the friction hinge's to report)
     push = fn > 0.1 * mg
     if push.any():
@@ -437,30 +442,25 @@ def _pivot_friction_residuals(c3_W, p0_W, R_WP, A, b, mass_kg, dt_s, mu, margin_
         h = np.einsum("fi,fi->f", ni, u)
         Tf = np.einsum("fij,fi->fj", Ti, fi)                               # T' f (F, 2)
         s = np.einsum("fij,fi->fj", Ti, u) - Tf * (h / fni)[:, None]
-        viol = np.einsum("fej,fj->fe", A[i], s) + b[i] + margin_m
-        e = np.argmax(viol, axis=1)
-        v = viol[np.arange(len(i)), e]
-        bite = v > 0
-        if bite.any():
-            i, e, v = i[bite], e[bite], v[bite]
-            Ti, ni, fni, h, Tf = Ti[bite], ni[bite], fni[bite], h[bite], Tf[bite]
-            r[i, 0] = w_cop * v
-            a = w_cop * A[i, e]                                            # (F, 2)
-            Tt = Ti.transpose(0, 2, 1)                                      # T' (F, 2, 3)
-            outer = Tf[:, :, None] * ni[:, None, :]                          # T'f n' (F, 2, 3)
-            ds_du = Tt - outer / fni[:, None, None]
-            ds_df = -(h / fni)[:, None, None] * Tt + (h / fni ** 2)[:, None, None] * outer
-            g_f[i, 0] = np.einsum("fj,fji->fi", a, ds_df)
-            g_c[i, 0] = np.einsum("fj,fji->fi", a, ds_du)
+        viol = np.einsum("fej,fj->fe", A[i], s) + b[i] + margin_m         # (F, E); padding -inf
+        bite = viol > 0
+        r[i, :E] = w_cop * np.where(bite, viol, 0.0)
+        Tt = Ti.transpose(0, 2, 1)                                          # T' (F, 2, 3)
+        outer = Tf[:, :, None] * ni[:, None, :]                             # T'f n' (F, 2, 3)
+        ds_du = Tt - outer / fni[:, None, None]
+        ds_df = -(h / fni)[:, None, None] * Tt + (h / fni ** 2)[:, None, None] * outer
+        a = w_cop * A[i] * bite[:, :, None]                                 # (F, E, 2)
+        g_f[i, :E] = np.einsum("fej,fji->fei", a, ds_df)
+        g_c[i, :E] = np.einsum("fej,fji->fei", a, ds_du)
     f_t = f - fn[:, None] * n
     ft = np.linalg.norm(f_t, axis=1)
     excess = (ft - mu * fn) / mg
     slide = excess > 0
     if slide.any():
-        r[slide, 1] = w_fric * excess[slide]
+        r[slide, E] = w_fric * excess[slide]
         unit = np.divide(f_t[slide], ft[slide, None], out=np.zeros_like(f_t[slide]), where=ft[slide, None] > 0)
-        g_f[slide, 1] = w_fric / mg * (unit - mu * n[slide])
-    dr_dc = np.stack([kk * g_f, g_c - 2 * kk * g_f, kk * g_f], axis=1)   # (F, 3, 2, 3)
+        g_f[slide, E] = w_fric / mg * (unit - mu * n[slide])
+    dr_dc = np.stack([kk * g_f, g_c - 2 * kk * g_f, kk * g_f], axis=1)   # (F, 3, E + 1, 3)
     return r, dr_dc
 
 
@@ -894,8 +894,8 @@ class RefinementProblem:
                 terms[name] = terms.get(name, 0.0) + float(r @ r)
         if self.dyn_term is not None:
             (r, _, r_smooth), _ = self.dyn_eval
-            terms["dyn_cop"] = float(r[:, 0] @ r[:, 0])
-            terms["dyn_friction"] = float(r[:, 1] @ r[:, 1])
+            terms["dyn_cop"] = float(np.sum(r[:, :-1] ** 2))
+            terms["dyn_friction"] = float(r[:, -1] @ r[:, -1])
             terms["dyn_com_acc"] = float(np.sum(r_smooth ** 2))
         xf = x.ravel()
         for name, A in self.traj_A.items():
@@ -1012,102 +1012,32 @@ class BandedSystem:
         return ab
 
     def solve_box(self, ab: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                  fixed0: np.ndarray | None = None, max_rounds: int = 12):
+                  fixed0: np.ndarray | None = None, max_rounds: int = 12, bordered_up_to: int = 0):
         """min 0.5 d'Hd + g'd  s.t. lo <= d <= hi (H from ``ab``), by an active-set loop.
 
         ``fixed0``: the variables held at a bound by the previous step (a warm start:
         successive Gauss-Newton steps share almost all of their active bounds).
+        ``bordered_up_to``: a round whose held variables need at most this many new
+        back-substitutions holds them on one factorization of H (:class:`_HeldBounds`), the
+        others refactor H with them eliminated; the same rounds, the same step to rounding.
         Returns the step and the final active set.
         """
         n = self.n
-        fixed = np.zeros(n, bool) if fixed0 is None else fixed0.copy()
-        at_lo = np.zeros(n, bool)
-        if fixed.any():
-            grad0 = g  # at d = 0
-            at_lo = fixed & (grad0 > 0)
-            fixed &= (at_lo & (lo > -np.inf)) | (~at_lo & (hi < np.inf))
-        d_fixed = np.where(at_lo, lo, hi)
-        d = np.zeros(n)
-        for _ in range(max_rounds):
-            abf, rhs = ab, -g
-            if fixed.any():
-                idx = np.flatnonzero(fixed)
-                rhs = rhs - self.matvec(ab, np.where(fixed, d_fixed, 0.0))
-                abf = ab.copy()
-                abf[:, idx] = 0.0                       # the fixed columns (lower storage)
-                for k in range(1, self.bw + 1):         # and the fixed rows
-                    cols = idx - k
-                    abf[k, cols[cols >= 0]] = 0.0
-                abf[0, idx] = 1.0
-                rhs[idx] = d_fixed[idx]
-            d = scipy.linalg.solveh_banded(abf, rhs, lower=True, check_finite=False)
-            below, above = (d < lo - 1e-12) & ~fixed, (d > hi + 1e-12) & ~fixed
-            if not (below | above).any():
-                if not fixed.any():
-                    return d, fixed
-                # release bounds whose multiplier has the wrong sign
-                grad = self.matvec(ab, d) + g
-                release = fixed & (((d_fixed <= lo) & (grad < 0)) | ((d_fixed >= hi) & (grad > 0)))
-                if not release.any():
-                    return d, fixed
-                fixed &= ~release
-                continue
-            fixed |= below | above
-            d_fixed = np.where(below, lo, np.where(above, hi, d_fixed))
-        return np.clip(d, lo, hi), fixed
-
-    def solve_box_factored(self, ab: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                           fixed0: np.ndarray | None = None, max_rounds: int = 12):
-        """:meth:`solve_box`'s active-set loop on one factorization of H.
-
-        Holding the variables F at their bounds is the bordered system H d + g = E_F lam,
-        d_F = d_fixed: with Z = H^-1 E_F (one back-substitution per held variable, kept
-        across rounds) d = d0 + Z lam, where d0 = -H^-1 g and (Z_F) lam = d_fixed - d0_F, and the
-        multipliers lam are the gradient H d + g on F that decides a release. A round costs
-        |F| back-substitutions, not a factorization: the choice where the band is wide (the
-        dynamics term's blocks reach (reach + 1) nx - 1 entries off the diagonal) and an
-        active-set round would otherwise refactor the whole matrix. Same rounds, same step
-        to rounding.
-        """
-        n = self.n
-        factor = (scipy.linalg.cholesky_banded(ab, lower=True, check_finite=False), True)
-
-        def solve(rhs):
-            return scipy.linalg.cho_solve_banded(factor, rhs, check_finite=False)
-
-        d0 = solve(-g)
-        Z_all, col = np.zeros((n, 0)), {}             # H^-1 e_j in column col[j]
+        held = _HeldBounds(self, ab, g, bordered_up_to)
         fixed = np.zeros(n, bool) if fixed0 is None else fixed0.copy()
         at_lo = np.zeros(n, bool)
         if fixed.any():
             at_lo = fixed & (g > 0)                   # the gradient at d = 0
             fixed &= (at_lo & (lo > -np.inf)) | (~at_lo & (hi < np.inf))
         d_fixed = np.where(at_lo, lo, hi)
-        d = d0
+        d = np.zeros(n)
         for _ in range(max_rounds):
-            idx = np.flatnonzero(fixed)
-            lam = np.zeros(0)
-            if len(idx):
-                new = [j for j in idx if j not in col]
-                if new:
-                    E = np.zeros((n, len(new)))
-                    E[new, np.arange(len(new))] = 1.0
-                    col.update((j, Z_all.shape[1] + i) for i, j in enumerate(new))
-                    Z_all = np.hstack([Z_all, solve(E)])
-                c = np.array([col[j] for j in idx])
-                lam = np.linalg.solve(Z_all[np.ix_(idx, c)], d_fixed[idx] - d0[idx])
-                lam_all = np.zeros(Z_all.shape[1])
-                lam_all[c] = lam
-                d = d0 + Z_all @ lam_all
-                d[idx] = d_fixed[idx]
-            else:
-                d = d0
+            d, grad = held.solve(fixed, d_fixed)
             below, above = (d < lo - 1e-12) & ~fixed, (d > hi + 1e-12) & ~fixed
             if not (below | above).any():
-                if not len(idx):
+                if not fixed.any():
                     return d, fixed
-                grad = np.zeros(n)
-                grad[idx] = lam
+                # release bounds whose multiplier has the wrong sign
                 release = fixed & (((d_fixed <= lo) & (grad < 0)) | ((d_fixed >= hi) & (grad > 0)))
                 if not release.any():
                     return d, fixed
@@ -1127,17 +1057,81 @@ class BandedSystem:
         return y
 
 
+class _HeldBounds:
+    """The equality-constrained step of one active-set round, H d + g = E_F lam with
+    d_F = d_fixed (F: the variables held at a bound), and the multipliers lam, the gradient
+    H d + g on F that decides a release.
+
+    Refactoring: H with F's rows and columns eliminated, factored each round (n bw^2).
+    Bordered: one factorization of H; with Z = H^-1 E_F (one back-substitution, 4 n bw, per
+    held variable, kept across rounds) d = d0 + Z lam, d0 = -H^-1 g, (Z_F) lam = d_fixed -
+    d0_F. A round is bordered when it needs at most ``max_columns`` new back-substitutions
+    (a factorization costs about bw / 4 of them), else refactored: with the dynamics term's
+    wide band the bordered rounds are the cheaper while few variables are held (1-21 on the
+    synthetic nailgun clip), while with hundreds held (joint limits on the synthetic hammering
+    clip) their columns cost more than refactoring (E's refinement took 18.9 s of CPU with
+    every round bordered, 5.8 s with every round refactored).
+    """
+
+    def __init__(self, system: "BandedSystem", ab: np.ndarray, g: np.ndarray, max_columns: int):
+        self.system, self.ab, self.g = system, ab, g
+        self.max_columns = max_columns
+        self.factor = None
+        self.Z, self.col = np.zeros((system.n, 0)), {}      # H^-1 e_j in column col[j]
+
+    def solve(self, fixed: np.ndarray, d_fixed: np.ndarray):
+        idx = np.flatnonzero(fixed)
+        new = [j for j in idx.tolist() if j not in self.col]
+        if self.max_columns > 0 and len(new) <= self.max_columns:
+            return self._bordered(idx, new, d_fixed)
+        return self._refactored(fixed, idx, d_fixed)
+
+    def _refactored(self, fixed, idx, d_fixed):
+        ab, rhs = self.ab, -self.g
+        if len(idx):
+            rhs = rhs - self.system.matvec(ab, np.where(fixed, d_fixed, 0.0))
+            ab = ab.copy()
+            ab[:, idx] = 0.0                         # the fixed columns (lower storage)
+            for k in range(1, self.system.bw + 1):   # and the fixed rows
+                cols = idx - k
+                ab[k, cols[cols >= 0]] = 0.0
+            ab[0, idx] = 1.0
+            rhs[idx] = d_fixed[idx]
+        d = scipy.linalg.solveh_banded(ab, rhs, lower=True, check_finite=False)
+        return d, (self.system.matvec(self.ab, d) + self.g if len(idx) else None)
+
+    def _bordered(self, idx, new, d_fixed):
+        if self.factor is None:
+            self.factor = (scipy.linalg.cholesky_banded(self.ab, lower=True, check_finite=False), True)
+            self.d0 = self._back(-self.g)
+        if not len(idx):
+            return self.d0, None
+        n = self.system.n
+        if new:
+            E = np.zeros((n, len(new)))
+            E[new, np.arange(len(new))] = 1.0
+            self.col.update((j, self.Z.shape[1] + i) for i, j in enumerate(new))
+            self.Z = np.hstack([self.Z, self._back(E)])
+        c = np.array([self.col[j] for j in idx])
+        lam = np.linalg.solve(self.Z[np.ix_(idx, c)], d_fixed[idx] - self.d0[idx])
+        d = self.d0 + self.Z[:, c] @ lam
+        d[idx] = d_fixed[idx]
+        grad = np.zeros(n)
+        grad[idx] = lam
+        return d, grad
+
+    def _back(self, rhs):
+        return scipy.linalg.cho_solve_banded(self.factor, rhs, check_finite=False)
+
+
 # ----------------------------------------------------------------------------- solvers
 
 def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
     """Levenberg-Marquardt outer loop (Nielsen's damping update from the gain ratio).
 
     ``step_fn(blocks, g, mu, lo, hi)`` returns the box-constrained Gauss-Newton step.
-    Without a stencil term a trial point is evaluated with its Jacobians at once: when it
-    is accepted (the usual case: B and C accept ~all) that evaluation is the next
-    linearization. With the dynamics term LM rejects about half of its trials (the pivot
-    hinge's active frames change under a step), so the trial's cost is evaluated alone and
-    the Jacobians only once it is accepted; the costs are the same floats either way.
+    A trial point is evaluated with its Jacobians at once: when it is accepted (the usual
+    case, with or without the dynamics term) that evaluation is the next linearization.
     """
     T, nx = problem.T, problem.nx
     x = np.zeros((T, nx))
@@ -1146,7 +1140,6 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
     diag_max = max(blocks.scale if blocks.scale is not None else float(np.einsum("tii->", blocks.diag) / max(1, T * nx)),
                    1.0)
     mu, nu = 1e-4 * diag_max, 2.0
-    cost_first = problem.dyn_term is not None
     it = 0
     for it in range(1, cfg.max_iterations + 1):
         lo = (problem.x_lo - x).ravel()
@@ -1154,12 +1147,10 @@ def _lm_solve(problem: RefinementProblem, step_fn, cfg: RefineConfig):
         d = step_fn(blocks, g, mu, lo, hi)
         predicted = -(2 * g @ d + d @ problem.hessian_vector(blocks, d))
         x_new = x + d.reshape(T, nx)
-        trial = problem.normal_equations(x_new, jacobian=not cost_first)
+        trial = problem.normal_equations(x_new)
         rho = (cost - trial[2]) / predicted if predicted > 0 else -1.0
         if rho > 0:
             decrease = cost - trial[2]
-            if cost_first:
-                trial = problem.normal_equations(x_new)
             x, (blocks, g, cost) = x_new, trial
             history.append(cost)
             mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
@@ -1179,11 +1170,12 @@ def _solve_banded(problem: RefinementProblem, cfg: RefineConfig):
     system = BandedSystem(problem.H_traj, problem.T, problem.nx, reach=reach)
     active = {"set": None}
     # B and C (band 2 nx) refactor per active-set round, as their published figures were
-    # made; E's band is (reach + 1) nx wide, where a factorization costs ~5x more: one per step
-    solve_box = system.solve_box_factored if reach > 0 else system.solve_box
+    # made; E's band is (reach + 1) nx wide, where a factorization costs ~5x more: bordered
+    # rounds on one factorization per step while few bounds are held
 
     def step(blocks, g, mu, lo, hi):
-        d, active["set"] = solve_box(system.assemble(blocks, mu), g, lo, hi, active["set"])
+        d, active["set"] = system.solve_box(system.assemble(blocks, mu), g, lo, hi, active["set"],
+                                            bordered_up_to=system.bw // 4 if reach > 0 else 0)
         return d
 
     return _lm_solve(problem, step, cfg)

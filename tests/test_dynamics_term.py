@@ -57,10 +57,14 @@ def test_dynamics_term_hinges_and_its_jacobian_matches_finite_differences():
     r, J = term.residual(3, c0, Jc)
     a = (c0[2] - 2 * c0[1] + c0[0]) / (2 / 30) ** 2          # (0, -9, 0) m/s^2
     zmp = c0[1, :2] - 0.85 / 9.81 * a[:2]
-    assert r[0] == pytest.approx(np.sqrt(1e3) * (np.abs(zmp).max() - 0.1 + 0.01))
+    # one hinge per edge: the pivot (0.15, 0.78) is beyond the +x and +y edges, inside the
+    # other two, so two edges bite, each by its own distance plus the margin
+    assert len(r) == 4 + 1
+    np.testing.assert_allclose(sorted(r[:4]), np.sqrt(1e3) * np.array([0.0, 0.0, zmp[0] - 0.1 + 0.01,
+                                                                       zmp[1] - 0.1 + 0.01]), atol=1e-9)
     f = 30.0 * (a + [0, 0, 9.81])
-    assert r[1] == pytest.approx(np.sqrt(1e2) * (np.linalg.norm(f[:2]) - 0.6 * f[2]) / (30 * 9.81))
-    assert r[1] > 0
+    assert r[4] == pytest.approx(np.sqrt(1e2) * (np.linalg.norm(f[:2]) - 0.6 * f[2]) / (30 * 9.81))
+    assert r[4] > 0
     eps = 1e-6
     for k in range(3):
         for i in range(nx):
@@ -163,12 +167,15 @@ def test_batched_evaluation_matches_the_per_frame_residuals_and_a_dense_normal_m
         r_t, J_t = term.residual(t, c[st], np.eye(3)[None].repeat(3, 0))           # Jc = I: d r / d c
         np.testing.assert_allclose(r[i], r_t, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(dr_dc[i], J_t, rtol=1e-12, atol=1e-12)
-        for m in range(2):
+        for m in range(len(r_t)):                  # four edge hinges, then friction
             row = np.zeros((T, 3))
             row[st] += J_t[:, m]
             rows.append(r_t[m])
             J.append(row.ravel())
-    assert (r[:, 0] > 0).any() and (r[:, 1] > 0).any() and (r[:, 0] == 0).any()
+    pivot = r[:, :-1].max(axis=1)
+    assert (pivot > 0).any() and (r[:, -1] > 0).any() and (pivot == 0).any()
+    assert ((r[:, :-1] > 0).sum(axis=1) == 2).any()          # past a corner: two edges bite
+    n_pivot_rows = len(rows)
     for fr, coef in term.smoothing():
         r_s, J_s = term.smooth_residual(fr, coef, c[fr], np.eye(3)[None].repeat(len(fr), 0))
         for m in range(3):
@@ -176,7 +183,7 @@ def test_batched_evaluation_matches_the_per_frame_residuals_and_a_dense_normal_m
             row[fr] += J_s[:, m]
             rows.append(r_s[m])
             J.append(row.ravel())
-    np.testing.assert_allclose(np.sort(r_smooth.ravel()), np.sort(np.asarray(rows[2 * len(frames):])), atol=1e-15)
+    np.testing.assert_allclose(np.sort(r_smooth.ravel()), np.sort(np.asarray(rows[n_pivot_rows:])), atol=1e-15)
     J, rows = np.array(J), np.array(rows)
     g_c, M = term.com_normal_equations(r, dr_dc, r_smooth)
     np.testing.assert_allclose(g_c.ravel(), J.T @ rows, rtol=1e-10, atol=1e-12)
@@ -189,9 +196,10 @@ def test_batched_evaluation_matches_the_per_frame_residuals_and_a_dense_normal_m
 
 
 def test_factored_box_step_matches_the_refactoring_one_and_a_general_solver():
-    """solve_box_factored (one factorization, bordered system for the held bounds) against
-    solve_box (a factorization per round) and L-BFGS-B, on a stencil-coupled band, cold and
-    warm-started from an active set with one wrong entry."""
+    """solve_box with bordered rounds (one factorization, the held bounds as a bordered
+    system) against refactoring rounds, against both mixed (bordered while few are held) and
+    L-BFGS-B, on a stencil-coupled band, cold and warm-started from an active set with one
+    wrong entry."""
     from scipy.optimize import minimize
 
     T, nx, reach = 10, 3, 3
@@ -218,14 +226,17 @@ def test_factored_box_step_matches_the_refactoring_one_and_a_general_solver():
     lo, hi = -0.4 * np.ones(T * nx), 0.4 * np.ones(T * nx)
     lo[::7] = -np.inf
     d_ref, fixed_ref = system.solve_box(ab, g, lo, hi)
-    d, fixed = system.solve_box_factored(ab, g, lo, hi)
+    d, fixed = system.solve_box(ab, g, lo, hi, bordered_up_to=T * nx)
     np.testing.assert_allclose(d, d_ref, atol=1e-10)
     assert (fixed == fixed_ref).all() and fixed.sum() >= 3
+    d_mixed, fixed_mixed = system.solve_box(ab, g, lo, hi, bordered_up_to=2)    # switches mid-solve
+    np.testing.assert_allclose(d_mixed, d_ref, atol=1e-10)
+    assert (fixed_mixed == fixed_ref).all()
     ref = minimize(lambda z: 0.5 * z @ dense @ z + g @ z, np.zeros(T * nx), jac=lambda z: dense @ z + g,
                    bounds=list(zip(lo, hi)), method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12})
     assert np.abs(d - ref.x).max() < 1e-5
     wrong = fixed.copy()
     wrong[np.flatnonzero(~fixed)[0]] = True
-    d_warm, _ = system.solve_box_factored(ab, g, lo, hi, wrong)
+    d_warm, _ = system.solve_box(ab, g, lo, hi, wrong, bordered_up_to=T * nx)
     np.testing.assert_allclose(d_warm, system.solve_box(ab, g, lo, hi, wrong)[0], atol=1e-10)
     assert np.abs(d_warm - ref.x).max() < 1e-5
