@@ -16,7 +16,12 @@ result.
 - ``robustness``: the five tasks' C references under the env's pushes, friction 0.6-1.0,
   mass +-10 % and 20 ms command latency -> ``paper_tables/execution_robustness.{md,csv}``.
 
-Usage: python studies/execution.py tasks|library|robustness [--variants A M B C E] [--limit N] [--clips NAME|MOTION ...] [--force] [--json]
+``--keep-other-variants`` (tasks, library): the rows of variants not run this time are kept
+from the table as written before, with its provenance line, so that E can be added beside a
+C table made on another machine.
+
+Usage: python studies/execution.py tasks|library|robustness [--variants A M B C E] [--limit N] [--clips NAME|MOTION ...]
+       [--keep-other-variants] [--force] [--json]
 """
 
 from __future__ import annotations
@@ -130,6 +135,32 @@ def write_table(rows: list[dict], name: str, title: str, notes: list[str], out_d
     return md, Path(out_dir) / f"{name}.csv"
 
 
+def kept_rows(out_dir: Path, name: str, variants) -> tuple[list[dict], list[str]]:
+    """The rows of ``<name>.csv`` in ``out_dir`` whose variant is not in ``variants``, and a
+    note naming them with the provenance line of the table they come from."""
+    csv, md = Path(out_dir) / f"{name}.csv", Path(out_dir) / f"{name}.md"
+    if not csv.exists():
+        return [], []
+    df = pd.read_csv(csv)
+    df = df[~df["variant"].isin(list(variants))]
+    if df.empty:
+        return [], []
+    machine = next((line[2:] for line in md.read_text().splitlines() if line.startswith("- Machine:")),
+                   "provenance not found") if md.exists() else "provenance not found"
+    kept = ", ".join(dict.fromkeys(df["variant"]))
+    rows = [{k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
+            for r in df.to_dict("records")]
+    return rows, [f"Rows of {kept}: kept as tabulated before, not rerun for this table (there: {machine})"]
+
+
+def _merged(old: list[dict], new: list[dict], key: str) -> list[dict]:
+    """Kept and new rows in one table: grouped by ``key`` (in order of first appearance), the
+    variants of one key side by side in the paper's order, E last."""
+    rows = old + new
+    first = {k: i for i, k in reversed(list(enumerate(r[key] for r in rows)))}
+    return sorted(rows, key=lambda r: (first[r[key]], "AMBCE".index(r["variant"])))
+
+
 def _provenance(rows, wall_s: float) -> list[str]:
     rtf = [r["realtime_factor"] for r in rows]
     return [
@@ -219,12 +250,21 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(ROOT / "runs" / "studies"))
     ap.add_argument("--out", default=str(ROOT / "paper_tables"))
     ap.add_argument("--force", action="store_true", help="recompute finished jobs")
+    ap.add_argument("--keep-other-variants", action="store_true",
+                    help="tasks, library: keep the rows of the variants not run from the table written before")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     runs, t0 = Path(args.runs), time.perf_counter()
+    keep = args.keep_other_variants and args.table != "robustness"
+    if args.keep_other_variants and not keep:
+        raise SystemExit("--keep-other-variants: the robustness table has no variants to keep")
     if args.table == "tasks":
-        rows = run_tasks(args.variants or list("AMBCE"), runs, args.force)
+        variants = args.variants or list("AMBCE")
+        rows = run_tasks(variants, runs, args.force)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        if keep:
+            old, note = kept_rows(Path(args.out), "execution_tasks", variants)
+            rows, notes = _merged(old, rows, "clip"), notes + note
         if "E" in (args.variants or "E"):
             notes.insert(0, "Variants A/M/B/C are the paper's; E is ours, not the paper's: C plus the refinement's "
                             "dynamic-consistency term (roofopt.refinement.DynamicsTerm), its references refined from "
@@ -251,6 +291,10 @@ def main(argv=None) -> int:
                 [c for c in args.clips if c not in MOTION_TYPES]
         rows, skipped = run_library(runs, args.force, args.limit, variants, clips)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        if keep:
+            old, note = kept_rows(Path(args.out), "execution_library", variants)
+            rows, notes = _merged(old, rows, "clip"), notes + note
+            variants = list(dict.fromkeys([r["variant"] for r in old] + list(variants)))
         if skipped:
             notes.append(f"{len(skipped)} clips yielded no reference (refinement infeasible before solving): "
                          + "; ".join(f"{k}: {v[:120]}" for k, v in skipped.items()))

@@ -538,3 +538,24 @@ def test_policy_robustness_refuses_what_is_not_a_run(tmp_path):
         policy_robustness.main(["--run", str(tmp_path), "--hold-tilt", "tilted"])
     with pytest.raises(SystemExit, match="hold-tilt"):
         policy_robustness.main(["--run", str(tmp_path), "--hold-tilt", "-0.03"])
+
+
+def test_execution_table_keeps_other_variants_rows_with_their_provenance(tmp_path):
+    import execution
+
+    old = pd.DataFrame([{"clip": c, "variant": v, "completed": True, "e_work_cm": np.nan if c == "b" else 1.0}
+                        for c in ("a", "b") for v in ("C", "E")])
+    old.to_csv(tmp_path / "execution_library.csv", index=False)
+    (tmp_path / "execution_library.md").write_text("# t\n\n- Machine: vm (2 cores), commit abc123, then\n")
+    kept, note = execution.kept_rows(tmp_path, "execution_library", ["E"])
+    assert [(r["clip"], r["variant"]) for r in kept] == [("a", "C"), ("b", "C")]
+    assert kept[1]["e_work_cm"] is None                          # empty cells stay empty, not NaN
+    assert note == ["Rows of C: kept as tabulated before, not rerun for this table "
+                    "(there: Machine: vm (2 cores), commit abc123, then)"]
+    new = [{"clip": "b", "variant": "E"}, {"clip": "a", "variant": "E"}, {"clip": "z", "variant": "E"}]
+    merged = execution._merged(kept, new, "clip")
+    assert [(r["clip"], r["variant"]) for r in merged] == [("a", "C"), ("a", "E"), ("b", "C"), ("b", "E"), ("z", "E")]
+    assert execution.kept_rows(tmp_path, "execution_library", ["C", "E"]) == ([], [])
+    assert execution.kept_rows(tmp_path, "execution_tasks", ["E"]) == ([], [])      # no table there
+    with pytest.raises(SystemExit, match="robustness"):
+        execution.main(["robustness", "--keep-other-variants", "--out", str(tmp_path)])
