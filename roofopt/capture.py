@@ -33,6 +33,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import re
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence
 
@@ -892,14 +893,20 @@ def load_capture_segments(path, fps: float | None = 30.0, joint_map: Mapping[str
 # Writer (inverse of load_pico_log), used by the synthetic demonstration generator
 # --------------------------------------------------------------------------- #
 
-def _fmt(v: float) -> str:
-    """6 decimals (1 um, 1e-6 quaternion), trailing zeros dropped to keep files small."""
-    s = f"{v:.6f}".rstrip("0").rstrip(".")
-    return "0" if s in ("-0", "") else s
+# Numbers with 6 decimals (1 um, 1e-6 quaternion), trailing zeros and then a bare point
+# dropped to keep files small, and a negative zero left by that written "0"
+_TRAILING_ZEROS = re.compile(r"\.?0+(?=[,\n])")
+_NEGATIVE_ZERO = re.compile(r"(?<![\d.])-0(?=[,\n])")
 
 
-def _pose_str(pose_P: np.ndarray) -> str:
-    return ",".join(_fmt(v) for v in pose_P)
+def _pose_strings(poses: np.ndarray) -> list[str]:
+    """(..., k) -> one comma-separated string per row, formatted in one pass (the generator
+    writes ~1e5 poses per clip)."""
+    rows = np.asarray(poses, dtype=float).reshape(-1, np.shape(poses)[-1])
+    line = ",".join(["%.6f"] * rows.shape[1]) + "\n"
+    text = (line * len(rows)) % tuple(rows.ravel().tolist())
+    text = _NEGATIVE_ZERO.sub("0", _TRAILING_ZEROS.sub("", text))
+    return text.split("\n")[:-1]
 
 
 _ZERO6 = "0,0,0,0,0,0"
@@ -912,7 +919,7 @@ def _device_pose_strings(pose_W: np.ndarray) -> list[str]:
     ok = np.all(np.isfinite(pose_W), axis=1)
     pose_P = world_to_pico(np.where(ok[:, None], pose_W, 0.0)[:, :3],
                            np.where(ok[:, None], pose_W, [0, 0, 0, 1, 0, 0, 0])[:, 3:])
-    return [_pose_str(p) if good else _UNTRACKED for p, good in zip(pose_P, ok)]
+    return [p if good else _UNTRACKED for p, good in zip(_pose_strings(pose_P), ok)]
 
 
 
@@ -962,6 +969,7 @@ def write_pico_log(path, t_ns, body_pos_W, body_quat_W, devices: Mapping[str, np
 
     body_P = world_to_pico(body_pos_W, body_quat_W)                 # (T, 24, 7)
     dev_str = {name: _device_pose_strings(pose) for name, pose in devices.items()}
+    body_str = _pose_strings(body_P)                                 # T * J, frame-major
 
     def frame_lines():
         yield json.dumps(head, separators=(",", ":"))
@@ -978,7 +986,7 @@ def write_pico_log(path, t_ns, body_pos_W, body_quat_W, devices: Mapping[str, np
             if trackers:
                 frame["Motion"] = {"joints": trackers, "len": len(trackers)}
             t_us = int(t_ns[i]) // 1000
-            frame["Body"] = {"joints": [{"p": _pose_str(body_P[i, j]), "t": t_us,
+            frame["Body"] = {"joints": [{"p": body_str[i * J + j], "t": t_us,
                                          "va": _ZERO6, "wva": _ZERO6} for j in range(J)]}
             frame["timeStampNs"] = int(t_ns[i])
             yield json.dumps(frame, separators=(",", ":"))

@@ -466,6 +466,22 @@ def test_writer_layout_and_precision(tmp_path):
     assert (x, y, z) == pytest.approx((pos[0, 0, 0], pos[0, 0, 2], -pos[0, 0, 1]), abs=1e-6)
 
 
+def test_writer_numbers_have_six_decimals_without_trailing_zeros():
+    from roofopt.capture import _pose_strings
+
+    def one(v):                                   # the rule, one number at a time
+        s = f"{v:.6f}".rstrip("0").rstrip(".")
+        return "0" if s in ("-0", "") else s
+
+    values = [0.0, -0.0, 100.0, -100.0, 10.0001, 0.5, -0.5, 1e-7, -1e-7, -4e-7, 2.0000004, 0.1000009,
+              1234.5678901, -0.000001, 3.0, 1e-6, 50.05, -7.7]
+    rows = np.array(values[:16]).reshape(4, 4)
+    got = _pose_strings(rows)
+    assert got == [",".join(one(v) for v in r) for r in rows]
+    assert got[0] == "0,0,100,-100" and got[1] == "10.0001,0.5,-0.5,0" and got[2] == "0,0,2,0.100001"
+    assert _pose_strings(np.array(values[-2:])[None]) == ["50.05,-7.7"]
+
+
 def test_writer_refuses_bad_input_and_leaves_nothing(tmp_path):
     t_ns = _times_ns(5, 90.0)
     _, pos, quat = _clip(t_ns)
