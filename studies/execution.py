@@ -291,6 +291,10 @@ def main(argv=None) -> int:
                 [c for c in args.clips if c not in MOTION_TYPES]
         rows, skipped = run_library(runs, args.force, args.limit, variants, clips)
         notes = _provenance(rows, sum(r["wall_s"] for r in rows))
+        if clips or args.limit:
+            notes.insert(0, f"{'/'.join(variants)}: run on {len({r['clip'] for r in rows})} of the library's "
+                            f"{len(library_names())} clips (those asked for: "
+                            f"{' '.join(args.clips) if clips else f'the first {args.limit}'}).")
         if keep:
             old, note = kept_rows(Path(args.out), "execution_library", variants)
             rows, notes = _merged(old, rows, "clip"), notes + note
