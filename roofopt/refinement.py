@@ -915,23 +915,9 @@ class RefinementProblem:
                 y[:-k] += np.einsum("tji,tj->ti", B, D[k:])
         return y.ravel() + self.H_traj @ d
 
-    def normal_equations(self, x: np.ndarray, jacobian: bool = True):
-        """Gauss-Newton H (as per-frame blocks + constant trajectory part), gradient g, cost.
-
-        ``jacobian=False``: (None, None, cost), the cost summed exactly as with the Jacobians
-        (the same float: the solver's decisions do not depend on which was asked)."""
-        fr = self.frame_residuals(x, jacobian=jacobian)
-        if not jacobian:
-            cost = 0.0
-            for items in fr:
-                if items:
-                    r = np.concatenate([it[1] for it in items])
-                    cost += float(r @ r)
-            if self.dyn_term is not None:
-                (r, _, r_smooth), _ = self.dyn_eval
-                cost += float(np.sum(r ** 2)) + float(np.sum(r_smooth ** 2))
-            xf = x.ravel()
-            return None, None, cost + float(xf @ (self.H_traj @ xf))
+    def normal_equations(self, x: np.ndarray):
+        """Gauss-Newton H (as per-frame blocks + constant trajectory part), gradient g, cost."""
+        fr = self.frame_residuals(x)
         nx, T = self.nx, self.T
         blocks = np.zeros((T, nx, nx))
         g = np.zeros(T * nx)
