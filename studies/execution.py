@@ -145,12 +145,25 @@ def kept_rows(out_dir: Path, name: str, variants) -> tuple[list[dict], list[str]
     df = df[~df["variant"].isin(list(variants))]
     if df.empty:
         return [], []
-    machine = next((line[2:] for line in md.read_text().splitlines() if line.startswith("- Machine:")),
-                   "provenance not found") if md.exists() else "provenance not found"
     kept = ", ".join(dict.fromkeys(df["variant"]))
     rows = [{k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
             for r in df.to_dict("records")]
-    return rows, [f"Rows of {kept}: kept as tabulated before, not rerun for this table (there: {machine})"]
+    return rows, [f"Rows of {kept}: {_KEPT} (there: {_provenance_of(md, set(df['variant']))})"]
+
+
+_KEPT = "kept as tabulated before, not rerun for this table"
+
+
+def _provenance_of(md: Path, variants: set) -> str:
+    """Where the rows of ``variants`` in the table ``md`` were made: the machine line of that
+    table, or, where it had kept those rows itself, the provenance it gave them."""
+    lines = md.read_text().splitlines() if md.exists() else []
+    for line in lines:
+        if line.startswith("- Rows of ") and _KEPT in line:
+            named = set(line[len("- Rows of "):line.index(":")].split(", "))
+            if variants <= named:
+                return line[line.index("(there: ") + len("(there: "):-1]
+    return next((line[2:] for line in lines if line.startswith("- Machine:")), "provenance not found")
 
 
 def _merged(old: list[dict], new: list[dict], key: str) -> list[dict]:

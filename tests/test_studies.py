@@ -555,6 +555,9 @@ def test_execution_table_keeps_other_variants_rows_with_their_provenance(tmp_pat
     new = [{"clip": "b", "variant": "E"}, {"clip": "a", "variant": "E"}, {"clip": "z", "variant": "E"}]
     merged = execution._merged(kept, new, "clip")
     assert [(r["clip"], r["variant"]) for r in merged] == [("a", "C"), ("a", "E"), ("b", "C"), ("b", "E"), ("z", "E")]
+    # a table that had kept those rows itself passes their provenance on, not its own machine line
+    (tmp_path / "execution_library.md").write_text("# t\n\n- Machine: vm, commit new1, now\n- " + note[0] + "\n")
+    assert execution.kept_rows(tmp_path, "execution_library", ["E"])[1] == note
     assert execution.kept_rows(tmp_path, "execution_library", ["C", "E"]) == ([], [])
     assert execution.kept_rows(tmp_path, "execution_tasks", ["E"]) == ([], [])      # no table there
     with pytest.raises(SystemExit, match="robustness"):
