@@ -1052,8 +1052,9 @@ class _HeldBounds:
     Bordered: one factorization of H; with Z = H^-1 E_F (one back-substitution, 4 n bw, per
     held variable, kept across rounds) d = d0 + Z lam, d0 = -H^-1 g, (Z_F) lam = d_fixed -
     d0_F. A round is bordered when it needs at most ``max_columns`` new back-substitutions
-    (a factorization of E's band costs about six of them: 48 ms against 8 ms for one, LAPACK
-    on one core, n = 22200, bw = 139), else refactored: with the dynamics term's
+    (a factorization of E's band costs about as much as six of them in one solve: 18.7 ms
+    against 17.8 ms, 3.6 ms for one alone; LAPACK on one core, n = 15000, bw = 99 as on the
+    600-frame benchmark clip), else refactored: with the dynamics term's
     wide band the bordered rounds are the cheaper while few variables are held (1-21 on the
     synthetic nailgun clip), while with hundreds held (joint limits on the synthetic hammering
     clip) their columns cost more than refactoring (E's refinement took 18.9 s of CPU with
@@ -1157,8 +1158,9 @@ def _solve_banded(problem: RefinementProblem, cfg: RefineConfig):
     system = BandedSystem(problem.H_traj, problem.T, problem.nx, reach=reach)
     active = {"set": None}
     # B and C (band 2 nx) refactor per active-set round, as their published figures were
-    # made; E's band is (reach + 1) nx wide, where a factorization costs ~5x more: a round
-    # that needs at most as many back-substitutions as one factorization costs is bordered
+    # made; E's band is (reach + 1) nx wide (a factorization 18.7 ms against C's 10.9 ms on
+    # the 600-frame clip's sizes): a round that needs at most as many back-substitutions as
+    # one factorization costs is bordered
 
     def step(blocks, g, mu, lo, hi):
         d, active["set"] = system.solve_box(system.assemble(blocks, mu), g, lo, hi, active["set"],

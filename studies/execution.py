@@ -278,7 +278,7 @@ def main(argv=None) -> int:
         if keep:
             old, note = kept_rows(Path(args.out), "execution_tasks", variants)
             rows, notes = _merged(old, rows, "clip"), notes + note
-        if "E" in (args.variants or "E"):
+        if "E" in variants:
             notes.insert(0, "Variants A/M/B/C are the paper's; E is ours, not the paper's: C plus the refinement's "
                             "dynamic-consistency term (roofopt.refinement.DynamicsTerm), its references refined from "
                             "the same registered motion and task spec as C's.")
