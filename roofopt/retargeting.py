@@ -54,16 +54,30 @@ class Keypoint:
     weight: float
 
 
+def _hip_joints_in_pelvis() -> dict[str, tuple[float, float, float]]:
+    """Where the G1's hip_roll joints sit in the pelvis frame at the zero pose, m."""
+    from .kinematics import shared_kinematics
+
+    kin = shared_kinematics()
+    q0 = np.zeros(7 + g1.NUM_JOINTS)
+    q0[3] = 1.0
+    p = kin.points_W(q0, {f"{s}_hip_roll_link": np.zeros(3) for s in ("left", "right")})
+    return {s: tuple(float(v) for v in p[f"{s}_hip_roll_link"][0, 0]) for s in ("left", "right")}
+
+
 def default_keypoints() -> tuple[Keypoint, ...]:
     pts = g1.robot_points()
+    hip_B = _hip_joints_in_pelvis()
     palm = {s: tuple(float(v) for v in pts.palm_centers[s]) for s in ("left", "right")}
     # The torso's orientation is fixed by the two shoulder keypoints over the pelvis;
     # spine joints are not matched (their heights differ too much between SMPL and G1).
     kps = [Keypoint("Pelvis", "pelvis", PELVIS_KEYPOINT_B, 10.0)]
     for side, S in (("left", "Left"), ("right", "Right")):
         kps += [
-            # the G1's hips are 3-6 cm wider than a scaled human's: a light weight
-            Keypoint(f"{S}_Hip", f"{side}_hip_roll_link", (0.0, 0.0, 0.0), 2.0),
+            # the G1's hips are 3-6 cm wider than a scaled human's: a light weight. A point of
+            # the pelvis, as a person's hip joint is of theirs (the hip_roll link's origin
+            # swings with hip pitch, 3 cm below the pitch axis)
+            Keypoint(f"{S}_Hip", "pelvis", hip_B[side], 2.0),
             Keypoint(f"{S}_Knee", f"{side}_knee_link", (0.0, 0.0, 0.0), 10.0),
             Keypoint(f"{S}_Ankle", f"{side}_ankle_roll_link", (0.0, 0.0, 0.0), 100.0),
             Keypoint(f"{S}_Foot", f"{side}_ankle_roll_link", (0.10, 0.0, -0.02), 100.0),
@@ -83,6 +97,13 @@ class RetargetConfig:
     damping: float = 1e-3           # Levenberg damping, added to the normal matrix
     temporal_weight: float = 0.3    # pull toward the previous frame's solution (per DoF)
     posture_weight: float = 0.02    # pull of under-determined joints (ankle roll, wrist roll, waist) to 0
+    # the pelvis's lateral axis along the human hip line (Left_Hip - Right_Hip: positions, no
+    # orientation convention), per rad^2. The position keypoints leave the pelvis's yaw nearly
+    # free (the hip yaw joints absorb it; the hips are matched lightly, their widths differ), and
+    # the constant-velocity warm start then swings it: +-10-50 deg (5th-95th percentile) on the
+    # SYNTHETIC library while the demonstrator's pelvis held still, the registration's heading
+    # (the first frame's pelvis) off by up to 26 deg and a downhill walk led off the roof's side.
+    pelvis_lateral_weight: float = 5.0
     max_step: float = 0.25          # rad (and m) per Gauss-Newton step, trust region
     robot_height_scale: dict | None = None  # override the measured scales {"leg","spine","arm"}
 
@@ -208,6 +229,8 @@ class _FrameIK:
         soft = [i for i, n in enumerate(names) if any(s in n for s in ("ankle_roll", "wrist_roll", "waist"))]
         self.posture = np.zeros(self.nv)
         self.posture[6 + np.array(soft)] = cfg.posture_weight
+        self.pelvis_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "pelvis")
+        self.jacr = np.zeros((3, self.nv))
 
     def points(self, qpos):
         self.data.qpos[:] = qpos
@@ -215,11 +238,13 @@ class _FrameIK:
         xmat = self.data.xmat[self.body_ids].reshape(-1, 3, 3)
         return self.data.xpos[self.body_ids] + np.einsum("kij,kj->ki", xmat, self.p_B)
 
-    def solve(self, qpos0, targets, valid, iterations, q_prev=None):
+    def solve(self, qpos0, targets, valid, iterations, q_prev=None, lateral_W=None):
+        """``lateral_W``: (3,) unit direction the pelvis's +y axis is pulled onto, or None."""
         mj, m, d = self.mj, self.model, self.data
         qpos = qpos0.copy()
         W_t = self.cfg.temporal_weight if q_prev is not None else 0.0
         wv = np.repeat(self.sqrt_w * valid, 3)
+        w_lat = self.cfg.pelvis_lateral_weight if lateral_W is not None else 0.0
         for _ in range(iterations):
             p = self.points(qpos)
             mj.mj_comPos(m, d)
@@ -230,6 +255,13 @@ class _FrameIK:
             Jw = self.J * wv[:, None]
             H = Jw.T @ Jw
             g = Jw.T @ r
+            if w_lat:
+                # y_W = R e_y; d y_W = omega x y_W = -[y_W]x J_omega dq
+                y_W = d.xmat[self.pelvis_id].reshape(3, 3)[:, 1]
+                mj.mj_jacBody(m, d, None, self.jacr, self.pelvis_id)
+                J_lat = -np.array([[0.0, -y_W[2], y_W[1]], [y_W[2], 0.0, -y_W[0]], [-y_W[1], y_W[0], 0.0]]) @ self.jacr
+                H += w_lat * J_lat.T @ J_lat
+                g += w_lat * J_lat.T @ (lateral_W - y_W)
             # Temporal and posture pulls, linearized in joint space (the root's own
             # motion is free: the keypoints determine it well).
             dq_prev = np.zeros(self.nv)
@@ -277,6 +309,12 @@ def retarget(human: HumanMotion, cfg: RetargetConfig | None = None, progress=Non
     lateral = human.positions[0, hips[0]] - human.positions[0, hips[1]]
     yaw = np.arctan2(lateral[1], lateral[0]) - np.pi / 2  # robot +y is its left
     qpos[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+    lateral = None
+    if cfg.pelvis_lateral_weight > 0:
+        hip_line = human.positions[:, hips[0]] - human.positions[:, hips[1]]
+        norm = np.linalg.norm(hip_line, axis=1, keepdims=True)
+        # a frame without both hips (a tracking gap) gets no pull: NaN fails the test below
+        lateral = hip_line / np.where(norm > 1e-6, norm, np.nan)
     q_pred = None
     for t in range(T):
         if t >= 2:
@@ -288,7 +326,9 @@ def retarget(human: HumanMotion, cfg: RetargetConfig | None = None, progress=Non
             qpos = q_pred.copy()
         elif t == 1:
             q_pred = out[0].copy()
-        qpos = ik.solve(qpos, targets[t], valid_all[t], cfg.iterations_first if t == 0 else cfg.iterations, q_pred)
+        lat_t = lateral[t] if lateral is not None and np.all(np.isfinite(lateral[t])) else None
+        qpos = ik.solve(qpos, targets[t], valid_all[t], cfg.iterations_first if t == 0 else cfg.iterations, q_pred,
+                        lat_t)
         out[t] = qpos
         if progress is not None and (t % 50 == 0 or t == T - 1):
             progress(t + 1, T)

@@ -78,7 +78,8 @@ def test_scales_are_measured_from_the_demonstrator():
     i, j = SMPL24_JOINTS.index("Left_Knee"), SMPL24_JOINTS.index("Left_Ankle")
     shank = np.linalg.norm(scaled[:, i] - scaled[:, j], axis=-1)
     raw = np.linalg.norm(human.positions[:, i] - human.positions[:, j], axis=-1)
-    assert np.allclose(shank, 0.7 * raw, rtol=1e-3)
+    # bone by bone: each leg bone times the leg's measured scale
+    assert np.allclose(shank, scales["leg"] * raw, rtol=1e-6)
 
 
 def test_missing_joints_are_named():
@@ -120,3 +121,24 @@ def test_tracking_reference_at_50hz_has_consistent_velocities(tmp_path):
     assert np.allclose(ref.body_lin_vel_w[50, torso], np.array([0.5, 0, 0]) + np.cross([0, 0, 0.4], r), atol=1e-3)
     back = TrackingReference.load(ref.save(tmp_path / "ref.npz"))
     assert back.body_names == ref.body_names and np.array_equal(back.body_pos_w, ref.body_pos_w)
+
+
+def test_pelvis_heading_follows_the_demonstrators_hips():
+    """The position keypoints leave the pelvis's yaw nearly free (the hip yaw joints absorb
+    it); on the shipped SYNTHETIC nailgun clip it swung up to 16 deg off the person's hip
+    line, which misplaced the registration's heading. The hip-line pull holds it."""
+    from roofopt.capture import load_capture
+    from roofopt.spatial import quat_wxyz_to_rot
+
+    human = load_capture("data/synthetic/nailgun_17deg.txt.gz")
+    names = list(human.joint_names)
+    hips = human.positions[:, names.index("Left_Hip")] - human.positions[:, names.index("Right_Hip")]
+
+    def horizontal(v):
+        v = v * [1.0, 1.0, 0.0]
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    motion = rt.retarget(human).motion
+    y_W = quat_wxyz_to_rot(motion.root_quat).apply([0.0, 1.0, 0.0])
+    off_deg = np.degrees(np.arccos(np.clip(np.sum(horizontal(y_W) * horizontal(hips), axis=1), -1.0, 1.0)))
+    assert off_deg.max() < 3.0
