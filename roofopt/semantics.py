@@ -43,6 +43,7 @@ class SemanticsConfig:
     knee_gap_m: float = 0.06            # knee patch within this of the roof -> candidate
     knee_speed_mps: float = 0.15        # and slower than this
     knee_min_duration_s: float = 0.5    # and for at least this long
+    knee_gap_fill_s: float = 0.15       # a resting knee's interruptions shorter than this are filled
     knee_contact_margin_m: float = 0.005  # planned knee target: projected patch + this along n
     kneel_heel_lift_m: float = 0.03     # a kneeling leg's heel this much higher above the surface
                                         # (relative to its toes, against the segment's median) is
@@ -186,6 +187,7 @@ def infer_knee_contact(p_knee_W: np.ndarray, fps: float, roof,
     v, _ = speed_and_accel(p_s, fps)
     near = np.abs(roof.signed_gap(p_s)) < cfg.knee_gap_m
     cand = near & (v < cfg.knee_speed_mps) & roof.in_footprint(p_s)
+    cand = fill_gaps(cand, int(round(cfg.knee_gap_fill_s * fps)))
     cand = remove_short(cand, max(1, int(round(cfg.knee_min_duration_s * fps))))
     return [(int(s), int(e)) for s, e in mask_to_intervals(cand)]
 
