@@ -82,6 +82,35 @@ def test_zmp_projection_onto_a_shrunk_polygon():
     np.testing.assert_allclose(project_into_polygon(np.array([2.0, 0.5]), square, 0.1), [0.9, 0.5], atol=1e-12)
 
 
+@pytest.mark.parametrize("faces", [4, 8, 16])
+def test_friction_pyramid_has_its_edges_on_the_cone_one_down_the_slope(faces):
+    """On a 25 deg roof the weight alone asks tan 25 = 0.466 of the cone: along the slope (an
+    edge of the pyramid) the whole mu is available; between edges at least mu cos(pi/N)."""
+    from roofopt_rl.control.contacts import PointContact
+
+    mu, pitch = 0.6, np.radians(25.0)
+    c = PointContact(site=0, name="knee", mu=mu, faces=faces)
+    c.set_normal([-np.sin(pitch), 0.0, np.cos(pitch)])
+    C, lo, hi = c.force_rows()
+    assert C.shape == (faces + 1, 3)
+
+    def admitted(f):
+        r = C @ f
+        return bool(np.all(r <= hi + 1e-9) and np.all(r >= lo - 1e-9))
+
+    weight = np.array([0.0, 0.0, 300.0])          # the load that holds the body still, N
+    assert c.friction_usage(weight) == pytest.approx(np.tan(pitch) / mu)
+    assert admitted(weight)
+    fn = 300.0 * c.n_W
+    for angle in np.linspace(0.0, 2 * np.pi, 37):
+        d = np.cos(angle) * c.t1 + np.sin(angle) * c.t2
+        inner, outer = fn + 0.999 * mu * np.cos(np.pi / faces) * 300.0 * d, fn + 1.001 * mu * 300.0 * d
+        assert admitted(inner) and c.friction_usage(inner) < 1.0
+        assert not admitted(outer) and c.friction_usage(outer) > 1.0
+    for d in (c.t1, -c.t1, c.t2, -c.t2):            # the edges: the full cone
+        assert c.friction_usage(fn + mu * 300.0 * d) == pytest.approx(1.0)
+
+
 def test_planner_puts_the_zmp_on_the_stance_foot(nailgun_refined):
     ex = WholeBodyExecutor(nailgun_refined)
     zmp, _, supported = desired_zmp(ex.track, ex.schedule)

@@ -48,23 +48,33 @@ class Contact:
     name = "contact"
     num_points = 0
 
-    def __init__(self, mu: float, f_min_n: float = 0.0, f_max_n: float = 1000.0, kd: float = 20.0):
-        self.mu, self.f_min_n, self.f_max_n, self.kd = mu, f_min_n, f_max_n, kd
+    def __init__(self, mu: float, f_min_n: float = 0.0, f_max_n: float = 1000.0, kd: float = 20.0,
+                 faces: int = 8):
+        if faces < 3:
+            raise ValueError(f"a friction pyramid needs at least 3 faces, got {faces}")
+        self.mu, self.f_min_n, self.f_max_n, self.kd, self.faces = mu, f_min_n, f_max_n, kd, faces
         self.ramp = 1.0
         self.set_normal(np.array([0.0, 0.0, 1.0]))
 
     def set_normal(self, n_W) -> None:
         """The surface normal; the pyramid's rows depend only on it (and mu), so they are
-        built here, once per touch-down, not every tick."""
+        built here, once per touch-down, not every tick.
+
+        The pyramid is inscribed in the cone with its edges on the cone, one of them down the
+        slope (t1): a load that only holds the body against gravity on a pitched surface gets
+        the whole mu, and the faces' normals u_i make its sideways margin ~2.4x the four-face
+        pyramid's on a 25 deg roof at mu 0.6 (u_i . f_t <= mu cos(pi/N) f_n)."""
         self.n_W = np.asarray(n_W, float) / np.linalg.norm(n_W)
         self.t1, self.t2 = tangent_basis(self.n_W)
-        P = self.num_points
-        self._C = np.zeros((5 * P, 3 * P))
-        for i, row in enumerate((self.t1 + self.t2, self.t1 - self.t2, -self.t1 + self.t2, -self.t1 - self.t2)):
-            for k in range(P):
-                self._C[5 * k + i, 3 * k:3 * k + 3] = row - self.mu * self.n_W
+        N, P = self.faces, self.num_points
+        theta = np.pi / N + 2.0 * np.pi * np.arange(N) / N
+        self._u = np.cos(theta)[:, None] * self.t1 + np.sin(theta)[:, None] * self.t2     # (N, 3)
+        self._mu_face = self.mu * np.cos(np.pi / N)
+        R = N + 1
+        self._C = np.zeros((R * P, 3 * P))
         for k in range(P):
-            self._C[5 * k + 4, 3 * k:3 * k + 3] = self.n_W
+            self._C[R * k:R * k + N, 3 * k:3 * k + 3] = self._u - self._mu_face * self.n_W
+            self._C[R * k + N, 3 * k:3 * k + 3] = self.n_W
 
     def point_jacobians(self, dyn: Dynamics) -> np.ndarray:
         """(P, 3, nv) translational Jacobians of the contact points."""
@@ -77,20 +87,21 @@ class Contact:
     def force_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(C (R, 3P), lo (R,), hi (R,)): friction pyramid and normal bounds on this
         contact's stacked point forces."""
-        P = self.num_points
-        lo = np.full(5 * P, -np.inf)
-        hi = np.zeros(5 * P)
-        lo[4::5] = self.f_min_n * self.ramp
-        hi[4::5] = self.f_max_n * self.ramp / P
+        R, P = self.faces + 1, self.num_points
+        lo = np.full(R * P, -np.inf)
+        hi = np.zeros(R * P)
+        lo[self.faces::R] = self.f_min_n * self.ramp
+        hi[self.faces::R] = self.f_max_n * self.ramp / P
         return self._C, lo, hi
 
     def friction_usage(self, f: np.ndarray) -> float:
-        """Largest (|f . t1| + |f . t2|) / (mu f . n) over the points (1: on the pyramid's face)."""
+        """Largest max_i (u_i . f) / (mu cos(pi/N) f . n) over the points (1: on a face of the
+        pyramid)."""
         f = f.reshape(-1, 3)
         if not len(f):
             return 0.0
-        ft = np.abs(f @ self.t1) + np.abs(f @ self.t2)
-        return float(np.max(ft / np.maximum(self.mu * (f @ self.n_W), 1e-6)))
+        ft = np.max(f @ self._u.T, axis=1)
+        return float(np.max(ft / np.maximum(self._mu_face * (f @ self.n_W), 1e-6)))
 
 
 class PlanarContact(Contact):

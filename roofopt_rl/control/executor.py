@@ -102,6 +102,7 @@ class ExecutorConfig:
     noslip_iterations: int = NOSLIP_ITERATIONS  # see roofopt_rl.sim.scene: soft contacts creep without it
     settle_s: float = 0.5
     mu: float = 0.6                   # friction the controller plans with (below the scene's)
+    friction_faces: int = 8           # the pyramid inscribed in each point's cone
     contact_ramp_s: float = 0.06
     contact_kp: float = 100.0          # foot contacts held at their touch-down anchor
     contact_kd: float = 20.0
@@ -294,10 +295,10 @@ class WholeBodyExecutor:
                                    c.posture_kd, c.w_posture)
         corners = {s: np.asarray(pts.sole_points[pts.foot_bodies[s]][:4], float) for s in SIDES}
         self.foot_contact = {s: PlanarContact(self.foot_body[s], f"{s}_foot", corners[s], c.mu, c.sole_scale,
-                                              c.contact_kp, kd=c.contact_kd) for s in SIDES}
+                                              c.contact_kp, kd=c.contact_kd, faces=c.friction_faces) for s in SIDES}
         self.toe_contact = {s: ToeContact(self.foot_body[s], f"{s}_foot", corners[s][2:4], c.mu, c.contact_kp,
-                                          kd=c.contact_kd) for s in SIDES}
-        self.knee_contact = {s: PointContact(int(info.knee_site_ids[k]), f"{s}_knee", c.mu)
+                                          kd=c.contact_kd, faces=c.friction_faces) for s in SIDES}
+        self.knee_contact = {s: PointContact(int(info.knee_site_ids[k]), f"{s}_knee", c.mu, faces=c.friction_faces)
                              for k, s in enumerate(SIDES)}
         self.knee_task = {s: PointSiteTask(int(info.knee_site_ids[k]), f"{s}_knee", c.knee_kp, c.knee_kd, c.w_knee)
                           for k, s in enumerate(SIDES)}
