@@ -60,8 +60,14 @@ class SemanticsConfig:
     support_clip_grid_m: float = 0.01   # sample spacing of the clipped sole polygon
     support_reassign_gap_m: float = 0.05  # a foot off its surface but this close to the
                                           # other one stands on that one
-    support_max_gap_m: float = 0.15     # a still foot further than this from its surface stands
-                                        # on something the scene lacks: an unmet support
+    support_max_gap_m: float = 0.15     # a still foot further than this below (or inside) its
+                                        # surface stands on something the scene lacks: an unmet
+                                        # support (e.g. under a gable's eave)
+    support_max_drop_m: float = 0.30    # ... or this far above it. Above, more: the retargeted
+                                        # walk is scaled to the G1's legs, the roof is not, so a
+                                        # take that walks 2 m down a 25 deg roof ends ~(1 - 0.73)
+                                        # 2 m tan 25 = 25 cm above the surface its feet reach
+                                        # (SYNTHETIC downhill: 17-26 cm)
     # work phases inferred when no annotation gives them (see infer_work_phases)
     work_max_gap_m: float = 0.22        # a working palm is within this of the roof
     work_level_tol_m: float = 0.02      # and within this of its lowest steady clearance
@@ -496,13 +502,14 @@ def _surface_normal_at(p_W: np.ndarray, surface: str, roof) -> np.ndarray:
     return roof.surface_normal(p_W.mean(axis=0)[:2]) if surface == "roof" else np.array([0.0, 0.0, 1.0])
 
 
-def _surface_distance(p_W: np.ndarray, surface: str, roof) -> float:
-    """Mean distance of points from the surface's plane at their closest surface points."""
+def _surface_offset(p_W: np.ndarray, surface: str, roof) -> float:
+    """Mean signed distance of points from the surface's plane at their closest surface
+    points (> 0: above it)."""
     if surface == "floor":
-        return float(np.abs(p_W[:, 2]).mean())
+        return float(p_W[:, 2].mean())
     q = roof.closest_point(p_W)
     n = roof.surface_normal(q[:, :2])
-    return float(np.abs(np.einsum("ij,ij->i", p_W - q, n)).mean())
+    return float(np.einsum("ij,ij->i", p_W - q, n).mean())
 
 
 def _slid_anchor(median_W, sole_B, surface, roof, max_shift_m):
@@ -564,8 +571,10 @@ def support_anchor(median_W: np.ndarray, sole_B: np.ndarray, surface: str, roof,
     other = "floor" if surface == "roof" else "roof"
     for candidate in (surface, other):
         # reassigned only when the foot stands on the other surface, not above it
-        limit = cfg.support_max_gap_m if candidate == surface else cfg.support_reassign_gap_m
-        if _surface_distance(median_W, candidate, roof) > limit:
+        offset = _surface_offset(median_W, candidate, roof)
+        limit = ((cfg.support_max_drop_m if offset > 0.0 else cfg.support_max_gap_m) if candidate == surface
+                 else cfg.support_reassign_gap_m)
+        if abs(offset) > limit:
             continue
         slid = _slid_anchor(median_W, sole_B, candidate, roof, cfg.support_max_shift_m)
         if slid is not None:

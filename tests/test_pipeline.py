@@ -243,3 +243,21 @@ def test_a_take_that_starts_on_the_roof_facing_downhill_is_placed_on_it(tmp_path
     # frame 0 stands on the roof (the floor is 28 cm below it there); the retargeted soles
     # meet it toes-down, the heels 4-6 cm up, which the refinement's support term flattens
     assert gaps.min() == pytest.approx(0.0, abs=1e-9) and gaps.max() < 0.07
+
+
+def test_a_long_downhill_take_walks_the_fall_line_and_every_step_is_a_support(tmp_path):
+    """SYNTHETIC downhill 25 deg rep 3: the person walks ~2.5 m straight down (heading 180 +- 3
+    deg). Registered from the first frame's pelvis it keeps to the fall line (it drifted 0.8 m
+    sideways, off the 1.22 m roof, while the retargeted pelvis swung +-35 deg), and its last
+    steps, ~20 cm above the roof (the walk is scaled to the G1's legs, the roof is not), are
+    supports the refinement brings down, not feet on no surface."""
+    from roofopt import synthetic
+    from roofopt.pipeline import roof_of, task_spec_for
+
+    log, ann_path = synthetic.generate_clip("downhill", 25.0, 3, seed=0).write(tmp_path)
+    outs, _ = run_clip(log, tmp_path)
+    m = RobotMotion.load(outs.registered)
+    travel = m.root_pos[-1, :2] - m.root_pos[0, :2]
+    assert travel[0] < -1.5 and abs(travel[1]) < 0.25
+    spec = task_spec_for(m, roof_of(m), json.loads(Path(ann_path).read_text()))
+    assert spec.support and all(s.contact != "off" for s in spec.support)

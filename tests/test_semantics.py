@@ -147,6 +147,19 @@ def test_a_foot_on_no_surface_is_off_and_a_foot_on_the_other_surface_is_reassign
     np.testing.assert_allclose(floor.anchor_W[:, 2], 0.0, atol=1e-12)
 
 
+def test_a_still_foot_well_above_its_surface_is_brought_down_one_below_it_is_not():
+    """25 cm above a flat 20 cm box top (a scaled walk that ends in the air): a support
+    anchored on the top. 25 cm under a 40 cm top (inside the box, 15 cm above the floor):
+    on no surface."""
+    roof = Roof.platform(0.0, low_edge_height_m=0.2)
+    above = support_anchor(_sole_at(1.0, 0.45), SOLE_B, "roof", roof)
+    assert above.surface == "roof" and above.contact == "flat"
+    np.testing.assert_allclose(above.anchor_W[:, 2], 0.2, atol=1e-9)
+    assert support_anchor(_sole_at(1.0, 0.55), SOLE_B, "roof", roof).contact == "off"      # 35 cm up
+    high = Roof.platform(0.0, low_edge_height_m=0.4)
+    assert support_anchor(_sole_at(1.0, 0.15), SOLE_B, "roof", high).contact == "off"      # 25 cm under
+
+
 def test_resolve_support_records_clipped_points_and_the_spec_keeps_them(tmp_path):
     roof = Roof.platform(0.0, low_edge_height_m=0.2)
     T = 30
