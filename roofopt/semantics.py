@@ -40,10 +40,13 @@ class SemanticsConfig:
     support_accel_mps2: float = 3.0     # tau_a: and acceleration below this
     support_gap_fill_s: float = 0.15    # interruptions shorter than this are filled
     support_min_duration_s: float = 0.25  # support intervals shorter than this are removed
-    knee_gap_m: float = 0.06            # knee patch within this of the roof -> candidate
+    knee_gap_m: float = 0.10            # knee patch within this of the roof -> candidate (the
+                                        # retargeted patch rests 1-8 cm up, SYNTHETIC library: the
+                                        # refinement's knee term brings it down; no standing or
+                                        # squatting knee comes this low)
     knee_speed_mps: float = 0.15        # and slower than this
     knee_min_duration_s: float = 0.5    # and for at least this long
-    knee_gap_fill_s: float = 0.15       # a resting knee's interruptions shorter than this are filled
+    knee_release_gap_m: float = 0.12    # between two rests a knee that stays this close knelt on
     knee_contact_margin_m: float = 0.005  # planned knee target: projected patch + this along n
     kneel_heel_lift_m: float = 0.03     # a kneeling leg's heel this much higher above the surface
                                         # (relative to its toes, against the segment's median) is
@@ -193,7 +196,13 @@ def infer_knee_contact(p_knee_W: np.ndarray, fps: float, roof,
     v, _ = speed_and_accel(p_s, fps)
     near = np.abs(roof.signed_gap(p_s)) < cfg.knee_gap_m
     cand = near & (v < cfg.knee_speed_mps) & roof.in_footprint(p_s)
-    cand = fill_gaps(cand, int(round(cfg.knee_gap_fill_s * fps)))
+    # a knee that rests, shifts without rising past the release gap (the hips moving over it)
+    # and rests again has knelt all the while
+    held = np.abs(roof.signed_gap(p_s)) < cfg.knee_release_gap_m
+    iv = mask_to_intervals(cand)
+    for (_, b0), (a1, _) in zip(iv, iv[1:]):
+        if held[b0:a1].all():
+            cand[b0:a1] = True
     cand = remove_short(cand, max(1, int(round(cfg.knee_min_duration_s * fps))))
     return [(int(s), int(e)) for s, e in mask_to_intervals(cand)]
 

@@ -70,16 +70,19 @@ def test_knee_contact_needs_near_slow_and_long():
     assert infer_knee_contact(short, FPS, roof, cfg) == []
 
 
-def test_a_resting_knee_that_jitters_for_a_frame_stays_one_contact():
-    """A knee resting on the roof whose tracked point jumps 6 cm for one frame (its speed
-    then passes the threshold for a few frames) is one contact, not two."""
+def test_a_knee_that_hovers_between_two_rests_knelt_all_the_while():
+    """Resting, then 11 cm up for 0.3 s (past the 10 cm contact gap, within the 12 cm release),
+    then resting: one contact. 20 cm up instead: two."""
     roof = Roof.platform(17.0)
     T = 90
     xy = np.tile([[0.8, 0.0]], (T, 1))
     p = np.concatenate([xy, roof.surface_height(xy)[:, None] + 0.01], axis=1)
-    p[45, 2] += 0.06
-    assert infer_knee_contact(p, FPS, roof, SemanticsConfig(knee_gap_fill_s=0.0)) != [(0, T)]   # the jump splits it
-    assert infer_knee_contact(p, FPS, roof) == [(0, T)]
+    hover, lift = p.copy(), p.copy()
+    hover[36:54, 2] += 0.10
+    lift[36:54, 2] += 0.19
+    assert infer_knee_contact(hover, FPS, roof) == [(0, T)]
+    two = infer_knee_contact(lift, FPS, roof)
+    assert len(two) == 2 and two[0][0] == 0 and two[1][1] == T
 
 
 def test_task_spec_from_annotation_round_trip(tmp_path):
