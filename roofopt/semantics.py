@@ -47,6 +47,8 @@ class SemanticsConfig:
     knee_speed_mps: float = 0.15        # and slower than this
     knee_min_duration_s: float = 0.5    # and for at least this long
     knee_release_gap_m: float = 0.12    # between two rests a knee that stays this close knelt on
+    knee_edge_margin_m: float = 0.02    # a contact starts and ends where the knee is within this
+                                        # of its median height over the contact
     knee_contact_margin_m: float = 0.005  # planned knee target: projected patch + this along n
     kneel_heel_lift_m: float = 0.03     # a kneeling leg's heel this much higher above the surface
                                         # (relative to its toes, against the segment's median) is
@@ -203,8 +205,15 @@ def infer_knee_contact(p_knee_W: np.ndarray, fps: float, roof,
     for (_, b0), (a1, _) in zip(iv, iv[1:]):
         if held[b0:a1].all():
             cand[b0:a1] = True
-    cand = remove_short(cand, max(1, int(round(cfg.knee_min_duration_s * fps))))
-    return [(int(s), int(e)) for s, e in mask_to_intervals(cand)]
+    # its edges where the knee is down at its own resting height: a 10 cm gap admits a knee that
+    # hovers (the retargeted patch rests 1-8 cm up) but also one still going down or coming up
+    gap = np.abs(roof.signed_gap(p_s))
+    out = []
+    for s, e in mask_to_intervals(cand):
+        down = np.flatnonzero(gap[s:e] <= np.median(gap[s:e]) + cfg.knee_edge_margin_m)
+        out.append((int(s + down[0]), int(s + down[-1] + 1)))
+    min_len = max(1, int(round(cfg.knee_min_duration_s * fps)))
+    return [(s, e) for s, e in out if e - s >= min_len]
 
 
 def infer_hand_contact(p_palm_W: np.ndarray, fps: float, roof,
