@@ -196,18 +196,16 @@ def infer_knee_contact(p_knee_W: np.ndarray, fps: float, roof,
     win = max(1, int(round(cfg.smooth_window_s * fps)))
     p_s = moving_average(p_knee_W, win)
     v, _ = speed_and_accel(p_s, fps)
-    near = np.abs(roof.signed_gap(p_s)) < cfg.knee_gap_m
-    cand = near & (v < cfg.knee_speed_mps) & roof.in_footprint(p_s)
+    gap = np.abs(roof.signed_gap(p_s))
+    cand = (gap < cfg.knee_gap_m) & (v < cfg.knee_speed_mps) & roof.in_footprint(p_s)
     # a knee that rests, shifts without rising past the release gap (the hips moving over it)
     # and rests again has knelt all the while
-    held = np.abs(roof.signed_gap(p_s)) < cfg.knee_release_gap_m
     iv = mask_to_intervals(cand)
     for (_, b0), (a1, _) in zip(iv, iv[1:]):
-        if held[b0:a1].all():
+        if np.all(gap[b0:a1] < cfg.knee_release_gap_m):
             cand[b0:a1] = True
     # its edges where the knee is down at its own resting height: a 10 cm gap admits a knee that
     # hovers (the retargeted patch rests 1-8 cm up) but also one still going down or coming up
-    gap = np.abs(roof.signed_gap(p_s))
     out = []
     for s, e in mask_to_intervals(cand):
         down = np.flatnonzero(gap[s:e] <= np.median(gap[s:e]) + cfg.knee_edge_margin_m)

@@ -85,6 +85,21 @@ def test_a_knee_that_hovers_between_two_rests_knelt_all_the_while():
     assert len(two) == 2 and two[0][0] == 0 and two[1][1] == T
 
 
+def test_a_knee_contact_starts_where_the_knee_is_down_not_where_it_comes_within_reach():
+    """A knee going down slowly (0.1 m/s, under the speed gate) from 9 cm to 1 cm and resting
+    there: found within the 10 cm gap, the contact starts once the knee is within 2 cm of its
+    resting height (3 cm up), not at 9 cm."""
+    roof = Roof.platform(17.0)
+    T = 90
+    xy = np.tile([[0.8, 0.0]], (T, 1))
+    p = np.concatenate([xy, roof.surface_height(xy)[:, None] + 0.01], axis=1)
+    p[:24, 2] += np.linspace(0.08, 0.0, 24)                 # 0.1 m/s for 0.8 s
+    (s, e), = infer_knee_contact(p, FPS, roof)
+    assert e == T
+    # within 2 cm of the rest (3 cm up) from frame 18; without the edge rule the contact starts at 0
+    assert 15 <= s <= 19
+
+
 def test_task_spec_from_annotation_round_trip(tmp_path):
     roof = Roof.platform(17.0)
     p = step_trajectory(roof, [0.3, 0.3])
