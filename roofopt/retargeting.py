@@ -54,20 +54,21 @@ class Keypoint:
     weight: float
 
 
-def _hip_joints_in_pelvis() -> dict[str, tuple[float, float, float]]:
-    """Where the G1's hip_roll joints sit in the pelvis frame at the zero pose, m."""
+def _zero_pose_bodies() -> dict[str, np.ndarray]:
+    """Body origins of the G1 at the zero pose, pelvis at the origin: the pelvis frame, m."""
     from .kinematics import shared_kinematics
 
     kin = shared_kinematics()
-    q0 = np.zeros(7 + g1.NUM_JOINTS)
-    q0[3] = 1.0
-    p = kin.points_W(q0, {f"{s}_hip_roll_link": np.zeros(3) for s in ("left", "right")})
-    return {s: tuple(float(v) for v in p[f"{s}_hip_roll_link"][0, 0]) for s in ("left", "right")}
+    q = np.zeros(7 + g1.NUM_JOINTS)
+    q[3] = 1.0
+    pos, _ = kin.body_poses(q)
+    return {n: pos[0, i] for i, n in enumerate(kin.body_names)}
 
 
 def default_keypoints() -> tuple[Keypoint, ...]:
     pts = g1.robot_points()
-    hip_B = _hip_joints_in_pelvis()
+    P = _zero_pose_bodies()
+    hip_B = {s: tuple(float(v) for v in P[f"{s}_hip_roll_link"]) for s in ("left", "right")}
     palm = {s: tuple(float(v) for v in pts.palm_centers[s]) for s in ("left", "right")}
     # The torso's orientation is fixed by the two shoulder keypoints over the pelvis;
     # spine joints are not matched (their heights differ too much between SMPL and G1).
@@ -144,13 +145,7 @@ class RobotProportions:
 
 
 def robot_proportions() -> RobotProportions:
-    from .kinematics import shared_kinematics
-
-    kin = shared_kinematics()
-    q = np.zeros(7 + g1.NUM_JOINTS)
-    q[2], q[3] = 0.793, 1.0
-    pos, _ = kin.body_poses(q)
-    P = {n: pos[0, i] for i, n in enumerate(kin.body_names)}
+    P = _zero_pose_bodies()
     d = lambda a, b: float(np.linalg.norm(P[a] - P[b]))
     leg = 0.5 * sum(d(f"{s}_hip_roll_link", f"{s}_knee_link") + d(f"{s}_knee_link", f"{s}_ankle_roll_link")
                     for s in ("left", "right"))
@@ -256,10 +251,10 @@ class _FrameIK:
             H = Jw.T @ Jw
             g = Jw.T @ r
             if w_lat:
-                # y_W = R e_y; d y_W = omega x y_W = -[y_W]x J_omega dq
+                # y_W = R e_y; d y_W = omega x y_W, omega = J_omega dq (column by column)
                 y_W = d.xmat[self.pelvis_id].reshape(3, 3)[:, 1]
                 mj.mj_jacBody(m, d, None, self.jacr, self.pelvis_id)
-                J_lat = -np.array([[0.0, -y_W[2], y_W[1]], [y_W[2], 0.0, -y_W[0]], [-y_W[1], y_W[0], 0.0]]) @ self.jacr
+                J_lat = np.cross(self.jacr, y_W[:, None], axis=0)
                 H += w_lat * J_lat.T @ J_lat
                 g += w_lat * J_lat.T @ (lateral_W - y_W)
             # Temporal and posture pulls, linearized in joint space (the root's own
@@ -306,12 +301,11 @@ def retarget(human: HumanMotion, cfg: RetargetConfig | None = None, progress=Non
     pel = targets[0, [k.human for k in kps].index("Pelvis")]
     qpos[:3] = pel - np.asarray(PELVIS_KEYPOINT_B)
     hips = [human.joint_names.index(n) for n in ("Left_Hip", "Right_Hip")]
-    lateral = human.positions[0, hips[0]] - human.positions[0, hips[1]]
-    yaw = np.arctan2(lateral[1], lateral[0]) - np.pi / 2  # robot +y is its left
+    hip_line = human.positions[:, hips[0]] - human.positions[:, hips[1]]      # (T, 3), the person's left
+    yaw = np.arctan2(hip_line[0, 1], hip_line[0, 0]) - np.pi / 2  # robot +y is its left
     qpos[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
     lateral = None
     if cfg.pelvis_lateral_weight > 0:
-        hip_line = human.positions[:, hips[0]] - human.positions[:, hips[1]]
         norm = np.linalg.norm(hip_line, axis=1, keepdims=True)
         # a frame without both hips (a tracking gap) gets no pull: NaN fails the test below
         lateral = hip_line / np.where(norm > 1e-6, norm, np.nan)

@@ -42,8 +42,8 @@ class SemanticsConfig:
     support_min_duration_s: float = 0.25  # support intervals shorter than this are removed
     knee_gap_m: float = 0.10            # knee patch within this of the roof -> candidate (the
                                         # retargeted patch rests 1-8 cm up, SYNTHETIC library: the
-                                        # refinement's knee term brings it down; no standing or
-                                        # squatting knee comes this low)
+                                        # refinement's knee term brings it down; on its 76 other
+                                        # clips no still knee comes within 12.9 cm)
     knee_speed_mps: float = 0.15        # and slower than this
     knee_min_duration_s: float = 0.5    # and for at least this long
     knee_release_gap_m: float = 0.12    # between two rests a knee that stays this close knelt on

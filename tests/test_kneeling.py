@@ -167,5 +167,5 @@ def test_the_executor_kneels_on_knee_and_toes(kneeling_refined):
     slot = 8 + ("left", "right").index(side)
     f_knee = r.contact_force[kneel, slot] @ ex.knee_contact[side].n_W
     # the QP shares the load among knee, toes and the other foot as it sees fit: the knee's
-    # share swings 0-160 N (median ~35 N, mean ~65 N); on average it bears a tenth of the weight
+    # share swings 0-245 N (median 34.1 N, mean 48.3 N); on average it bears a tenth of the weight
     assert np.mean(f_knee) > 0.1 * 9.81 * ex.dyn.mass_kg

@@ -70,11 +70,8 @@ class Contact:
         theta = np.pi / N + 2.0 * np.pi * np.arange(N) / N
         self._u = np.cos(theta)[:, None] * self.t1 + np.sin(theta)[:, None] * self.t2     # (N, 3)
         self._mu_face = self.mu * np.cos(np.pi / N)
-        R = N + 1
-        self._C = np.zeros((R * P, 3 * P))
-        for k in range(P):
-            self._C[R * k:R * k + N, 3 * k:3 * k + 3] = self._u - self._mu_face * self.n_W
-            self._C[R * k + N, 3 * k:3 * k + 3] = self.n_W
+        point = np.vstack([self._u - self._mu_face * self.n_W, self.n_W])           # (N + 1, 3)
+        self._C = np.kron(np.eye(P), point)
 
     def point_jacobians(self, dyn: Dynamics) -> np.ndarray:
         """(P, 3, nv) translational Jacobians of the contact points."""
